@@ -1,0 +1,1 @@
+"""Command-line front ends of planemesh (and, later, gsplane_train)."""

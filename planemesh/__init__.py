@@ -1,0 +1,54 @@
+"""planemesh: clean, flat, light planar regions on any triangle mesh.
+
+The Mesh Layout Refinement of GSPlane (ICLR 2026) as a standalone toolkit::
+
+    import planemesh
+    mesh = planemesh.load_mesh("scan.ply")
+    planes = planemesh.read_planes("planes.json")
+    result = planemesh.refine(mesh, planes)
+    planemesh.save_mesh("scan_refined.ply", result.vertices, result.faces)
+"""
+
+from .assign import Assignment, assign_vertices_to_planes
+from .config import RefineConfig
+from .errors import InvalidMeshError, MissingDependencyError, PatchError, PlaneMeshError, PlanesSchemaError
+from .io import MeshData, load_mesh, save_mesh
+from .pipeline import PatchReport, RefineResult, refine
+from .planes import Plane, PlaneSet, read_planes, write_planes
+from .regions import PatchProblem, PatchTopology, patch_topology, split_patches
+from .retriangulate import PatchTriangulation, retriangulate_patch
+from .stitch import StitchedMesh, stitch_patches
+from .topology import MeshTopology, build_topology
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Assignment",
+    "InvalidMeshError",
+    "MeshData",
+    "MeshTopology",
+    "MissingDependencyError",
+    "PatchError",
+    "PatchProblem",
+    "PatchReport",
+    "PatchTopology",
+    "PatchTriangulation",
+    "Plane",
+    "PlaneMeshError",
+    "PlaneSet",
+    "PlanesSchemaError",
+    "RefineConfig",
+    "RefineResult",
+    "StitchedMesh",
+    "assign_vertices_to_planes",
+    "build_topology",
+    "load_mesh",
+    "patch_topology",
+    "read_planes",
+    "refine",
+    "retriangulate_patch",
+    "save_mesh",
+    "split_patches",
+    "stitch_patches",
+    "write_planes",
+]

@@ -1,0 +1,27 @@
+"""The one progress helper: tqdm when enabled and installed, a no-op otherwise."""
+
+from __future__ import annotations
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    total = 0
+
+    def refresh(self) -> None:
+        pass
+
+
+def progress_bar(*, enabled: bool, total: int, desc: str):
+    """A tqdm bar writing to stderr, or a silent stand-in with the same methods."""
+    if not enabled:
+        return _NoBar()
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # tqdm is a core dependency, but stay quiet if it was removed
+        return _NoBar()
+    return tqdm(total=total, desc=desc, unit="patch", leave=False, dynamic_ncols=True)

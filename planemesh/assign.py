@@ -1,0 +1,222 @@
+"""Vertex-to-plane assignment (GSPlane Sec. 3.3, Eq. 2), made robust to sparse member points.
+
+The rule, in three steps:
+
+1. **Seeds (the paper's rule).**  A vertex ``v`` is seeded to plane A when a member
+   point of A lies within ``1.5δ`` of ``v`` and every member point of every other
+   plane lies farther than ``0.5δ``.  When several planes pass (points of two
+   planes between 0.5δ and 1.5δ away) the plane with the nearest member point
+   wins.  Vertices within 0.5δ of points of two planes are *blocked*: they sit on
+   a seam and stay unassigned.  Planes without member points are seeded by
+   geometry instead: vertices within τ of the plane whose normal agrees.
+   Seeds farther than τ from the plane itself (an outlier member point) are dropped.
+2. **Growth over the mesh.**  Member points are usually far sparser than the mesh,
+   so from the seeds the assignment spreads over mesh edges to every vertex
+   within τ of the plane whose (smoothed, unoriented) normal is within
+   ``normal_angle_deg`` of the plane normal; only connected regions that hold a
+   seed are taken, so a plane never jumps to unrelated geometry that happens to
+   cross it.  A vertex reached by several planes goes to the nearest plane.
+3. **Islands.**  Small unassigned islands enclosed by one plane (noise bumps)
+   that stay within 2τ of it join that plane.
+
+τ (``max_distance``) is, unless given, estimated per plane from the residuals of
+its seeds: ``clip(3 * 1.4826 * MAD, δ, max_distance_factor * δ)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .config import RefineConfig
+from .planes import PlaneSet
+from .topology import MeshTopology, subgraph_components, vertex_normals
+
+__all__ = ["Assignment", "assign_vertices_to_planes"]
+
+
+@dataclass(frozen=True, eq=False)
+class Assignment:
+    """Result of :func:`assign_vertices_to_planes`.
+
+    Attributes
+    ----------
+    vertex_plane : (N,) int64
+        Index into the PlaneSet of each vertex's plane, -1 for none.
+    seed_mask : (N,) bool
+        Vertices assigned by step 1.
+    blocked_mask : (N,) bool
+        Vertices within the exclusion radius of points of two planes.
+    tolerance : (K,) float64
+        τ used for each plane.
+    voxel_size : float
+        δ.
+    """
+
+    vertex_plane: np.ndarray
+    seed_mask: np.ndarray
+    blocked_mask: np.ndarray
+    tolerance: np.ndarray
+    voxel_size: float
+
+    def counts(self, n_planes: int) -> np.ndarray:
+        """(K,) number of vertices assigned to each plane."""
+        lab = self.vertex_plane[self.vertex_plane >= 0]
+        return np.bincount(lab, minlength=n_planes)
+
+
+def _robust_tolerance(residuals: np.ndarray, delta: float, config: RefineConfig) -> float:
+    if config.max_distance is not None:
+        return float(config.max_distance)
+    lo, hi = delta, max(config.max_distance_factor, 1.0) * delta
+    if residuals.size < 8:
+        return lo
+    sigma = 1.4826 * float(np.median(np.abs(residuals - np.median(residuals))))
+    return float(np.clip(3.0 * sigma, lo, hi))
+
+
+def _seed_from_points(vertices, planes: PlaneSet, delta: float, config: RefineConfig):
+    """Step 1 for planes with member points: (best plane, best distance, blocked)."""
+    n = len(vertices)
+    r_seed = config.seed_radius_factor * delta
+    r_excl = config.exclusion_radius_factor * delta
+    best_plane = np.full(n, -1, dtype=np.int64)
+    best_dist = np.full(n, np.inf)
+    n_close = np.zeros(n, dtype=np.int64)
+    for k, plane in enumerate(planes):
+        pts = plane.points
+        if pts is None or len(pts) == 0:
+            continue
+        lo = pts.min(axis=0) - r_seed
+        hi = pts.max(axis=0) + r_seed
+        cand = np.flatnonzero(np.all((vertices >= lo) & (vertices <= hi), axis=1))
+        if cand.size == 0:
+            continue
+        d, _ = cKDTree(pts).query(vertices[cand], k=1, distance_upper_bound=r_seed)
+        n_close[cand] += d <= r_excl
+        better = d < np.minimum(best_dist[cand], r_seed)
+        best_dist[cand[better]] = d[better]
+        best_plane[cand[better]] = k
+    blocked = n_close >= 2
+    seeded = (best_plane >= 0) & ~blocked
+    return np.where(seeded, best_plane, -1), blocked
+
+
+def assign_vertices_to_planes(
+    vertices: np.ndarray,
+    topology: MeshTopology,
+    planes: PlaneSet,
+    *,
+    voxel_size: float,
+    config: RefineConfig | None = None,
+) -> Assignment:
+    """Assign mesh vertices to planes (see the module docstring for the rule).
+
+    Parameters
+    ----------
+    vertices : (N, 3) float64
+    topology : MeshTopology
+    planes : PlaneSet
+    voxel_size : float
+        δ, > 0.
+    config : RefineConfig, optional
+
+    Returns
+    -------
+    Assignment
+    """
+    config = config or RefineConfig()
+    n = len(vertices)
+    k_planes = len(planes)
+    delta = float(voxel_size)
+    if n == 0 or k_planes == 0:
+        return Assignment(np.full(n, -1, dtype=np.int64), np.zeros(n, bool), np.zeros(n, bool),
+                          np.zeros(k_planes), delta)
+    eq = planes.as_array()
+    normals = vertex_normals(vertices, topology.faces, adjacency=topology.adjacency,
+                             smooth=config.normal_smoothing)
+    cos_min = math.cos(math.radians(config.normal_angle_deg))
+
+    seed_label, blocked = _seed_from_points(vertices, planes, delta, config)
+    label = np.full(n, -1, dtype=np.int64)
+    seed_mask = np.zeros(n, dtype=bool)
+    tolerance = np.zeros(k_planes)
+    has_faces = topology.vertex_face_count > 0
+    grow_candidates = []
+    for k, plane in enumerate(planes):
+        dist = vertices @ eq[k, :3] + eq[k, 3]
+        agree = np.abs(normals @ eq[k, :3]) >= cos_min
+        if plane.points is not None and len(plane.points):
+            seeds = seed_label == k
+            tol = _robust_tolerance(dist[seeds], delta, config)
+            seeds &= np.abs(dist) <= tol
+        else:
+            band = (np.abs(dist) <= max(config.max_distance_factor, 1.5) * delta) & agree & has_faces
+            tol = _robust_tolerance(dist[band], delta, config)
+            seeds = (np.abs(dist) <= tol) & agree & has_faces & ~blocked
+        tolerance[k] = tol
+        seed_mask |= seeds
+        free = seeds & (label < 0)
+        label[free] = k
+        grow_candidates.append((dist, agree, tol))
+
+    if config.grow:
+        best = np.full(n, np.inf)
+        grown = np.full(n, -1, dtype=np.int64)
+        for k, (dist, agree, tol) in enumerate(grow_candidates):
+            region = ((np.abs(dist) <= tol) & agree & (label < 0) & ~blocked) | (label == k)
+            ids, comp, n_comp = subgraph_components(topology.edges, region)
+            if n_comp == 0:
+                continue
+            has_seed = np.zeros(n_comp, dtype=bool)
+            has_seed[comp[label[ids] == k]] = True
+            reach = ids[has_seed[comp] & (label[ids] < 0)]
+            closer = np.abs(dist[reach]) < best[reach]
+            best[reach[closer]] = np.abs(dist[reach[closer]])
+            grown[reach[closer]] = k
+        take = grown >= 0
+        label[take] = grown[take]
+
+    if config.max_island_vertices > 0:
+        label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
+    return Assignment(label, seed_mask, blocked, tolerance, delta)
+
+
+def _absorb_islands(vertices, topology, label, eq, tolerance, max_size):
+    """Step 3: give small enclosed unassigned islands to the single plane around them."""
+    free = label < 0
+    ids, comp, n_comp = subgraph_components(topology.edges, free)
+    if n_comp == 0:
+        return label
+    size = np.bincount(comp, minlength=n_comp)
+    comp_of = np.full(len(label), -1, dtype=np.int64)
+    comp_of[ids] = comp
+    e = topology.edges
+    # edges between an island vertex and an assigned vertex, both directions
+    a = np.r_[e[:, 0], e[:, 1]]
+    b = np.r_[e[:, 1], e[:, 0]]
+    cross = (comp_of[a] >= 0) & (label[b] >= 0)
+    ca, lb = comp_of[a[cross]], label[b[cross]]
+    lo = np.full(n_comp, np.iinfo(np.int64).max)
+    hi = np.full(n_comp, -1)
+    np.minimum.at(lo, ca, lb)
+    np.maximum.at(hi, ca, lb)
+    touches_open = np.zeros(n_comp, dtype=bool)
+    open_v = topology.open_vertex_mask
+    touches_open[comp[open_v[ids]]] = True
+    cand = (hi >= 0) & (lo == hi) & (size <= max_size) & ~touches_open
+    if not cand.any():
+        return label
+    plane = np.where(cand, hi, 0)
+    vplane = plane[comp]
+    dist = np.abs(np.einsum("ij,ij->i", vertices[ids], eq[vplane, :3]) + eq[vplane, 3])
+    worst = np.zeros(n_comp)
+    np.maximum.at(worst, comp, dist)
+    cand &= worst <= 2.0 * tolerance[plane]
+    out = label.copy()
+    take = cand[comp]
+    out[ids[take]] = plane[comp[take]]
+    return out

@@ -1,0 +1,105 @@
+"""Configuration of the refinement pipeline.
+
+Every length is either absolute (metres, or the mesh's units) or, where the name
+ends in ``_factor``, a multiple of the voxel size δ.  δ is taken from
+``voxel_size``, else from the planes.json ``voxel_size``, else from the mesh's
+median edge length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+__all__ = ["RefineConfig"]
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Options of :func:`planemesh.refine`.
+
+    Attributes
+    ----------
+    voxel_size : float or None
+        δ.  None: planes.json ``voxel_size``, else the mesh's median edge length.
+    seed_radius_factor : float
+        A vertex is seeded to plane A when one of A's member points lies within
+        ``seed_radius_factor * δ`` (the paper's 1.5δ) ...
+    exclusion_radius_factor : float
+        ... and no other plane's member point lies within ``exclusion_radius_factor * δ``
+        (the paper's 0.5δ).  Vertices near points of two planes stay unassigned.
+    max_distance : float or None
+        Largest distance of an assigned vertex to its plane (τ).  None: per plane,
+        ``clip(3 * robust_sigma, δ, max_distance_factor * δ)`` where robust_sigma
+        is 1.4826 x the median absolute residual of the seed vertices.
+    max_distance_factor : float
+        Upper bound of the automatic τ, in δ.
+    grow : bool
+        Grow the seed assignment over mesh edges to vertices within τ of the plane
+        whose normal agrees (see ``normal_angle_deg``).  Needed when member points
+        are sparser than the mesh (SfM points, Gaussian centres).
+    normal_angle_deg : float
+        Largest angle between a vertex normal (smoothed over ``normal_smoothing``
+        rings, orientation ignored) and the plane normal for geometric assignment.
+        Generous on purpose: per-vertex normals of reconstructed meshes are noisy.
+    normal_smoothing : int
+        Rings of neighbour averaging applied to vertex normals before the test.
+    max_island_vertices : int
+        Unassigned islands of at most this many vertices, enclosed by one plane's
+        vertices and within 2τ of it, are absorbed into that plane (noise bumps).
+    grid_spacing : float or None
+        Spacing of the interior grid on each patch.  None: per patch
+        ``max(grid_spacing_factor * δ, sqrt(patch area) / grid_cells)``.
+        0: no interior points at all (fewest vertices a flat patch needs).
+    grid_spacing_factor, grid_cells : float
+        Parameters of the automatic spacing.
+    grid_margin : float
+        Grid points closer than ``grid_margin * spacing`` to the patch boundary are
+        dropped (avoids slivers).
+    min_patch_faces : int
+        Patches with fewer faces are left as they are.
+    repair_iterations : int
+        How many times a patch whose boundary pinches, self-intersects when
+        projected, or would flip a neighbouring face is shrunk and retried.
+    strict : bool
+        Raise :class:`planemesh.errors.PatchError` instead of skipping a patch.
+    progress : bool
+        Show a tqdm progress bar over patches.
+    """
+
+    voxel_size: float | None = None
+    seed_radius_factor: float = 1.5
+    exclusion_radius_factor: float = 0.5
+    max_distance: float | None = None
+    max_distance_factor: float = 4.0
+    grow: bool = True
+    normal_angle_deg: float = 45.0
+    normal_smoothing: int = 2
+    max_island_vertices: int = 64
+    grid_spacing: float | None = None
+    grid_spacing_factor: float = 10.0
+    grid_cells: float = 8.0
+    grid_margin: float = 0.5
+    min_patch_faces: int = 4
+    repair_iterations: int = 4
+    strict: bool = False
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("voxel_size", "max_distance"):
+                if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                    raise ValueError(f"RefineConfig.{f.name}: expected a positive number or None, got {value!r}")
+            elif f.name == "grid_spacing":
+                if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                    raise ValueError(f"RefineConfig.grid_spacing: expected a number >= 0 or None, got {value!r}")
+            elif isinstance(value, bool):
+                continue
+            elif isinstance(value, (int, float)):
+                if not math.isfinite(value) or value < 0:
+                    raise ValueError(f"RefineConfig.{f.name}: expected a finite number >= 0, got {value!r}")
+        if self.exclusion_radius_factor > self.seed_radius_factor:
+            raise ValueError("RefineConfig.exclusion_radius_factor: must not exceed seed_radius_factor")
+        if not 0 <= self.normal_angle_deg <= 90:
+            raise ValueError(f"RefineConfig.normal_angle_deg: expected 0..90, got {self.normal_angle_deg}")

@@ -1,0 +1,416 @@
+"""The Mesh Layout Refinement pipeline: the only place that knows the order of stages.
+
+assign -> regions (patches, loops) -> retriangulate -> flip check -> stitch.
+
+Example
+-------
+>>> import numpy as np
+>>> from planemesh import Plane, PlaneSet, refine
+>>> from planemesh.synthetic import grid_plane
+>>> v, f = grid_plane(20, 20, spacing=0.05)          # a flat 1 m x 1 m sheet, 441 vertices
+>>> res = refine((v, f), PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)]))
+>>> res.n_vertices < 100, res.patches[0].status
+(True, 'refined')
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ._progress import progress_bar
+from .assign import assign_vertices_to_planes
+from .config import RefineConfig
+from .errors import PatchError, PlanesSchemaError
+from .io import as_mesh_arrays
+from .planes import PlaneSet
+from .regions import PatchProblem, PatchTopology, patch_topology, planar_face_labels, shrink_patch, split_patches
+from .retriangulate import PatchTriangulation, retriangulate_patch
+from .stitch import moved_positions, stitch_patches
+from .topology import build_topology, face_normals, median_edge_length
+
+__all__ = ["PatchReport", "RefineResult", "refine"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PatchReport:
+    """What happened to one patch.
+
+    ``status`` is ``"refined"``, ``"skipped"`` (kept its original faces; ``reason``
+    says why) or ``"small"`` (fewer than ``min_patch_faces`` faces, left alone).
+    ``repairs`` counts how often the patch was shrunk before it succeeded or gave up.
+    """
+
+    plane_index: int
+    plane_id: int
+    status: str
+    reason: str = ""
+    n_faces_before: int = 0
+    n_faces_after: int = 0
+    n_boundary_vertices: int = 0
+    n_removed_vertices: int = 0
+    n_grid_vertices: int = 0
+    area_before: float = 0.0
+    area_projected_before: float = 0.0
+    area_after: float = 0.0
+    grid_spacing: float = 0.0
+    repairs: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class RefineResult:
+    """The refined mesh, its provenance and the per-patch report.
+
+    Attributes
+    ----------
+    vertices : (N', 3) float64
+    faces : (M', 3) int64
+    face_source : (M',) int64
+        Input face of each output face, -1 for new faces.
+    vertex_source : (N',) int64
+        Input vertex of each output vertex, -1 for new grid vertices.
+    attribute_source : (N',) int64
+        Input vertex to copy attributes (colour) from: the vertex itself, or for a
+        grid vertex the nearest vertex of the patch it replaced.
+    vertex_plane : (N',) int64
+        Plane index (into the PlaneSet) of vertices on refined patches, else -1.
+    plane_ids : (K,) int64
+        Plane id of each plane index.
+    assigned_counts : (K,) int64
+        Input vertices assigned to each plane.
+    patches : list of PatchReport
+    voxel_size : float
+        δ used.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    face_source: np.ndarray
+    vertex_source: np.ndarray
+    attribute_source: np.ndarray
+    vertex_plane: np.ndarray
+    plane_ids: np.ndarray
+    assigned_counts: np.ndarray
+    patches: list = field(default_factory=list)
+    voxel_size: float = 0.0
+    n_vertices_before: int = 0
+    n_faces_before: int = 0
+    seconds: float = 0.0
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.faces)
+
+    @property
+    def n_planar_vertices_before(self) -> int:
+        return int(self.assigned_counts.sum())
+
+    @property
+    def n_planar_vertices(self) -> int:
+        return int((self.vertex_plane >= 0).sum())
+
+    @property
+    def n_patches_refined(self) -> int:
+        return sum(p.status == "refined" for p in self.patches)
+
+    @property
+    def n_patches_skipped(self) -> int:
+        return sum(p.status == "skipped" for p in self.patches)
+
+    def to_trimesh(self):
+        """The refined mesh as a ``trimesh.Trimesh`` (``process=False``)."""
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+    def summary(self) -> dict:
+        """Counts before/after, patches refined/skipped, δ and seconds."""
+        return {
+            "vertices_before": self.n_vertices_before,
+            "vertices_after": self.n_vertices,
+            "faces_before": self.n_faces_before,
+            "faces_after": self.n_faces,
+            "planar_vertices_before": self.n_planar_vertices_before,
+            "planar_vertices_after": self.n_planar_vertices,
+            "patches_refined": self.n_patches_refined,
+            "patches_skipped": self.n_patches_skipped,
+            "patches_small": sum(p.status == "small" for p in self.patches),
+            "voxel_size": self.voxel_size,
+            "seconds": round(self.seconds, 3),
+        }
+
+    def report(self) -> dict:
+        """JSON-ready report: summary, per-plane counts, per-patch records."""
+        planes = []
+        for k, pid in enumerate(self.plane_ids.tolist()):
+            mine = [p for p in self.patches if p.plane_index == k]
+            planes.append({
+                "id": int(pid),
+                "assigned_vertices": int(self.assigned_counts[k]),
+                "patches_refined": sum(p.status == "refined" for p in mine),
+                "patches_skipped": sum(p.status == "skipped" for p in mine),
+                "vertices_after": int((self.vertex_plane == k).sum()),
+                "unmatched": bool(self.assigned_counts[k] == 0),
+            })
+        return {
+            "summary": self.summary(),
+            "planes": planes,
+            "patches": [p.__dict__.copy() for p in self.patches if p.status != "small"],
+        }
+
+
+def _empty_result(vertices, faces, planes, delta, t0) -> RefineResult:
+    k = len(planes)
+    n = len(vertices)
+    used = np.zeros(n, dtype=bool)
+    used[faces.ravel()] = True
+    src = np.flatnonzero(used)
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[src] = np.arange(src.size)
+    return RefineResult(
+        vertices=np.array(vertices[src], dtype=np.float64).reshape(-1, 3),
+        faces=remap[faces].reshape(-1, 3),
+        face_source=np.arange(len(faces), dtype=np.int64),
+        vertex_source=src.astype(np.int64),
+        attribute_source=src.astype(np.int64),
+        vertex_plane=np.full(src.size, -1, dtype=np.int64),
+        plane_ids=planes.ids,
+        assigned_counts=np.zeros(k, dtype=np.int64),
+        voxel_size=float(delta),
+        n_vertices_before=n,
+        n_faces_before=len(faces),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def resolve_voxel_size(config: RefineConfig, planes: PlaneSet, vertices, edges) -> float:
+    """δ: ``config.voxel_size``, else the planes.json ``voxel_size``, else the median edge length."""
+    if config.voxel_size is not None:
+        return float(config.voxel_size)
+    if planes.voxel_size is not None:
+        return float(planes.voxel_size)
+    return median_edge_length(vertices, edges)
+
+
+def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> RefineResult:
+    """Refine the planar regions of a mesh (GSPlane Mesh Layout Refinement).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, MeshData or (vertices (N,3), faces (M,3))
+        Any triangle mesh; it is not modified.
+    planes : PlaneSet
+    config : RefineConfig, optional
+
+    Returns
+    -------
+    RefineResult
+
+    Raises
+    ------
+    InvalidMeshError
+        NaN coordinates, bad face indices or shapes.
+    PatchError
+        With ``config.strict``, when a patch cannot be refined safely.
+    """
+    t0 = time.perf_counter()
+    config = config or RefineConfig()
+    if not isinstance(planes, PlaneSet):
+        raise PlanesSchemaError(f"planes: expected a PlaneSet, got {type(planes).__name__}")
+    vertices, faces = as_mesh_arrays(mesh)
+    topology = build_topology(len(vertices), faces)
+    delta = resolve_voxel_size(config, planes, vertices, topology.edges)
+    if len(faces) == 0 or len(planes) == 0 or not delta > 0:
+        return _empty_result(vertices, faces, planes, delta if delta > 0 else 0.0, t0)
+
+    assignment = assign_vertices_to_planes(vertices, topology, planes, voxel_size=delta, config=config)
+    face_plane = planar_face_labels(faces, assignment.vertex_plane)
+    queue: deque = deque()
+    order = np.argsort(face_plane, kind="stable")
+    fp_sorted = face_plane[order]
+    for k in range(len(planes)):
+        lo, hi = np.searchsorted(fp_sorted, [k, k + 1])
+        for comp in split_patches(topology, order[lo:hi]):
+            queue.append((k, comp, 0, ""))
+
+    bar = progress_bar(enabled=config.progress, total=len(queue), desc="refine patches")
+    results: list[tuple[PatchTopology, PatchTriangulation, int]] = []
+    reports: list[PatchReport] = []
+    runner = _PatchRunner(vertices, topology, planes, config, delta)
+    try:
+        runner.drain(queue, results, reports, bar)
+        for _ in range(config.repair_iterations + 1):
+            hit = _flipping_patches(vertices, faces, results)
+            if not hit:
+                break
+            last = _ == config.repair_iterations
+            keep = []
+            for i, item in enumerate(results):
+                if i not in hit:
+                    keep.append(item)
+                    continue
+                patch, _tri, repairs = item
+                bad = hit[i]
+                if last or repairs >= config.repair_iterations:
+                    runner.skip(reports, patch.plane_index, patch.face_ids, "would flip or degenerate neighbouring faces", repairs)
+                else:
+                    remaining = shrink_patch(topology, patch.face_ids, bad, rings=repairs + 1)
+                    for comp in split_patches(topology, remaining):
+                        queue.append((patch.plane_index, comp, repairs + 1, "neighbouring face would flip"))
+                        bar.total += 1
+            results = keep
+            runner.drain(queue, results, reports, bar)
+    finally:
+        bar.close()
+
+    pairs = [(p, t) for p, t, _ in results]
+    stitched = stitch_patches(vertices, faces, pairs)
+    for patch, tri, repairs in results:
+        reports.append(PatchReport(
+            plane_index=patch.plane_index,
+            plane_id=int(planes.planes[patch.plane_index].id),
+            status="refined",
+            reason=runner.reasons.get(id(patch), ""),
+            n_faces_before=int(patch.face_ids.size),
+            n_faces_after=int(len(tri.faces)),
+            n_boundary_vertices=int(patch.boundary_vertex_ids.size),
+            n_removed_vertices=int(patch.interior_vertex_ids.size),
+            n_grid_vertices=int(len(tri.grid_points)),
+            area_before=tri.area_before,
+            area_projected_before=tri.area_projected_before,
+            area_after=tri.area_after,
+            grid_spacing=tri.spacing,
+            repairs=repairs,
+        ))
+    reports.sort(key=lambda r: (r.plane_index, -r.n_faces_before))
+    attr = _attribute_source(vertices, stitched, results)
+    return RefineResult(
+        vertices=stitched.vertices,
+        faces=stitched.faces,
+        face_source=stitched.face_source,
+        vertex_source=stitched.vertex_source,
+        attribute_source=attr,
+        vertex_plane=stitched.vertex_plane,
+        plane_ids=planes.ids,
+        assigned_counts=assignment.counts(len(planes)),
+        patches=reports,
+        voxel_size=delta,
+        n_vertices_before=len(vertices),
+        n_faces_before=len(faces),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+class _PatchRunner:
+    """Runs the queue of patches: topology -> triangulation, shrinking and retrying on problems."""
+
+    def __init__(self, vertices, topology, planes, config, delta):
+        self.vertices, self.topology, self.planes = vertices, topology, planes
+        self.config, self.delta = config, delta
+        self.reasons: dict[int, str] = {}
+
+    def skip(self, reports, k, face_ids, reason, repairs):
+        if self.config.strict:
+            raise PatchError(f"plane {self.planes.planes[k].id}: patch of {face_ids.size} faces: {reason}")
+        log.info("plane %s: patch of %d faces kept as is: %s", self.planes.planes[k].id, face_ids.size, reason)
+        reports.append(PatchReport(plane_index=k, plane_id=int(self.planes.planes[k].id), status="skipped",
+                                   reason=reason, n_faces_before=int(face_ids.size),
+                                   n_faces_after=int(face_ids.size), repairs=repairs))
+
+    def drain(self, queue, results, reports, bar):
+        cfg = self.config
+        while queue:
+            k, face_ids, repairs, why = queue.popleft()
+            bar.update(1)
+            if face_ids.size < max(cfg.min_patch_faces, 1):
+                reports.append(PatchReport(plane_index=k, plane_id=int(self.planes.planes[k].id), status="small",
+                                           n_faces_before=int(face_ids.size), n_faces_after=int(face_ids.size),
+                                           repairs=repairs))
+                continue
+            out = patch_topology(self.topology, k, face_ids)
+            if not isinstance(out, PatchProblem):
+                patch = out
+                out = retriangulate_patch(
+                    self.vertices, patch, self.planes.planes[k], spacing=cfg.grid_spacing,
+                    spacing_factor=cfg.grid_spacing_factor, grid_cells=cfg.grid_cells,
+                    margin=cfg.grid_margin, voxel_size=self.delta,
+                )
+                if not isinstance(out, PatchProblem):
+                    if why:
+                        self.reasons[id(patch)] = f"repaired: {why}"
+                    results.append((patch, out, repairs))
+                    continue
+            if out.bad_vertex_ids.size and repairs < cfg.repair_iterations:
+                remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=repairs + 1)
+                comps = split_patches(self.topology, remaining)
+                for comp in comps:
+                    queue.append((k, comp, repairs + 1, out.reason))
+                bar.total += len(comps)
+                continue
+            self.skip(reports, k, face_ids, out.reason, repairs)
+
+
+def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
+    """Refined patches whose moved boundary would flip or collapse an untouched face.
+
+    Returns {index into results: offending vertex ids}.
+    """
+    if not results:
+        return {}
+    pos = moved_positions(vertices, [(p, t) for p, t, _ in results])
+    removed = np.zeros(len(faces), dtype=bool)
+    for p, _, _ in results:
+        removed[p.face_ids] = True
+    moved = np.any(pos != vertices, axis=1)
+    cand = np.flatnonzero(~removed & moved[faces].any(axis=1))
+    if cand.size == 0:
+        return {}
+    f = faces[cand]
+    n_old = face_normals(vertices, f)
+    n_new = face_normals(pos, f)
+    scale2 = float(np.ptp(vertices, axis=0).max()) ** 2
+    old_ok = np.linalg.norm(n_old, axis=1) > 1e-12 * scale2
+    bad = old_ok & ((np.einsum("ij,ij->i", n_old, n_new) <= 0) | (np.linalg.norm(n_new, axis=1) <= 1e-12 * scale2))
+    if not bad.any():
+        return {}
+    bad_v = np.unique(f[bad].ravel())
+    bad_v = bad_v[moved[bad_v]]
+    hit = {}
+    for i, (p, t, _) in enumerate(results):
+        mine = np.intersect1d(t.boundary_vertex_ids, bad_v, assume_unique=False)
+        if mine.size:
+            hit[i] = mine
+    return hit
+
+
+def _attribute_source(vertices, stitched, results) -> np.ndarray:
+    attr = stitched.vertex_source.copy()
+    new = np.flatnonzero(attr < 0)
+    if new.size == 0:
+        return attr
+    # grid vertices: nearest original vertex of the patch that produced them
+    offset = len(vertices)
+    donor = np.full(offset + sum(len(t.grid_points) for _, t, _ in results), -1, dtype=np.int64)
+    start = offset
+    for patch, tri, _ in results:
+        g = len(tri.grid_points)
+        if g:
+            ids = np.unique(patch.faces.ravel())
+            _, j = cKDTree(vertices[ids]).query(tri.grid_points, k=1)
+            donor[start : start + g] = ids[j]
+        start += g
+    # stitched keeps vertices in order [input (used), grid...]; grid order matches `results`
+    grid_donors = donor[offset:]
+    attr[new] = grid_donors[: new.size] if grid_donors.size == new.size else attr[new]
+    return attr

@@ -1,0 +1,447 @@
+"""planes.json v1: read, write and validate plane sets.
+
+A plane is stored as a unit normal ``n`` and an offset ``d`` with ``n . x + d = 0``
+and/or as three non-collinear *basis points* ``F1, F2, F3`` (GSPlane Eq. 1).  It may
+carry *member points* (Gaussian centres, SfM points) used by the vertex assignment
+rule, inline (``points``) or in an ``.npz`` beside the JSON (``points_file`` +
+``points_key``), a free-text ``label`` and a ``supportive`` flag.
+
+Example
+-------
+>>> import numpy as np
+>>> from planemesh import Plane, PlaneSet
+>>> ps = PlaneSet([Plane(id=0, normal=np.array([0.0, 0.0, 2.0]), offset=-1.0)])
+>>> ps.planes[0].normal.tolist(), ps.planes[0].offset
+([0.0, 0.0, 1.0], -0.5)
+>>> ps.as_array().shape
+(1, 4)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import PlanesSchemaError
+from .io import atomic_write
+
+__all__ = ["Plane", "PlaneSet", "read_planes", "write_planes", "FORMAT_NAME", "FORMAT_VERSION"]
+
+log = logging.getLogger(__name__)
+
+FORMAT_NAME = "gsplane.planes"
+FORMAT_VERSION = 1
+
+_TOP_KEYS = {"format", "version", "units", "voxel_size", "planes"}
+_PLANE_KEYS = {
+    "id", "normal", "offset", "basis", "points", "points_file", "points_key", "label", "supportive",
+}
+# normal given by normal+offset and by basis points must agree this well
+_AGREE_ANGLE_DEG = 0.5
+_AGREE_DIST_REL = 1e-3
+
+
+def _fmt(value: Any, limit: int = 60) -> str:
+    text = json.dumps(value) if not isinstance(value, np.ndarray) else np.array2string(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _as_vec3(value: Any, where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PlanesSchemaError(f"{where}: expected 3 finite numbers, got {_fmt(value)}") from None
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise PlanesSchemaError(f"{where}: expected 3 finite numbers, got {_fmt(value)}")
+    return arr
+
+
+def _as_points(value: Any, where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PlanesSchemaError(f"{where}: expected a list of [x, y, z] points") from None
+    if arr.size == 0:
+        return np.zeros((0, 3))
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise PlanesSchemaError(f"{where}: expected shape (P, 3), got {arr.shape}")
+    bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
+    if bad.size:
+        raise PlanesSchemaError(f"{where}[{bad[0]}]: non-finite coordinate {arr[bad[0]].tolist()}")
+    return np.ascontiguousarray(arr)
+
+
+def _plane_from_basis(basis: np.ndarray, where: str) -> tuple[np.ndarray, float]:
+    f1, f2, f3 = basis
+    cross = np.cross(f2 - f1, f3 - f1)
+    scale = max(np.linalg.norm(f2 - f1), np.linalg.norm(f3 - f1), np.linalg.norm(f3 - f2))
+    norm = np.linalg.norm(cross)
+    if scale == 0.0 or norm <= 1e-9 * scale * scale:
+        raise PlanesSchemaError(f"{where}: basis points are collinear or coincide, got {basis.tolist()}")
+    n = cross / norm
+    return n, float(-n @ basis.mean(axis=0))
+
+
+@dataclass(frozen=True, eq=False)
+class Plane:
+    """One plane of a :class:`PlaneSet`.
+
+    Parameters
+    ----------
+    id : int
+        Identifier, unique within the set; used as the plane label in results.
+    normal : (3,) float, optional
+        Normal; normalised on construction (``offset`` is scaled with it).
+    offset : float, optional
+        ``d`` in ``n . x + d = 0``.
+    basis : (3, 3) float, optional
+        Three non-collinear points on the plane (F1, F2, F3).  When given alone,
+        normal and offset are derived from them; when given with a normal, both
+        must describe the same plane.
+    points : (P, 3) float, optional
+        Member points for the 1.5δ/0.5δ assignment rule.
+    label : str, optional
+    supportive : bool
+    extra : dict
+        Unknown keys read from JSON, written back unchanged.
+    """
+
+    id: int
+    normal: np.ndarray | None = None
+    offset: float | None = None
+    basis: np.ndarray | None = None
+    points: np.ndarray | None = None
+    label: str | None = None
+    supportive: bool = False
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        where = f"plane {self.id}"
+        basis = None
+        if self.basis is not None:
+            basis = np.asarray(self.basis, dtype=np.float64)
+            if basis.shape != (3, 3) or not np.all(np.isfinite(basis)):
+                raise PlanesSchemaError(f"{where}.basis: expected 3 points of 3 finite numbers")
+            basis = basis.copy()
+            basis.setflags(write=False)
+        if self.normal is None and basis is None:
+            raise PlanesSchemaError(f"{where}: needs 'normal' and 'offset', or 'basis'")
+        if self.normal is not None:
+            n = _as_vec3(self.normal, f"{where}.normal")
+            length = float(np.linalg.norm(n))
+            if length < 1e-12:
+                raise PlanesSchemaError(f"{where}.normal: zero-length normal {n.tolist()}")
+            if self.offset is None or not math.isfinite(float(self.offset)):
+                raise PlanesSchemaError(f"{where}.offset: expected a finite number, got {self.offset}")
+            n = n / length
+            d = float(self.offset) / length
+            if basis is not None:
+                nb, _ = _plane_from_basis(basis, f"{where}.basis")
+                if abs(float(n @ nb)) < math.cos(math.radians(_AGREE_ANGLE_DEG)):
+                    raise PlanesSchemaError(
+                        f"{where}.basis: plane of the basis points disagrees with 'normal' "
+                        f"(angle {math.degrees(math.acos(min(1.0, abs(float(n @ nb))))):.3f} deg)"
+                    )
+                extent = float(np.ptp(basis, axis=0).max())
+                dist = np.abs(basis @ n + d)
+                if dist.max() > _AGREE_DIST_REL * max(extent, 1e-9) + 1e-9:
+                    raise PlanesSchemaError(
+                        f"{where}.basis: basis points lie {dist.max():.3g} off the plane given by "
+                        f"'normal'/'offset'"
+                    )
+        else:
+            n, d = _plane_from_basis(basis, f"{where}.basis")
+        n.setflags(write=False)
+        object.__setattr__(self, "normal", n)
+        object.__setattr__(self, "offset", d)
+        object.__setattr__(self, "basis", basis)
+        if self.points is not None:
+            pts = _as_points(self.points, f"{where}.points")
+            pts.setflags(write=False)
+            object.__setattr__(self, "points", pts)
+
+    @property
+    def equation(self) -> np.ndarray:
+        """(4,) float64 ``[nx, ny, nz, d]``."""
+        return np.array([*self.normal, self.offset])
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance ``n . x + d`` of (N, 3) points, shape (N,)."""
+        return np.asarray(points, dtype=np.float64) @ self.normal + self.offset
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Orthogonal projection of (N, 3) points onto the plane."""
+        pts = np.asarray(points, dtype=np.float64)
+        return pts - np.outer(self.signed_distance(pts), self.normal)
+
+    def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """An orthonormal frame ``(origin, u, v)`` on the plane with ``u x v = n``.
+
+        ``u`` runs from F1 towards F2 when basis points are known, which makes the
+        frame move with the plane under rigid motions; otherwise it is derived from
+        the normal alone.
+        """
+        n = self.normal
+        if self.basis is not None:
+            origin = self.project(self.basis[:1])[0]
+            u = self.project(self.basis[1:2])[0] - origin
+        else:
+            origin = -self.offset * n
+            axis = np.eye(3)[int(np.argmin(np.abs(n)))]
+            u = np.cross(n, axis)
+        u = u / np.linalg.norm(u)
+        v = np.cross(n, u)
+        return origin, u, v / np.linalg.norm(v)
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneSet:
+    """An ordered set of planes plus the document's metadata.
+
+    Parameters
+    ----------
+    planes : list of Plane
+    voxel_size : float, optional
+        δ of the assignment rule, when known from the reconstruction.
+    units : str
+    extra : dict
+        Unknown top-level keys, kept and written back.
+    """
+
+    planes: list[Plane] = field(default_factory=list)
+    voxel_size: float | None = None
+    units: str = "m"
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        planes = list(self.planes)
+        ids = [p.id for p in planes]
+        if len(set(ids)) != len(ids):
+            dup = next(i for i in ids if ids.count(i) > 1)
+            raise PlanesSchemaError(f"planes: duplicate plane id {dup}")
+        if self.voxel_size is not None:
+            vs = float(self.voxel_size)
+            if not (math.isfinite(vs) and vs > 0):
+                raise PlanesSchemaError(f"voxel_size: expected a positive number, got {self.voxel_size}")
+            object.__setattr__(self, "voxel_size", vs)
+        object.__setattr__(self, "planes", planes)
+
+    def __len__(self) -> int:
+        return len(self.planes)
+
+    def __iter__(self):
+        return iter(self.planes)
+
+    @property
+    def ids(self) -> np.ndarray:
+        """(K,) int64 plane ids in order."""
+        return np.array([p.id for p in self.planes], dtype=np.int64)
+
+    def as_array(self) -> np.ndarray:
+        """(K, 4) float64 rows ``[nx, ny, nz, d]``."""
+        if not self.planes:
+            return np.zeros((0, 4))
+        return np.stack([p.equation for p in self.planes])
+
+    def by_id(self, plane_id: int) -> Plane:
+        for p in self.planes:
+            if p.id == plane_id:
+                return p
+        raise KeyError(f"no plane with id {plane_id}; ids are {self.ids.tolist()}")
+
+    # ----------------------------------------------------------------- JSON
+    @classmethod
+    def from_dict(cls, doc: Any, *, base_dir: str | os.PathLike | None = None) -> PlaneSet:
+        """Validate a parsed planes.json document and build the set.
+
+        ``base_dir`` resolves relative ``points_file`` paths.
+        """
+        if not isinstance(doc, dict):
+            raise PlanesSchemaError(f"(root): expected a JSON object, got {type(doc).__name__}")
+        if doc.get("format", FORMAT_NAME) != FORMAT_NAME:
+            raise PlanesSchemaError(f"format: expected {FORMAT_NAME!r}, got {_fmt(doc.get('format'))}")
+        if "version" not in doc:
+            raise PlanesSchemaError("version: missing (expected 1)")
+        if doc["version"] != FORMAT_VERSION or isinstance(doc["version"], bool):
+            raise PlanesSchemaError(f"version: unsupported version {_fmt(doc['version'])}, expected 1")
+        units = doc.get("units", "m")
+        if not isinstance(units, str):
+            raise PlanesSchemaError(f"units: expected a string, got {_fmt(units)}")
+        voxel = doc.get("voxel_size")
+        if voxel is not None and (isinstance(voxel, bool) or not isinstance(voxel, (int, float))):
+            raise PlanesSchemaError(f"voxel_size: expected a positive number, got {_fmt(voxel)}")
+        if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
+            raise PlanesSchemaError(f"voxel_size: expected a positive number, got {_fmt(voxel)}")
+        extra = {k: v for k, v in doc.items() if k not in _TOP_KEYS}
+        for k in extra:
+            log.warning("planes.json: unknown key %r kept", k)
+        raw_planes = doc.get("planes")
+        if not isinstance(raw_planes, list):
+            raise PlanesSchemaError(f"planes: expected a list, got {_fmt(raw_planes)}")
+        npz_cache: dict[Path, Any] = {}
+        planes = []
+        seen: dict[int, int] = {}
+        for i, raw in enumerate(raw_planes):
+            planes.append(cls._plane_from_dict(raw, i, base_dir, npz_cache))
+            if planes[-1].id in seen:
+                raise PlanesSchemaError(
+                    f"planes[{i}].id: duplicate id {planes[-1].id} (also planes[{seen[planes[-1].id]}])"
+                )
+            seen[planes[-1].id] = i
+        return cls(planes=planes, voxel_size=voxel, units=units, extra=extra)
+
+    @staticmethod
+    def _plane_from_dict(raw: Any, i: int, base_dir, npz_cache) -> Plane:
+        where = f"planes[{i}]"
+        if not isinstance(raw, dict):
+            raise PlanesSchemaError(f"{where}: expected an object, got {_fmt(raw)}")
+        pid = raw.get("id", i)
+        if isinstance(pid, bool) or not isinstance(pid, int) or pid < 0:
+            raise PlanesSchemaError(f"{where}.id: expected a non-negative integer, got {_fmt(pid)}")
+        normal = offset = basis = points = None
+        if "normal" in raw or "offset" in raw:
+            normal = _as_vec3(raw.get("normal"), f"{where}.normal")
+            if float(np.linalg.norm(normal)) < 1e-12:
+                raise PlanesSchemaError(f"{where}.normal: zero-length normal {normal.tolist()}")
+            offset = raw.get("offset")
+            if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not math.isfinite(offset):
+                raise PlanesSchemaError(f"{where}.offset: expected a finite number, got {_fmt(offset)}")
+        if "basis" in raw:
+            b = raw["basis"]
+            try:
+                basis = np.asarray(b, dtype=np.float64)
+            except (TypeError, ValueError):
+                basis = None
+            if basis is None or basis.shape != (3, 3) or not np.all(np.isfinite(basis)):
+                raise PlanesSchemaError(f"{where}.basis: expected 3 points of 3 finite numbers, got {_fmt(b)}")
+            if normal is None:
+                _plane_from_basis(basis, f"{where}.basis")
+        if normal is None and basis is None:
+            raise PlanesSchemaError(f"{where}: needs 'normal' and 'offset', or 'basis'")
+        if "points" in raw and raw["points"] is not None:
+            points = _as_points(raw["points"], f"{where}.points")
+        if "points_file" in raw:
+            points = PlaneSet._load_npz_points(raw, where, base_dir, npz_cache, points)
+        label = raw.get("label")
+        if label is not None and not isinstance(label, str):
+            raise PlanesSchemaError(f"{where}.label: expected a string, got {_fmt(label)}")
+        supportive = raw.get("supportive", False)
+        if not isinstance(supportive, bool):
+            raise PlanesSchemaError(f"{where}.supportive: expected true or false, got {_fmt(supportive)}")
+        extra = {k: v for k, v in raw.items() if k not in _PLANE_KEYS}
+        for k in extra:
+            log.warning("planes.json: unknown key %r in %s kept", k, where)
+        try:
+            return Plane(id=pid, normal=normal, offset=offset, basis=basis, points=points,
+                         label=label, supportive=supportive, extra=extra)
+        except PlanesSchemaError as exc:  # re-anchor the message at the JSON path
+            msg = str(exc).replace(f"plane {pid}", where, 1)
+            raise PlanesSchemaError(msg) from None
+
+    @staticmethod
+    def _load_npz_points(raw, where, base_dir, npz_cache, inline):
+        fname = raw["points_file"]
+        if not isinstance(fname, str) or not fname:
+            raise PlanesSchemaError(f"{where}.points_file: expected a file name, got {_fmt(fname)}")
+        key = raw.get("points_key")
+        if not isinstance(key, str) or not key:
+            raise PlanesSchemaError(f"{where}.points_key: expected the array name inside {fname}")
+        path = Path(fname)
+        if not path.is_absolute() and base_dir is not None:
+            path = Path(base_dir) / path
+        if path not in npz_cache:
+            try:
+                npz_cache[path] = np.load(path, allow_pickle=False)
+            except (OSError, ValueError) as exc:
+                raise PlanesSchemaError(f"{where}.points_file: cannot read {path}: {exc}") from None
+        archive = npz_cache[path]
+        if key not in archive:
+            raise PlanesSchemaError(f"{where}.points_key: no array {key!r} in {path}")
+        pts = _as_points(archive[key], f"{where}.points_file[{key}]")
+        if inline is not None and inline.size:
+            pts = np.concatenate([inline, pts])
+        return pts
+
+    def to_dict(self, *, points_file: str | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+        """Serialise; returns the JSON document and the arrays for ``points_file`` (if any)."""
+        arrays: dict[str, np.ndarray] = {}
+        out_planes = []
+        for p in self.planes:
+            entry: dict[str, Any] = {"id": int(p.id), "normal": [float(x) for x in p.normal],
+                                     "offset": float(p.offset)}
+            if p.basis is not None:
+                entry["basis"] = p.basis.tolist()
+            if p.points is not None:
+                if points_file is not None:
+                    key = f"plane_{p.id}"
+                    arrays[key] = np.asarray(p.points)
+                    entry["points_file"] = points_file
+                    entry["points_key"] = key
+                else:
+                    entry["points"] = p.points.tolist()
+            if p.label is not None:
+                entry["label"] = p.label
+            entry["supportive"] = bool(p.supportive)
+            entry.update(p.extra)
+            out_planes.append(entry)
+        doc: dict[str, Any] = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "units": self.units}
+        if self.voxel_size is not None:
+            doc["voxel_size"] = self.voxel_size
+        doc["planes"] = out_planes
+        doc.update(self.extra)
+        return doc, arrays
+
+
+def read_planes(path: str | os.PathLike) -> PlaneSet:
+    """Read and validate a planes.json file.
+
+    Raises
+    ------
+    PlanesSchemaError
+        With the file name and the JSON path of the first problem found.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PlanesSchemaError(f"{path}: cannot read: {exc}") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise PlanesSchemaError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}): {exc.msg}") from None
+    try:
+        return PlaneSet.from_dict(doc, base_dir=path.parent)
+    except PlanesSchemaError as exc:
+        raise PlanesSchemaError(f"{path}: {exc}") from None
+
+
+def write_planes(planes: PlaneSet, path: str | os.PathLike, *, points_inline_max: int = 2000) -> None:
+    """Write a planes.json file atomically.
+
+    Member points go inline when every plane has at most ``points_inline_max``
+    of them, otherwise into ``<stem>_points.npz`` beside the JSON.
+    """
+    path = Path(path)
+    big = any(p.points is not None and len(p.points) > points_inline_max for p in planes)
+    npz_name = f"{path.stem}_points.npz" if big else None
+    doc, arrays = planes.to_dict(points_file=npz_name)
+    if arrays:
+        atomic_write(path.parent / npz_name, lambda f: np.savez_compressed(f, **arrays))
+    atomic_write(path, lambda f: f.write(dumps_planes(doc).encode("utf-8")))
+
+
+_NUM_LIST = re.compile(r"\[\s*(-?[0-9][-+0-9.eE]*(?:,\s*-?[0-9][-+0-9.eE]*)*)\s*\]")
+
+
+def dumps_planes(doc: dict) -> str:
+    """JSON text of a planes document: indented, with each coordinate list on one line."""
+    text = json.dumps(doc, indent=1)
+    return _NUM_LIST.sub(lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]", text) + "\n"

@@ -1,0 +1,190 @@
+"""Planar regions: planar faces, connected patches, boundary loops (GSPlane Sec. 3.3).
+
+A face is *planar* when its three (distinct) vertices are assigned to the same
+plane.  The planar faces of one plane are split into patches connected through
+shared edges, so two table tops at one height, or two regions that touch at a
+single vertex, are separate patches and are never bridged.
+
+For each patch the boundary half-edges (edges used by one patch face, taken in
+that face's direction) are chained into ordered loops of *original* vertex ids.
+A patch is only accepted when this is well defined and safe to replace:
+
+- every edge is used by at most two patch faces (no non-manifold edge),
+- neighbouring faces are consistently oriented,
+- no vertex has two outgoing boundary half-edges (no pinch),
+- every vertex not on a loop has all its mesh faces inside the patch, so it can
+  be dropped (its *interior* status).
+
+Otherwise :func:`patch_topology` returns a :class:`PatchProblem` with the
+vertices at fault, which the pipeline uses to shrink the patch and retry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .topology import MeshTopology
+
+__all__ = [
+    "PatchTopology",
+    "PatchProblem",
+    "planar_face_labels",
+    "split_patches",
+    "patch_topology",
+    "shrink_patch",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class PatchTopology:
+    """A connected planar patch with its boundary.
+
+    Attributes
+    ----------
+    plane_index : int
+    face_ids : (F,) int64
+        Input faces of the patch.
+    faces : (F, 3) int64
+        Their vertex ids.
+    loops : list of (L_i,) int64
+        Boundary loops as ordered original vertex ids, in the direction of the
+        patch faces' half-edges (last vertex connects to the first).
+    boundary_vertex_ids : (B,) int64
+        Concatenation of ``loops``.
+    interior_vertex_ids : (I,) int64
+        Patch vertices whose faces all lie in the patch; they are dropped.
+    """
+
+    plane_index: int
+    face_ids: np.ndarray
+    faces: np.ndarray
+    loops: list
+    boundary_vertex_ids: np.ndarray
+    interior_vertex_ids: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class PatchProblem:
+    """Why a patch cannot be replaced as it is, and which vertices are at fault."""
+
+    reason: str
+    bad_vertex_ids: np.ndarray
+
+
+def planar_face_labels(faces: np.ndarray, vertex_plane: np.ndarray) -> np.ndarray:
+    """(M,) int64 plane index of faces whose three distinct vertices share a plane, else -1."""
+    if len(faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lab = vertex_plane[faces]
+    same = (lab[:, 0] >= 0) & (lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])
+    distinct = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    return np.where(same & distinct, lab[:, 0], -1).astype(np.int64)
+
+
+def split_patches(topology: MeshTopology, face_ids: np.ndarray) -> list[np.ndarray]:
+    """Split faces into components connected through shared edges.
+
+    Returns a list of (F_i,) int64 arrays of face ids, largest first; ties broken by
+    the smallest face id so the order does not depend on input order of components.
+    """
+    face_ids = np.asarray(face_ids, dtype=np.int64)
+    if face_ids.size == 0:
+        return []
+    fe = topology.face_edges[face_ids].ravel()
+    owner = np.repeat(np.arange(face_ids.size), 3)
+    order = np.argsort(fe, kind="stable")
+    fe_s, ow_s = fe[order], owner[order]
+    same = fe_s[1:] == fe_s[:-1]
+    a, b = ow_s[:-1][same], ow_s[1:][same]
+    g = sp.coo_matrix((np.ones(a.size, dtype=bool), (a, b)), shape=(face_ids.size, face_ids.size))
+    n_comp, comp = connected_components(g, directed=False)
+    order = np.argsort(comp, kind="stable")
+    bounds = np.flatnonzero(np.diff(comp[order])) + 1
+    groups = np.split(face_ids[order], bounds)
+    groups.sort(key=lambda g_: (-g_.size, int(g_.min())))
+    return groups
+
+
+def _cycles(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | None:
+    """Order half-edges ``starts[i] -> ends[i]`` into cycles (vectorised list ranking).
+
+    Every start vertex must be unique.  Returns ordered start vertices per cycle,
+    or None when the half-edges do not close into cycles.
+    """
+    m = starts.size
+    order = np.argsort(starts)
+    pos = np.searchsorted(starts[order], ends)
+    pos = np.clip(pos, 0, m - 1)
+    if not np.all(starts[order][pos] == ends):
+        return None
+    nxt = order[pos]
+    g = sp.coo_matrix((np.ones(m, dtype=bool), (np.arange(m), nxt)), shape=(m, m))
+    n_comp, comp = connected_components(g, directed=False)
+    root = np.full(n_comp, m, dtype=np.int64)
+    np.minimum.at(root, comp, np.arange(m))
+    # break each cycle before its root, then rank by pointer jumping
+    succ = nxt.copy()
+    terminal = nxt == root[comp]
+    succ[terminal] = np.flatnonzero(terminal)
+    dist = (~terminal).astype(np.int64)
+    for _ in range(int(np.ceil(np.log2(max(m, 2)))) + 1):
+        dist = dist + dist[succ]
+        succ = succ[succ]
+    key = np.lexsort((-dist, comp))
+    bounds = np.flatnonzero(np.diff(comp[key])) + 1
+    return [starts[idx] for idx in np.split(key, bounds)]
+
+
+def patch_topology(topology: MeshTopology, plane_index: int, face_ids: np.ndarray) -> PatchTopology | PatchProblem:
+    """Boundary loops and interior vertices of one edge-connected patch."""
+    face_ids = np.asarray(face_ids, dtype=np.int64)
+    faces = topology.faces[face_ids]
+    fe = topology.face_edges[face_ids].ravel()
+    he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
+    per_he = count[inv]
+    if np.any(per_he > 2):
+        bad = np.unique(he[per_he > 2])
+        return PatchProblem("non-manifold edge inside the patch", bad)
+    # consistent orientation: the two half-edges of an interior edge run opposite ways
+    forward = (he[:, 0] < he[:, 1]).astype(np.int64)
+    fsum = np.bincount(inv, weights=forward, minlength=uniq.size)
+    wrong = (count == 2) & (fsum != 1)
+    if np.any(wrong):
+        bad = np.unique(topology.edges[uniq[wrong]])
+        return PatchProblem("inconsistent face orientation inside the patch", bad)
+    bnd = he[per_he == 1]
+    starts, ends = bnd[:, 0], bnd[:, 1]
+    if starts.size == 0:
+        return PatchProblem("closed patch without boundary", np.zeros(0, dtype=np.int64))
+    s_sorted = np.sort(starts)
+    dup = s_sorted[1:][s_sorted[1:] == s_sorted[:-1]]
+    if dup.size:
+        return PatchProblem("pinched boundary (vertex with two boundary fans)", np.unique(dup))
+    loops = _cycles(starts, ends)
+    if loops is None:
+        return PatchProblem("boundary does not close into loops", np.unique(bnd))
+    boundary = np.concatenate(loops)
+    verts, in_patch = np.unique(faces.ravel(), return_counts=True)
+    is_bnd = np.isin(verts, boundary)
+    pinned = ~is_bnd & (in_patch != topology.vertex_face_count[verts])
+    if np.any(pinned):
+        return PatchProblem("interior vertex shared with faces outside the patch", verts[pinned])
+    return PatchTopology(plane_index, face_ids, faces, loops, boundary, verts[~is_bnd])
+
+
+def shrink_patch(topology: MeshTopology, face_ids: np.ndarray, bad_vertex_ids: np.ndarray, rings: int = 1) -> np.ndarray:
+    """Faces of the patch left after removing those within ``rings`` face rings of the bad vertices."""
+    face_ids = np.asarray(face_ids, dtype=np.int64)
+    faces = topology.faces[face_ids]
+    bad = np.zeros(topology.n_vertices, dtype=bool)
+    bad[np.asarray(bad_vertex_ids, dtype=np.int64)] = True
+    drop = np.zeros(face_ids.size, dtype=bool)
+    for _ in range(max(rings, 1)):
+        drop |= bad[faces].any(axis=1)
+        bad[faces[drop].ravel()] = True
+    return face_ids[~drop]

@@ -1,0 +1,262 @@
+"""Re-triangulation of one planar patch (GSPlane Sec. 3.3, Algorithm 2).
+
+The patch's boundary loops are projected into a 2D frame on the plane; the
+minimum enclosing (rotated) rectangle of the projected outer loop defines a
+uniform grid aligned with it; grid points outside the patch or within a margin
+of its boundary are dropped; and a *constrained* Delaunay triangulation of
+boundary and grid points, with the loops as constraint edges and the holes
+removed, replaces the patch (the paper uses plain Delaunay, which fills concave
+notches and holes).
+
+The grid is cell-centred and symmetric about the rectangle centre, so it does
+not depend on which corner or side of the rectangle comes first: the result
+moves rigidly with the mesh and scales with it.
+
+Every check that could make the replacement unsafe returns a
+:class:`~planemesh.regions.PatchProblem` instead of a result: loops whose
+projection crosses itself (folds), coincident projected vertices, a constrained
+triangulation that fails or needs extra points, a wrong triangle count or area.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .planes import Plane
+from .regions import PatchProblem, PatchTopology
+from .topology import face_normals
+
+__all__ = ["PatchTriangulation", "retriangulate_patch", "patch_frame", "grid_in_rectangle"]
+
+
+@dataclass(frozen=True, eq=False)
+class PatchTriangulation:
+    """New triangulation of a patch.
+
+    Attributes
+    ----------
+    boundary_vertex_ids : (B,) int64
+        Original ids of the boundary vertices (local indices 0..B-1).
+    boundary_points : (B, 3) float64
+        Their positions projected onto the plane.
+    grid_points : (G, 3) float64
+        New interior vertices on the plane (local indices B..B+G-1).
+    faces : (T, 3) int64
+        Triangles in local indices, oriented like the faces they replace.
+    area_before, area_after : float
+        3D area of the original patch faces and of the new triangles.
+    area_projected_before : float
+        Signed area of the original patch faces projected onto the plane (what a
+        faithful re-triangulation must keep: notches and holes included).
+    spacing : float
+        Grid spacing used (0 for none).
+    """
+
+    boundary_vertex_ids: np.ndarray
+    boundary_points: np.ndarray
+    grid_points: np.ndarray
+    faces: np.ndarray
+    area_before: float
+    area_after: float
+    area_projected_before: float
+    spacing: float
+
+
+def patch_frame(plane: Plane, orientation: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(origin, u, v)`` of the plane, mirrored when the patch faces point along -n.
+
+    Counter-clockwise in (u, v) then means "oriented like the patch faces".
+    """
+    origin, u, v = plane.frame()
+    if orientation < 0:
+        u, v = v, u
+    return origin, u, v
+
+
+def _signed_area(xy: np.ndarray) -> float:
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def grid_in_rectangle(rect: np.ndarray, spacing: float) -> np.ndarray:
+    """Cell-centred grid points in a rectangle given by its 4 corners (4, 2)."""
+    c = rect.mean(axis=0)
+    a = rect[1] - rect[0]
+    b = rect[2] - rect[1]
+    la, lb = np.linalg.norm(a), np.linalg.norm(b)
+    if la <= 0 or lb <= 0 or spacing <= 0:
+        return np.zeros((0, 2))
+    na = max(int(np.round(la / spacing)), 1)
+    nb = max(int(np.round(lb / spacing)), 1)
+    if na * nb > 4_000_000:
+        raise ValueError(f"grid of {na}x{nb} points: spacing {spacing:g} too small for the patch")
+    sa = (np.arange(na) + 0.5) / na - 0.5
+    sb = (np.arange(nb) + 0.5) / nb - 0.5
+    ga, gb = np.meshgrid(sa, sb, indexing="ij")
+    return c + ga.reshape(-1, 1) * a + gb.reshape(-1, 1) * b
+
+
+def _crossing_vertices(xy: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """Local ids of the endpoints of loop segments that cross non-adjacent ones."""
+    import shapely
+
+    lines = shapely.linestrings(np.stack([xy[seg[:, 0]], xy[seg[:, 1]]], axis=1))
+    tree = shapely.STRtree(lines)
+    i, j = tree.query(lines, predicate="intersects")
+    keep = i < j
+    i, j = i[keep], j[keep]
+    share = (seg[i, 0] == seg[j, 0]) | (seg[i, 0] == seg[j, 1]) | (seg[i, 1] == seg[j, 0]) | (seg[i, 1] == seg[j, 1])
+    # adjacent segments touch at their shared vertex; they are bad only if they overlap
+    if np.any(share):
+        si, sj = i[share], j[share]
+        overlap = shapely.length(shapely.intersection(lines[si], lines[sj])) > 0
+        bad_pairs = np.r_[np.flatnonzero(~share), np.flatnonzero(share)[overlap]]
+    else:
+        bad_pairs = np.flatnonzero(~share)
+    return np.unique(np.r_[seg[i[bad_pairs]].ravel(), seg[j[bad_pairs]].ravel()])
+
+
+def retriangulate_patch(
+    vertices: np.ndarray,
+    patch: PatchTopology,
+    plane: Plane,
+    *,
+    spacing: float | None,
+    spacing_factor: float = 10.0,
+    grid_cells: float = 8.0,
+    margin: float = 0.5,
+    voxel_size: float,
+) -> PatchTriangulation | PatchProblem:
+    """Constrained Delaunay re-triangulation of one patch on its plane.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float64
+        Input mesh vertices.
+    patch : PatchTopology
+    plane : Plane
+    spacing : float or None
+        Grid spacing; None = ``max(spacing_factor * voxel_size, sqrt(area) / grid_cells)``;
+        0 = no interior points.
+    margin : float
+        Grid points closer than ``margin * spacing`` to the boundary are dropped.
+    voxel_size : float
+        δ, used for the automatic spacing.
+    """
+    import pythoncdt as cdt
+    import shapely
+
+    fn = face_normals(vertices, patch.faces)
+    area_before = 0.5 * float(np.linalg.norm(fn, axis=1).sum())
+    orientation = float(np.sign(fn.sum(axis=0) @ plane.normal)) or 1.0
+    origin, u, v = patch_frame(plane, orientation)
+
+    bids = patch.boundary_vertex_ids
+    proj = plane.project(vertices[bids])
+    rel = proj - origin
+    xy = np.stack([rel @ u, rel @ v], axis=1)
+    sizes = np.array([len(lp) for lp in patch.loops])
+    starts = np.r_[0, np.cumsum(sizes)[:-1]]
+    local = np.arange(bids.size)
+    nxt = local + 1
+    nxt[starts + sizes - 1] = starts
+    seg = np.stack([local, nxt], axis=1)
+    areas = np.array([_signed_area(xy[s : s + n]) for s, n in zip(starts, sizes)])
+    outer = np.flatnonzero(areas > 0)
+    if outer.size != 1:
+        return PatchProblem(
+            f"projected boundary has {outer.size} counter-clockwise loops (expected 1 outer loop)",
+            np.zeros(0, dtype=np.int64),
+        )
+
+    # exact duplicates after projection make the polygon degenerate
+    _, first, counts = np.unique(xy, axis=0, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        dup = np.flatnonzero(~np.isin(np.arange(len(xy)), first))
+        return PatchProblem("boundary vertices coincide after projection", bids[dup])
+    crossing = _crossing_vertices(xy, seg)
+    if crossing.size:
+        return PatchProblem("projected boundary crosses itself (fold)", bids[crossing])
+    o = int(outer[0])
+    shell = xy[starts[o] : starts[o] + sizes[o]]
+    holes = [xy[s : s + n] for k, (s, n) in enumerate(zip(starts, sizes)) if k != o]
+    poly = shapely.Polygon(shell, holes)
+    if not poly.is_valid:
+        reason = shapely.is_valid_reason(poly)
+        found = re.search(r"\[([-+0-9.eE]+)\s+([-+0-9.eE]+)", reason)
+        bad = np.zeros(0, dtype=np.int64)
+        if found:
+            loc = np.array([float(found.group(1)), float(found.group(2))])
+            bad = bids[np.atleast_1d(cKDTree(xy).query(loc)[1])]
+        return PatchProblem(f"projected boundary is not a valid polygon: {reason}", bad)
+    area2d = float(poly.area)
+
+    if spacing is None:
+        spacing = max(spacing_factor * voxel_size, np.sqrt(area2d) / max(grid_cells, 1e-9))
+    grid = np.zeros((0, 2))
+    if spacing > 0:
+        rect = np.asarray(shapely.minimum_rotated_rectangle(shapely.MultiPoint(shell)).exterior.coords)[:4]
+        try:
+            grid = grid_in_rectangle(rect, spacing)
+        except ValueError as exc:
+            return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
+        if len(grid):
+            grid = grid[shapely.contains_xy(poly, grid[:, 0], grid[:, 1])]
+        if len(grid):
+            # distance to the boundary: nearest sample on the densified loops
+            step = max(margin * spacing / 4.0, 1e-12 * spacing)
+            p0, p1 = xy[seg[:, 0]], xy[seg[:, 1]]
+            seglen = np.linalg.norm(p1 - p0, axis=1)
+            nsub = np.maximum(np.ceil(seglen / step).astype(np.int64), 1)
+            owner = np.repeat(np.arange(len(seg)), nsub)
+            t = (np.arange(nsub.sum()) - np.repeat(np.cumsum(nsub) - nsub, nsub)) / nsub[owner]
+            samples = p0[owner] + t[:, None] * (p1 - p0)[owner]
+            d, _ = cKDTree(samples).query(grid, k=1)
+            grid = grid[d >= margin * spacing]
+
+    pts = np.ascontiguousarray(np.vstack([xy, grid]), dtype=np.float64)
+    tri = cdt.Triangulation(cdt.VertexInsertionOrder.AUTO, cdt.IntersectingConstraintEdges.NOT_ALLOWED, 0.0)
+    try:
+        tri.insert_vertices(pts)
+        tri.insert_edges(np.ascontiguousarray(seg, dtype=np.uint32))
+        tri.erase_outer_triangles_and_holes()
+    except Exception as exc:  # the CDT library raises on overlapping/intersecting constraints
+        return PatchProblem(f"constrained Delaunay failed: {exc}", np.zeros(0, dtype=np.int64))
+    out_v = tri.vertices_array()
+    if len(out_v) != len(pts):
+        return PatchProblem("constrained Delaunay added vertices", np.zeros(0, dtype=np.int64))
+    tris = tri.triangles_array()["vertices"].astype(np.int64)
+    n_holes = len(patch.loops) - 1
+    expected = len(xy) + 2 * len(grid) + 2 * n_holes - 2
+    if len(tris) != expected:
+        return PatchProblem(
+            f"constrained Delaunay gave {len(tris)} triangles, expected {expected}", np.zeros(0, dtype=np.int64)
+        )
+    a = pts[tris]
+    cross = (a[:, 1, 0] - a[:, 0, 0]) * (a[:, 2, 1] - a[:, 0, 1]) - (a[:, 1, 1] - a[:, 0, 1]) * (a[:, 2, 0] - a[:, 0, 0])
+    scale2 = float(np.ptp(xy, axis=0).max()) ** 2
+    tiny = cross <= 1e-14 * scale2
+    if np.any(tiny):
+        bad = np.unique(tris[tiny][tris[tiny] < len(xy)])
+        return PatchProblem("degenerate triangle between boundary vertices", bids[bad])
+    if abs(0.5 * float(cross.sum()) - area2d) > 1e-6 * max(area2d, 1e-300):
+        return PatchProblem("triangulated area differs from the patch polygon", np.zeros(0, dtype=np.int64))
+    # every constraint edge must appear once, in the loop's direction
+    he = tris[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    n_pts = np.int64(len(pts))
+    he_key = np.sort(he[:, 0] * n_pts + he[:, 1])
+    seg_key = seg[:, 0] * n_pts + seg[:, 1]
+    pos = np.clip(np.searchsorted(he_key, seg_key), 0, len(he_key) - 1)
+    if not np.all(he_key[pos] == seg_key):
+        return PatchProblem("boundary edge missing or reversed in the triangulation", np.zeros(0, dtype=np.int64))
+
+    grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
+    new3 = np.vstack([proj, grid3])
+    area_after = 0.5 * float(np.linalg.norm(face_normals(new3, tris), axis=1).sum())
+    n_frame = np.cross(u, v)
+    area_proj = 0.5 * float(fn.sum(axis=0) @ n_frame)
+    return PatchTriangulation(bids, proj, grid3, tris, area_before, area_after, area_proj, float(spacing))

@@ -1,0 +1,144 @@
+"""Mesh connectivity computed once and shared by every stage.
+
+All functions are vectorised numpy/scipy; nothing loops over vertices or faces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+__all__ = [
+    "MeshTopology",
+    "build_topology",
+    "face_normals",
+    "vertex_normals",
+    "median_edge_length",
+    "subgraph_components",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class MeshTopology:
+    """Connectivity of a triangle mesh.
+
+    Attributes
+    ----------
+    n_vertices : int
+    faces : (M, 3) int64
+    edges : (E, 2) int64
+        Unique undirected edges, ``edges[:, 0] < edges[:, 1]``.
+    face_edges : (M, 3) int64
+        Edge id of the half-edges ``(f0,f1), (f1,f2), (f2,f0)`` of each face.
+    edge_face_count : (E,) int64
+        Number of faces using each edge (1 = open boundary, > 2 = non-manifold).
+    vertex_face_count : (N,) int64
+    adjacency : (N, N) scipy.sparse.csr_matrix of bool
+        Vertex adjacency through edges.
+    """
+
+    n_vertices: int
+    faces: np.ndarray
+    edges: np.ndarray
+    face_edges: np.ndarray
+    edge_face_count: np.ndarray
+    vertex_face_count: np.ndarray
+    adjacency: sp.csr_matrix
+
+    @property
+    def open_vertex_mask(self) -> np.ndarray:
+        """(N,) bool: vertices on an open boundary edge of the mesh."""
+        mask = np.zeros(self.n_vertices, dtype=bool)
+        mask[self.edges[self.edge_face_count == 1].ravel()] = True
+        return mask
+
+
+def half_edges(faces: np.ndarray) -> np.ndarray:
+    """(3M, 2) directed half-edges ``(f0,f1), (f1,f2), (f2,f0)`` face by face."""
+    return np.asarray(faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+
+
+def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
+    """Build :class:`MeshTopology` for ``faces`` over ``n_vertices`` vertices."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    he = half_edges(faces)
+    lo = np.minimum(he[:, 0], he[:, 1])
+    hi = np.maximum(he[:, 0], he[:, 1])
+    key = lo * np.int64(max(n_vertices, 1)) + hi
+    uniq, inverse = np.unique(key, return_inverse=True)
+    edges = np.stack([uniq // max(n_vertices, 1), uniq % max(n_vertices, 1)], axis=1)
+    face_edges = inverse.reshape(-1, 3).astype(np.int64)
+    edge_face_count = np.bincount(inverse, minlength=len(uniq)).astype(np.int64)
+    vertex_face_count = np.bincount(faces.ravel(), minlength=n_vertices).astype(np.int64)
+    real = edges[:, 0] != edges[:, 1]
+    e = edges[real]
+    adj = sp.coo_matrix(
+        (np.ones(2 * len(e), dtype=bool), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+        shape=(n_vertices, n_vertices),
+    ).tocsr()
+    return MeshTopology(n_vertices, faces, edges, face_edges, edge_face_count, vertex_face_count, adj)
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(M, 3) area-weighted face normals (length = 2 x area), not normalised."""
+    tri = vertices[faces]
+    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray, *, adjacency=None, smooth: int = 0) -> np.ndarray:
+    """(N, 3) unit vertex normals, area-weighted; optionally averaged over ``smooth`` rings.
+
+    Vertices without faces get a zero normal.
+    """
+    n = len(vertices)
+    fn = face_normals(vertices, faces)
+    out = np.zeros((n, 3))
+    flat = faces.ravel()
+    for c in range(3):
+        out[:, c] = np.bincount(flat, weights=np.repeat(fn[:, c], 3), minlength=n)
+    if smooth and adjacency is not None:
+        a = adjacency.astype(np.float64) + sp.identity(n, format="csr")
+        for _ in range(smooth):
+            out = a @ out
+    length = np.linalg.norm(out, axis=1)
+    ok = length > 0
+    out[ok] /= length[ok, None]
+    return out
+
+
+def median_edge_length(vertices: np.ndarray, edges: np.ndarray) -> float:
+    """Median length of the (E, 2) edges; 0.0 for no edges."""
+    if len(edges) == 0:
+        return 0.0
+    return float(np.median(np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)))
+
+
+def subgraph_components(edges: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Connected components of the graph induced by the vertices in ``mask``.
+
+    Parameters
+    ----------
+    edges : (E, 2) int
+    mask : (N,) bool
+
+    Returns
+    -------
+    ids : (K,) int64
+        The vertices in the mask.
+    labels : (K,) int64
+        Component of each of them.
+    n_components : int
+    """
+    ids = np.flatnonzero(mask)
+    if ids.size == 0:
+        return ids, np.zeros(0, dtype=np.int64), 0
+    local = np.full(len(mask), -1, dtype=np.int64)
+    local[ids] = np.arange(ids.size)
+    keep = mask[edges[:, 0]] & mask[edges[:, 1]]
+    e = local[edges[keep]]
+    g = sp.coo_matrix((np.ones(len(e), dtype=bool), (e[:, 0], e[:, 1])), shape=(ids.size, ids.size))
+    n_comp, labels = connected_components(g, directed=False)
+    return ids, labels.astype(np.int64), int(n_comp)

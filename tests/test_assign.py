@@ -1,0 +1,91 @@
+import numpy as np
+
+from planemesh import Plane, PlaneSet, RefineConfig, assign_vertices_to_planes, build_topology
+from planemesh.synthetic import grid_plane, scene_planes
+
+EXACT = RefineConfig(grow=False, max_island_vertices=0)
+
+
+def _assign(v, f, planes, delta, config=EXACT):
+    return assign_vertices_to_planes(v, build_topology(len(v), f), planes, voxel_size=delta, config=config)
+
+
+def test_paper_rule_on_two_coplanar_planes():
+    """1.5δ seed radius, 0.5δ exclusion radius, nearest plane wins between them."""
+    v, f = grid_plane(10, 1, spacing=0.1)  # vertices at x = 0, 0.1, ..., 1.0 (two rows)
+    delta = 0.1
+    a_pts = np.array([[0.2, 0.0, 0.0]])
+    b_pts = np.array([[0.53, 0.0, 0.0]])
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0, points=a_pts),
+                       Plane(id=1, normal=[0, 0, 1], offset=0, points=b_pts)])
+    res = _assign(v, f, planes, delta)
+    lab = dict(zip(np.round(v[v[:, 1] == 0, 0], 2), res.vertex_plane[v[:, 1] == 0]))
+    assert lab[0.0] == -1          # 0.2 away from A's point: outside 1.5δ
+    assert lab[0.1] == 0 and lab[0.2] == 0 and lab[0.3] == 0
+    assert lab[0.4] == 1           # A at 0.2 (within 1.5δ), B at 0.13: B is nearer, both pass the rule
+    assert lab[0.5] == 1 and lab[0.6] == 1
+    assert lab[0.7] == -1          # 0.17 from B: outside 1.5δ
+    assert lab[1.0] == -1
+
+
+def test_vertex_near_points_of_two_planes_is_blocked():
+    v, f = grid_plane(4, 1, spacing=0.1)
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0, points=np.array([[0.18, 0, 0]])),
+                       Plane(id=1, normal=[0, 0, 1], offset=0, points=np.array([[0.23, 0, 0]]))])
+    res = _assign(v, f, planes, 0.1)
+    at = (np.round(v[:, 0], 2) == 0.2) & (v[:, 1] == 0)
+    assert res.vertex_plane[at].tolist() == [-1]  # within 0.5δ of points of both planes
+    assert res.blocked_mask[at].all()
+
+
+def test_outlier_member_point_far_from_plane_seeds_nothing():
+    v, f = grid_plane(4, 4, spacing=0.1)
+    v = v.copy()
+    v[:, 2] = np.where(v[:, 0] > 0.25, 0.3, 0.0)  # right part lifted 0.3 above the plane
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0, points=np.array([[0.1, 0.1, 0], [0.4, 0.1, 0.3]]))])
+    res = _assign(v, f, planes, 0.1)
+    assert np.all(res.vertex_plane[v[:, 2] > 0.1] == -1)
+    assert np.any(res.vertex_plane[v[:, 2] == 0] == 0)
+
+
+def test_growth_recovers_plane_from_sparse_points(room):
+    """2% member points seed a fraction of the floor; growth over the mesh reaches nearly all of it."""
+    planes = scene_planes(room, point_fraction=0.02, which=[0], seed=1)
+    topo = build_topology(len(room.vertices), room.faces)
+    seeds_only = assign_vertices_to_planes(room.vertices, topo, planes, voxel_size=room.voxel_size, config=EXACT)
+    grown = assign_vertices_to_planes(room.vertices, topo, planes, voxel_size=room.voxel_size)
+    gt = room.vertex_gt_plane == 0
+    seeded = (seeds_only.vertex_plane == 0)[gt].mean()
+    recall = (grown.vertex_plane == 0)[gt].mean()
+    assert seeded < 0.5 < 0.98 < recall
+    # nothing far from the floor joins it
+    assigned = grown.vertex_plane == 0
+    assert np.abs(room.clean_vertices[assigned, 2]).max() <= grown.tolerance[0] + 3 * room.noise
+
+
+def test_geometry_only_assignment(room):
+    planes = scene_planes(room, with_points=False)
+    res = assign_vertices_to_planes(room.vertices, build_topology(len(room.vertices), room.faces), planes,
+                                    voxel_size=room.voxel_size)
+    for k in range(len(planes)):
+        gt = room.vertex_gt_plane == k
+        mine = res.vertex_plane == k
+        assert mine[gt].mean() > 0.97, planes.planes[k].label
+        # precision: assigned vertices are GT-plane vertices or seam vertices next to the plane
+        d = np.abs(room.clean_vertices[mine] @ planes.planes[k].normal + planes.planes[k].offset)
+        assert np.mean(d <= res.tolerance[k]) > 0.99
+
+
+def test_two_coplanar_tables_are_one_plane(two_tables):
+    planes = scene_planes(two_tables, with_points=False)
+    res = assign_vertices_to_planes(two_tables.vertices, build_topology(len(two_tables.vertices), two_tables.faces),
+                                    planes, voxel_size=two_tables.voxel_size)
+    k = [p.label for p in planes].index("tables")
+    x = two_tables.clean_vertices[res.vertex_plane == k, 0]
+    assert (x < 1.5).any() and (x > 1.5).any()
+
+
+def test_empty_inputs():
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
+    res = assign_vertices_to_planes(np.zeros((0, 3)), build_topology(0, np.zeros((0, 3), int)), planes, voxel_size=1.0)
+    assert res.vertex_plane.shape == (0,) and res.tolerance.shape == (1,)

@@ -1,0 +1,152 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cli.planemesh_cmd import main
+from planemesh import load_mesh, read_planes, save_mesh, write_planes
+from planemesh.synthetic import grid_plane, scene_planes
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "data" / "sample_room.ply"
+SAMPLE_PLANES = REPO / "data" / "sample_room.planes.json"
+
+
+@pytest.fixture
+def inputs(tmp_path, small_scene):
+    mesh = tmp_path / "in.ply"
+    save_mesh(mesh, small_scene.vertices, small_scene.faces)
+    planes = tmp_path / "planes.json"
+    write_planes(scene_planes(small_scene), planes)
+    return mesh, planes
+
+
+def test_refine_writes_mesh_and_report(tmp_path, inputs, capsys):
+    mesh, planes = inputs
+    out, rep = tmp_path / "out.ply", tmp_path / "report.json"
+    assert main(["refine", str(mesh), str(planes), "-o", str(out), "--report", str(rep)]) == 0
+    text = capsys.readouterr().out
+    assert "planar vertices" in text and "refined" in text
+    res = load_mesh(out)
+    assert len(res.vertices) < len(load_mesh(mesh).vertices)
+    doc = json.loads(rep.read_text())
+    assert doc["summary"]["vertices_after"] == len(res.vertices)
+    assert doc["summary"]["patches_refined"] >= 6
+
+
+def test_quiet_prints_nothing(tmp_path, inputs, capsys):
+    mesh, planes = inputs
+    assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "o.ply"), "--quiet"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err == ""
+
+
+def test_default_output_name(tmp_path, inputs):
+    mesh, planes = inputs
+    assert main(["refine", str(mesh), str(planes), "-q"]) == 0
+    assert (tmp_path / "in_refined.ply").exists()
+
+
+def test_options_reach_the_library(tmp_path, inputs):
+    mesh, planes = inputs
+    a, b = tmp_path / "a.ply", tmp_path / "b.ply"
+    assert main(["refine", str(mesh), str(planes), "-o", str(a), "-q", "--grid-spacing", "0"]) == 0
+    assert main(["refine", str(mesh), str(planes), "-o", str(b), "-q", "--grid-spacing", "0.08", "--voxel", "0.04"]) == 0
+    assert len(load_mesh(a).vertices) < len(load_mesh(b).vertices)
+
+
+def _bad(capsys, argv, match, tmp_path):
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert match in err[0], err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == before, "an output file was written"
+
+
+def test_refuses_to_overwrite_inputs(tmp_path, inputs, capsys):
+    mesh, planes = inputs
+    data = mesh.read_bytes()
+    _bad(capsys, ["refine", str(mesh), str(planes), "-o", str(mesh)], "refusing to overwrite", tmp_path)
+    _bad(capsys, ["refine", str(mesh), str(planes), "-o", str(tmp_path / "o.ply"), "--report", str(planes)],
+         "refusing to overwrite", tmp_path)
+    assert mesh.read_bytes() == data
+
+
+def test_malformed_ply(tmp_path, inputs, capsys):
+    _, planes = inputs
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    _bad(capsys, ["refine", str(bad), str(planes), "-o", str(tmp_path / "o.ply")], "bad.ply", tmp_path)
+
+
+def test_nan_mesh(tmp_path, inputs, capsys):
+    _, planes = inputs
+    bad = tmp_path / "nan.ply"
+    bad.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+                   "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n")
+    _bad(capsys, ["refine", str(bad), str(planes), "-o", str(tmp_path / "o.ply")], "nan.ply: vertices[1]", tmp_path)
+
+
+def test_empty_mesh(tmp_path, inputs, capsys):
+    _, planes = inputs
+    bad = tmp_path / "empty.ply"
+    bad.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\n"
+                   "element face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    _bad(capsys, ["refine", str(bad), str(planes), "-o", str(tmp_path / "o.ply")], "empty.ply", tmp_path)
+
+
+@pytest.mark.parametrize(
+    "plane, match",
+    [
+        ({"id": 0, "normal": [0, 0], "offset": 0}, "planes[0].normal: expected 3 finite numbers, got [0, 0]"),
+        ({"id": 0, "normal": [0, 0, 0], "offset": 0}, "planes[0].normal: zero-length"),
+        ({"id": 0, "basis": [[0, 0, 0], [1, 1, 1], [2, 2, 2]]}, "planes[0].basis: basis points are collinear"),
+    ],
+)
+def test_bad_planes(tmp_path, inputs, capsys, plane, match):
+    mesh, _ = inputs
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "gsplane.planes", "version": 1, "planes": [plane]}))
+    _bad(capsys, ["refine", str(mesh), str(bad), "-o", str(tmp_path / "o.ply")], f"bad.json: {match}", tmp_path)
+
+
+def test_no_planes(tmp_path, inputs, capsys):
+    mesh, _ = inputs
+    empty = tmp_path / "none.json"
+    empty.write_text(json.dumps({"format": "gsplane.planes", "version": 1, "planes": []}))
+    _bad(capsys, ["refine", str(mesh), str(empty), "-o", str(tmp_path / "o.ply")], "lists no planes", tmp_path)
+
+
+def test_bad_option_value(tmp_path, inputs, capsys):
+    mesh, planes = inputs
+    with pytest.raises(SystemExit) as exc:
+        main(["refine", str(mesh), str(planes), "--voxel", "-1"])
+    assert exc.value.code == 2
+
+
+def test_plane_without_vertices_warns(tmp_path, capsys):
+    v, f = grid_plane(6, 6, spacing=0.1)
+    mesh = tmp_path / "sheet.obj"
+    save_mesh(mesh, v, f)
+    planes = tmp_path / "p.json"
+    planes.write_text(json.dumps({"format": "gsplane.planes", "version": 1, "planes": [
+        {"id": 0, "normal": [0, 0, 1], "offset": 0}, {"id": 9, "normal": [1, 0, 0], "offset": 50}]}))
+    assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "o.obj")]) == 0
+    assert "no vertices assigned: [9]" in capsys.readouterr().err
+
+
+def test_installed_entry_point_on_the_shipped_sample(tmp_path):
+    out = tmp_path / "sample_refined.ply"
+    proc = subprocess.run([sys.executable, "-m", "cli.planemesh_cmd", "refine", str(SAMPLE), str(SAMPLE_PLANES),
+                           "-o", str(out), "-q"], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    res = load_mesh(out)
+    planes = read_planes(SAMPLE_PLANES)
+    assert len(res.vertices) < 0.5 * len(load_mesh(SAMPLE).vertices)
+    # the sample's colours-free output still carries every plane flat: count vertices on each plane
+    on = np.abs(res.vertices @ planes.as_array()[:, :3].T + planes.as_array()[:, 3]) < 1e-9
+    assert on.any(axis=0).all()

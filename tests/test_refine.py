@@ -1,0 +1,223 @@
+import numpy as np
+import pytest
+from checks import check_refinement
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from planemesh import InvalidMeshError, PatchError, Plane, PlaneSet, RefineConfig, build_topology, refine
+from planemesh.synthetic import grid_plane, scene_planes
+from planemesh.testing import surface_area
+
+
+def _run(scene, **kw):
+    planes = scene_planes(scene, **kw)
+    return planes, refine((scene.vertices, scene.faces), planes)
+
+
+def _bound(scene):
+    # noise (white 3 sigma + bias amplitude) + δ
+    return 3 * scene.noise + 2 * 0.05 * scene.voxel_size + scene.voxel_size
+
+
+@pytest.mark.parametrize("with_points", [True, False])
+def test_room_invariants(room, with_points):
+    planes, res = _run(room, with_points=with_points)
+    m = check_refinement(room.vertices, room.faces, planes, res, hausdorff_bound=_bound(room),
+                         sample=room.voxel_size / 2)
+    assert res.n_patches_skipped == 0
+    assert res.n_planar_vertices <= 0.05 * res.n_planar_vertices_before
+    assert res.n_vertices < 0.35 * len(room.vertices)
+    assert m["open_after"] == m["open_before"]
+
+
+def test_new_faces_face_the_room(room):
+    planes, res = _run(room)
+    new = res.face_source < 0
+    tri = res.vertices[res.faces[new]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    plane = res.vertex_plane[res.faces[new][:, 0]]
+    eq = planes.as_array()
+    # every GT plane normal of the room points into the room, like the input faces
+    assert np.all(np.einsum("ij,ij->i", n, eq[plane, :3]) > 0)
+
+
+def test_l_shaped_floor_keeps_its_notch(l_shape):
+    planes, res = _run(l_shape)
+    check_refinement(l_shape.vertices, l_shape.faces, planes, res, hausdorff_bound=_bound(l_shape),
+                     sample=l_shape.voxel_size / 2)
+    floor = [p for p in res.patches if p.plane_index == 0 and p.status == "refined"]
+    assert len(floor) == 1
+    p = floor[0]
+    assert abs(p.area_after - p.area_projected_before) <= 0.01 * p.area_projected_before
+    # no new floor face inside the block's footprint (x, y > 1)
+    new = (res.face_source < 0) & (res.vertex_plane[res.faces[:, 0]] == 0)
+    c = res.vertices[res.faces[new]].mean(axis=1)
+    assert not np.any((c[:, 0] > 1.0 + l_shape.voxel_size) & (c[:, 1] > 1.0 + l_shape.voxel_size))
+    # the visible floor is 3 m² (the block covers 1 m²), less the rounded seams along 8 m
+    assert 3.0 - 8 * l_shape.voxel_size < p.area_after < 3.0
+
+
+def test_floor_hole_around_pillar_is_kept(pillar):
+    planes, res = _run(pillar)
+    check_refinement(pillar.vertices, pillar.faces, planes, res, hausdorff_bound=_bound(pillar),
+                     sample=pillar.voxel_size / 2)
+    floor = [p for p in res.patches if p.plane_index == 0 and p.status == "refined"]
+    assert len(floor) == 1
+    p = floor[0]
+    assert abs(p.area_after - p.area_projected_before) <= 0.01 * p.area_projected_before
+    # 4 m² less the 0.16 m² pillar footprint, less the rounded seams along 9.6 m of walls and pillar
+    assert 3.84 - 9.6 * pillar.voxel_size < p.area_after < 3.84 + 1e-9
+    new = (res.face_source < 0) & (res.vertex_plane[res.faces[:, 0]] == 0)
+    c = res.vertices[res.faces[new]].mean(axis=1)
+    inside = np.all(np.abs(c[:, :2] - 1.0) < 0.2 - pillar.voxel_size, axis=1)
+    assert not inside.any(), "the hole around the pillar was filled"
+
+
+def test_coplanar_tables_are_not_bridged(two_tables):
+    planes, res = _run(two_tables)
+    check_refinement(two_tables.vertices, two_tables.faces, planes, res, hausdorff_bound=_bound(two_tables),
+                     sample=two_tables.voxel_size / 2)
+    k = [p.label for p in planes].index("tables")
+    mine = [p for p in res.patches if p.plane_index == k and p.status == "refined"]
+    assert len(mine) == 2
+    faces = res.faces[res.vertex_plane[res.faces].min(axis=1) == k]
+    topo = build_topology(len(res.vertices), faces)
+    n_comp, lab = connected_components(topo.adjacency, directed=False)
+    used = np.unique(faces)
+    assert len(np.unique(lab[used])) == 2
+    # no new face crosses the gap between the tables (x in 1.2 .. 1.8)
+    c = res.vertices[faces].mean(axis=1)
+    assert not np.any((c[:, 0] > 1.2 + two_tables.voxel_size) & (c[:, 0] < 1.8 - two_tables.voxel_size))
+
+
+def test_inputs_are_not_mutated(small_scene):
+    planes = scene_planes(small_scene)
+    v, f = small_scene.vertices.copy(), small_scene.faces.copy()
+    pts = [p.points.copy() for p in planes]
+    refine((small_scene.vertices, small_scene.faces), planes)
+    assert np.array_equal(v, small_scene.vertices) and np.array_equal(f, small_scene.faces)
+    assert all(np.array_equal(a, p.points) for a, p in zip(pts, planes))
+
+
+def _canonical(res):
+    """Sorted vertex coordinates and counts, for comparing results up to renumbering."""
+    return np.array(sorted(map(tuple, np.round(res.vertices, 6))))
+
+
+def _transform_planes(planes, rot, t, s):
+    out = []
+    for p in planes:
+        n = rot.apply(np.array(p.normal))  # scipy's apply needs writable arrays
+        pts = s * rot.apply(np.array(p.points)) + t
+        # n . (s R x + t) + d' = 0  <=>  d' = s d - n . t
+        out.append(Plane(id=p.id, normal=n, offset=s * p.offset - n @ t, points=pts, label=p.label))
+    return PlaneSet(out, voxel_size=planes.voxel_size * s)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    quat=st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda q: np.linalg.norm(q) > 0.2),
+    shift=st.lists(st.floats(-100, 100), min_size=3, max_size=3),
+    scale=st.floats(0.1, 20.0),
+)
+def test_rigid_motion_and_scale_invariance(small_scene, quat, shift, scale):
+    planes = scene_planes(small_scene)
+    base = refine((small_scene.vertices, small_scene.faces), planes)
+    rot = Rotation.from_quat(quat)
+    t = np.asarray(shift)
+    v2 = scale * rot.apply(small_scene.vertices) + t
+    res = refine((v2, small_scene.faces), _transform_planes(planes, rot, t, scale))
+    assert res.n_vertices == base.n_vertices and res.n_faces == base.n_faces
+    assert res.n_planar_vertices == base.n_planar_vertices
+    back = rot.inv().apply((res.vertices - t) / scale)
+    d, _ = cKDTree(base.vertices).query(back)
+    assert d.max() < 1e-6 * small_scene.extent
+    assert surface_area(back, res.faces) == pytest.approx(surface_area(base.vertices, base.faces), rel=1e-9)
+
+
+def test_face_permutation_and_vertex_renumbering(small_scene, rng):
+    planes = scene_planes(small_scene)
+    base = refine((small_scene.vertices, small_scene.faces), planes)
+    perm_v = rng.permutation(len(small_scene.vertices))
+    inv = np.argsort(perm_v)
+    faces = inv[small_scene.faces][rng.permutation(len(small_scene.faces))]
+    res = refine((small_scene.vertices[perm_v], faces), planes)
+    assert res.n_vertices == base.n_vertices and res.n_faces == base.n_faces
+    assert np.allclose(_canonical(res), _canonical(base), atol=1e-6)
+
+
+def test_grid_spacing_zero_gives_fewest_vertices(small_scene):
+    planes = scene_planes(small_scene)
+    res0 = refine((small_scene.vertices, small_scene.faces), planes, config=RefineConfig(grid_spacing=0))
+    res = refine((small_scene.vertices, small_scene.faces), planes, config=RefineConfig(grid_spacing=0.1))
+    assert all(p.n_grid_vertices == 0 for p in res0.patches)
+    assert res0.n_vertices < res.n_vertices
+    check_refinement(small_scene.vertices, small_scene.faces, planes, res0)
+    check_refinement(small_scene.vertices, small_scene.faces, planes, res)
+
+
+def test_provenance(small_scene):
+    planes = scene_planes(small_scene)
+    res = refine((small_scene.vertices, small_scene.faces), planes)
+    kept = res.face_source >= 0
+    # kept faces are the input faces, renumbered
+    src_faces = small_scene.faces[res.face_source[kept]]
+    assert np.array_equal(res.vertex_source[res.faces[kept]], src_faces)
+    new_v = res.vertex_source < 0
+    assert np.all(res.vertex_plane[new_v] >= 0)
+    assert np.all(res.attribute_source >= 0)
+
+
+def test_empty_mesh_gives_empty_result():
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
+    res = refine((np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)), planes)
+    assert res.vertices.shape == (0, 3) and res.faces.shape == (0, 3)
+    assert res.face_source.shape == (0,) and res.patches == []
+
+
+def test_no_planes_returns_the_mesh():
+    v, f = grid_plane(3, 3)
+    res = refine((v, f), PlaneSet([]))
+    assert np.array_equal(res.vertices, v) and np.array_equal(res.faces, f)
+
+
+def test_plane_with_no_vertices_is_reported():
+    v, f = grid_plane(4, 4, spacing=0.1)
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0), Plane(id=5, normal=[0, 0, 1], offset=-3.0)])
+    res = refine((v, f), planes)
+    rep = res.report()
+    assert rep["planes"][1]["id"] == 5 and rep["planes"][1]["unmatched"]
+    assert not rep["planes"][0]["unmatched"]
+
+
+def test_nan_mesh_is_rejected():
+    v, f = grid_plane(2, 2)
+    v[0, 0] = np.nan
+    with pytest.raises(InvalidMeshError, match=r"vertices\[0\]"):
+        refine((v, f), PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)]))
+
+
+def test_strict_mode_raises_on_a_patch_that_cannot_be_refined():
+    v, f = grid_plane(4, 4)
+    v = v.copy()
+    v[1, :2] = [0.0, 2.5]  # a fold on the border: skipped (with repairs off)
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
+    res = refine((v, f), planes, config=RefineConfig(repair_iterations=0, max_distance=0.5))
+    assert res.n_patches_skipped == 1 and "fold" in res.patches[0].reason
+    assert np.array_equal(res.faces, f)
+    with pytest.raises(PatchError, match="fold"):
+        refine((v, f), planes, config=RefineConfig(repair_iterations=0, strict=True, max_distance=0.5))
+
+
+def test_repair_recovers_a_folded_border():
+    v, f = grid_plane(8, 8)
+    v = v.copy()
+    v[1, :2] = [0.0, 2.5]
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
+    res = refine((v, f), planes, config=RefineConfig(max_distance=0.5))
+    refined = [p for p in res.patches if p.status == "refined"]
+    assert refined and refined[0].repairs >= 1
+    check_refinement(v, f, planes, res)

@@ -1,0 +1,127 @@
+import numpy as np
+
+from planemesh import Plane, build_topology
+from planemesh.regions import PatchProblem, PatchTopology, patch_topology, planar_face_labels, split_patches
+from planemesh.retriangulate import grid_in_rectangle, retriangulate_patch
+from planemesh.synthetic import grid_plane
+
+FLOOR = Plane(id=0, normal=[0, 0, 1], offset=0.0)
+
+
+def _cells(nx, ny, drop=()):
+    """grid_plane faces with the two triangles of each (i, j) cell in ``drop`` removed."""
+    v, f = grid_plane(nx, ny)
+    cell = np.r_[np.arange(nx * ny), np.arange(nx * ny)]
+    i, j = cell // ny, cell % ny
+    keep = np.ones(len(f), bool)
+    for a, b in drop:
+        keep &= ~((i == a) & (j == b))
+    return v, f[keep]
+
+
+def test_planar_faces_need_three_distinct_vertices_on_one_plane():
+    f = np.array([[0, 1, 2], [0, 1, 3], [0, 0, 1]])
+    lab = np.array([0, 0, 0, 1])
+    assert planar_face_labels(f, lab).tolist() == [0, -1, -1]
+
+
+def test_loops_of_a_patch_with_a_hole():
+    v, f = _cells(6, 6, drop=[(2, 2), (2, 3), (3, 2), (3, 3)])
+    topo = build_topology(len(v), f)
+    patch = patch_topology(topo, 0, np.arange(len(f)))
+    assert isinstance(patch, PatchTopology)
+    sizes = sorted(len(lp) for lp in patch.loops)
+    assert sizes == [8, 24]
+    assert len(patch.interior_vertex_ids) == 49 - 24 - 8 - 1  # 7x7 grid; the hole's centre has no face
+    # loops are chains of real edges in the faces' direction
+    he = {tuple(e) for e in f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)}
+    for lp in patch.loops:
+        assert all((int(a), int(b)) in he for a, b in zip(lp, np.roll(lp, -1)))
+
+
+def test_pinch_is_reported_with_the_vertex():
+    v, f = _cells(3, 3, drop=[(0, 0), (1, 1)])  # the notch and the hole meet at vertex (1, 1)
+    topo = build_topology(len(v), f)
+    out = patch_topology(topo, 0, np.arange(len(f)))
+    assert isinstance(out, PatchProblem) and "pinched" in out.reason
+    assert out.bad_vertex_ids.tolist() == [1 * 4 + 1]
+
+
+def test_non_manifold_edge_is_reported():
+    v, f = grid_plane(2, 2)
+    v = np.vstack([v, [[0.5, 0.5, 1.0]]])
+    f = np.vstack([f, [[f[0, 0], f[0, 2], len(v) - 1]]])  # a third face on the cell's diagonal
+    topo = build_topology(len(v), f)
+    out = patch_topology(topo, 0, np.arange(len(f)))
+    assert isinstance(out, PatchProblem) and "non-manifold" in out.reason
+
+
+def test_interior_vertex_with_outside_face_is_pinned():
+    v, f = grid_plane(4, 4)
+    centre = 2 * 5 + 2
+    v = np.vstack([v, [[2.0, 2.0, 1.0], [2.5, 2.0, 1.0]]])
+    extra = np.array([[centre, len(v) - 2, len(v) - 1]])
+    allf = np.vstack([f, extra])
+    topo = build_topology(len(v), allf)
+    out = patch_topology(topo, 0, np.arange(len(f)))
+    assert isinstance(out, PatchProblem) and centre in out.bad_vertex_ids
+
+
+def test_split_patches_separates_vertex_touching_parts():
+    v, f = _cells(2, 2, drop=[(0, 1), (1, 0)])  # two cells touching at the centre vertex
+    topo = build_topology(len(v), f)
+    parts = split_patches(topo, np.arange(len(f)))
+    assert sorted(len(p) for p in parts) == [2, 2]
+
+
+def test_l_shape_keeps_its_notch_and_area():
+    v, f = _cells(8, 8, drop=[(i, j) for i in range(4, 8) for j in range(4, 8)])
+    topo = build_topology(len(v), f)
+    patch = patch_topology(topo, 0, np.arange(len(f)))
+    tri = retriangulate_patch(v, patch, FLOOR, spacing=1.0, voxel_size=1.0)
+    assert not isinstance(tri, PatchProblem)
+    assert tri.area_after == np.float64(48.0) or abs(tri.area_after - 48.0) < 1e-9
+    pts = np.vstack([tri.boundary_points, tri.grid_points])
+    centroids = pts[tri.faces].mean(axis=1)
+    assert not np.any((centroids[:, 0] > 4) & (centroids[:, 1] > 4)), "the notch was filled"
+    normals = np.cross(pts[tri.faces[:, 1]] - pts[tri.faces[:, 0]], pts[tri.faces[:, 2]] - pts[tri.faces[:, 0]])
+    assert np.all(normals[:, 2] > 0), "new faces must face like the old ones (+z)"
+    # Euler count for a disk: T = B + 2G - 2
+    assert len(tri.faces) == len(tri.boundary_points) + 2 * len(tri.grid_points) - 2
+
+
+def test_hole_is_kept_and_orientation_follows_the_patch():
+    v, f = _cells(6, 6, drop=[(2, 2), (2, 3), (3, 2), (3, 3)])
+    f = f[:, ::-1].copy()  # faces pointing down
+    topo = build_topology(len(v), f)
+    patch = patch_topology(topo, 0, np.arange(len(f)))
+    tri = retriangulate_patch(v, patch, FLOOR, spacing=0, voxel_size=1.0)
+    assert not isinstance(tri, PatchProblem)
+    assert len(tri.grid_points) == 0
+    assert abs(tri.area_after - 32.0) < 1e-9
+    pts = tri.boundary_points
+    normals = np.cross(pts[tri.faces[:, 1]] - pts[tri.faces[:, 0]], pts[tri.faces[:, 2]] - pts[tri.faces[:, 0]])
+    assert np.all(normals[:, 2] < 0)
+    assert len(tri.faces) == len(pts) + 2 * 1 - 2
+
+
+def test_grid_does_not_depend_on_rectangle_corner_order():
+    rect = np.array([[0, 0], [3, 1], [2.5, 2.5], [-0.5, 1.5]], float)
+    a = grid_in_rectangle(rect, 0.4)
+    for shift in range(1, 4):
+        for r in (np.roll(rect, shift, axis=0), np.roll(rect[::-1], shift, axis=0)):
+            b = grid_in_rectangle(r, 0.4)
+            assert len(a) == len(b)
+            d = np.linalg.norm(a[:, None] - b[None], axis=2).min(axis=1)
+            assert d.max() < 1e-12
+
+
+def test_fold_is_detected():
+    v, f = grid_plane(4, 4)
+    v = v.copy()
+    # fold the boundary: drag border vertex (0, 1) past its neighbour (0, 2) along the border
+    v[1, :2] = [0.0, 2.5]
+    topo = build_topology(len(v), f)
+    patch = patch_topology(topo, 0, np.arange(len(f)))
+    out = retriangulate_patch(v, patch, FLOOR, spacing=0, voxel_size=1.0)
+    assert isinstance(out, PatchProblem)

@@ -58,14 +58,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("mesh", help="input mesh (PLY, OBJ, OFF, GLB, STL)")
     r.add_argument("planes", help="planes.json (format gsplane.planes v1)")
     r.add_argument("-o", "--output", help="output mesh (default: <mesh>_refined<suffix>)")
-    r.add_argument("--voxel", type=_positive, metavar="D",
-                   help="voxel size δ of the assignment rule (default: planes.json voxel_size, "
-                   "else the median edge length)")
-    r.add_argument("--grid-spacing", type=_non_negative, metavar="S",
-                   help="interior grid spacing; 0 = no interior points (default: per patch, "
-                   "max(10δ, sqrt(area)/8))")
-    r.add_argument("--max-distance", type=_positive, metavar="T",
-                   help="largest vertex-to-plane distance for assignment (default: from the noise)")
+    r.add_argument(
+        "--voxel",
+        type=_positive,
+        metavar="D",
+        help="voxel size δ of the assignment rule (default: planes.json voxel_size, else the median edge length)",
+    )
+    r.add_argument(
+        "--grid-spacing",
+        type=_non_negative,
+        metavar="S",
+        help="interior grid spacing; 0 = no interior points (default: per patch, max(10δ, sqrt(area)/8))",
+    )
+    r.add_argument(
+        "--max-distance",
+        type=_positive,
+        metavar="T",
+        help="largest vertex-to-plane distance for assignment (default: from the noise)",
+    )
     r.add_argument("--report", metavar="JSON", help="write a per-patch report")
     r.add_argument("--strict", action="store_true", help="fail if any patch cannot be refined")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
@@ -92,7 +102,9 @@ def _cmd_refine(args) -> int:
     planes_path = Path(args.planes)
     out_path = Path(args.output) if args.output else mesh_path.with_name(f"{mesh_path.stem}_refined{mesh_path.suffix}")
     if out_path.suffix.lower() not in MESH_SUFFIXES:
-        raise _BadInput(f"{out_path}: unsupported output format {out_path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+        raise _BadInput(
+            f"{out_path}: unsupported output format {out_path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
+        )
     outputs = [out_path] + ([Path(args.report)] if args.report else [])
     _check_outputs([mesh_path, planes_path], outputs)
 
@@ -102,8 +114,11 @@ def _cmd_refine(args) -> int:
         raise _BadInput(f"{planes_path}: planes: the file lists no planes")
     mesh = planemesh.load_mesh(mesh_path)
     config = planemesh.RefineConfig(
-        voxel_size=args.voxel, grid_spacing=args.grid_spacing, max_distance=args.max_distance,
-        strict=args.strict, progress=not args.quiet,
+        voxel_size=args.voxel,
+        grid_spacing=args.grid_spacing,
+        max_distance=args.max_distance,
+        strict=args.strict,
+        progress=not args.quiet,
     )
     result = planemesh.refine(mesh, planes, config=config)
     colors = None
@@ -125,8 +140,10 @@ def _cmd_refine(args) -> int:
         print(f"  vertices        {s['vertices_before']:>10,} -> {s['vertices_after']:,}")
         print(f"  faces           {s['faces_before']:>10,} -> {s['faces_after']:,}")
         print(f"  planar vertices {s['planar_vertices_before']:>10,} -> {s['planar_vertices_after']:,} (-{red:.1f}%)")
-        print(f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped"
-              f" (voxel {s['voxel_size']:.4g})")
+        print(
+            f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped"
+            f" (voxel {s['voxel_size']:.4g})"
+        )
         print(f"  seconds         {time.perf_counter() - t0:.2f}")
     return EXIT_OK
 
@@ -142,8 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
-    level = logging.INFO if getattr(args, "verbose", False) else (
-        logging.ERROR if getattr(args, "quiet", False) else logging.WARNING)
+    level = (
+        logging.INFO
+        if getattr(args, "verbose", False)
+        else (logging.ERROR if getattr(args, "quiet", False) else logging.WARNING)
+    )
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("planemesh: %(levelname)s: %(message)s"))
     lib_log = logging.getLogger("planemesh")
@@ -167,8 +187,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # unexpected: short message unless -v
         if getattr(args, "verbose", False):
             raise
-        print(f"planemesh {args.command}: internal error: {type(exc).__name__}: {exc} (run with -v for details)",
-              file=sys.stderr)
+        print(
+            f"planemesh {args.command}: internal error: {type(exc).__name__}: {exc} (run with -v for details)",
+            file=sys.stderr,
+        )
         return EXIT_FAILURE
     return EXIT_BAD_INPUT
 

@@ -133,11 +133,11 @@ def assign_vertices_to_planes(
     k_planes = len(planes)
     delta = float(voxel_size)
     if n == 0 or k_planes == 0:
-        return Assignment(np.full(n, -1, dtype=np.int64), np.zeros(n, bool), np.zeros(n, bool),
-                          np.zeros(k_planes), delta)
+        return Assignment(
+            np.full(n, -1, dtype=np.int64), np.zeros(n, bool), np.zeros(n, bool), np.zeros(k_planes), delta
+        )
     eq = planes.as_array()
-    normals = vertex_normals(vertices, topology.faces, adjacency=topology.adjacency,
-                             smooth=config.normal_smoothing)
+    normals = vertex_normals(vertices, topology.faces, adjacency=topology.adjacency, smooth=config.normal_smoothing)
     cos_min = math.cos(math.radians(config.normal_angle_deg))
 
     seed_label, blocked = _seed_from_points(vertices, planes, delta, config)
@@ -182,7 +182,8 @@ def assign_vertices_to_planes(
 
     if config.max_island_vertices > 0:
         label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
-    return Assignment(label, seed_mask, blocked, tolerance, delta)
+    label[~has_faces] = -1  # vertices no face uses are not part of any surface
+    return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta)
 
 
 def _absorb_islands(vertices, topology, label, eq, tolerance, max_size):

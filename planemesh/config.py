@@ -61,6 +61,10 @@ class RefineConfig:
     repair_iterations : int
         How many times a patch whose boundary pinches, self-intersects when
         projected, or would flip a neighbouring face is shrunk and retried.
+    weld_duplicates : bool
+        Merge vertices with bitwise-equal coordinates before refining (triangle
+        soups, meshes split at UV/normal seams).  Output ids then refer to the
+        first of each group of duplicates.
     strict : bool
         Raise :class:`planemesh.errors.PatchError` instead of skipping a patch.
     progress : bool
@@ -82,6 +86,7 @@ class RefineConfig:
     grid_margin: float = 0.5
     min_patch_faces: int = 4
     repair_iterations: int = 4
+    weld_duplicates: bool = True
     strict: bool = False
     progress: bool = False
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -51,8 +51,7 @@ def _validate(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
     bad = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
     if bad.size:
         raise InvalidMeshError(
-            f"{name}vertices[{bad[0]}]: non-finite coordinate {v[bad[0]].tolist()} "
-            f"({bad.size} such vertices)"
+            f"{name}vertices[{bad[0]}]: non-finite coordinate {v[bad[0]].tolist()} ({bad.size} such vertices)"
         )
     f = np.asarray(faces)
     if f.size == 0:
@@ -83,7 +82,9 @@ def as_mesh_arrays(mesh, *, name: str = "") -> tuple[np.ndarray, np.ndarray]:
     elif hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
         vertices, faces = mesh.vertices, mesh.faces
     else:
-        raise InvalidMeshError(f"{name}mesh: expected a Trimesh, MeshData or (vertices, faces), got {type(mesh).__name__}")
+        raise InvalidMeshError(
+            f"{name}mesh: expected a Trimesh, MeshData or (vertices, faces), got {type(mesh).__name__}"
+        )
     prefix = f"{name}: " if name else ""
     return _validate(vertices, faces, prefix)
 
@@ -154,8 +155,15 @@ def _ply_bytes(vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarra
     """
     n, m = len(vertices), len(faces)
     vfields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
-    header = ["ply", "format binary_little_endian 1.0", "comment written by planemesh", f"element vertex {n}",
-              "property double x", "property double y", "property double z"]
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        "comment written by planemesh",
+        f"element vertex {n}",
+        "property double x",
+        "property double y",
+        "property double z",
+    ]
     if vertex_colors is not None:
         vfields += [("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")]
         header += ["property uchar red", "property uchar green", "property uchar blue", "property uchar alpha"]
@@ -174,8 +182,9 @@ def _ply_bytes(vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarra
     return ("\n".join(header) + "\n").encode("ascii") + vrec.tobytes() + frec.tobytes()
 
 
-def save_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
-              vertex_colors: np.ndarray | None = None) -> None:
+def save_mesh(
+    path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray | None = None
+) -> None:
     """Write a mesh atomically; the format follows the suffix.
 
     PLY is written as binary with double-precision coordinates; OBJ with 17

@@ -32,7 +32,7 @@ from .planes import PlaneSet
 from .regions import PatchProblem, PatchTopology, patch_topology, planar_face_labels, shrink_patch, split_patches
 from .retriangulate import PatchTriangulation, retriangulate_patch
 from .stitch import moved_positions, stitch_patches
-from .topology import build_topology, face_normals, median_edge_length
+from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
 
 __all__ = ["PatchReport", "RefineResult", "refine"]
 
@@ -155,14 +155,16 @@ class RefineResult:
         planes = []
         for k, pid in enumerate(self.plane_ids.tolist()):
             mine = [p for p in self.patches if p.plane_index == k]
-            planes.append({
-                "id": int(pid),
-                "assigned_vertices": int(self.assigned_counts[k]),
-                "patches_refined": sum(p.status == "refined" for p in mine),
-                "patches_skipped": sum(p.status == "skipped" for p in mine),
-                "vertices_after": int((self.vertex_plane == k).sum()),
-                "unmatched": bool(self.assigned_counts[k] == 0),
-            })
+            planes.append(
+                {
+                    "id": int(pid),
+                    "assigned_vertices": int(self.assigned_counts[k]),
+                    "patches_refined": sum(p.status == "refined" for p in mine),
+                    "patches_skipped": sum(p.status == "skipped" for p in mine),
+                    "vertices_after": int((self.vertex_plane == k).sum()),
+                    "unmatched": bool(self.assigned_counts[k] == 0),
+                }
+            )
         return {
             "summary": self.summary(),
             "planes": planes,
@@ -229,6 +231,11 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     if not isinstance(planes, PlaneSet):
         raise PlanesSchemaError(f"planes: expected a PlaneSet, got {type(planes).__name__}")
     vertices, faces = as_mesh_arrays(mesh)
+    if config.weld_duplicates and len(faces):
+        canonical = exact_duplicate_map(vertices, faces)
+        if canonical is not None:
+            log.info("welded %d duplicate vertices", int((canonical != np.arange(len(vertices))).sum()))
+            faces = canonical[faces]
     topology = build_topology(len(vertices), faces)
     delta = resolve_voxel_size(config, planes, vertices, topology.edges)
     if len(faces) == 0 or len(planes) == 0 or not delta > 0:
@@ -250,11 +257,11 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     runner = _PatchRunner(vertices, topology, planes, config, delta)
     try:
         runner.drain(queue, results, reports, bar)
-        for _ in range(config.repair_iterations + 1):
+        for round_ in range(config.repair_iterations + 1):
             hit = _flipping_patches(vertices, faces, results)
             if not hit:
                 break
-            last = _ == config.repair_iterations
+            last = round_ == config.repair_iterations
             keep = []
             for i, item in enumerate(results):
                 if i not in hit:
@@ -263,7 +270,13 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
                 patch, _tri, repairs = item
                 bad = hit[i]
                 if last or repairs >= config.repair_iterations:
-                    runner.skip(reports, patch.plane_index, patch.face_ids, "would flip or degenerate neighbouring faces", repairs)
+                    runner.skip(
+                        reports,
+                        patch.plane_index,
+                        patch.face_ids,
+                        "would flip or degenerate neighbouring faces",
+                        repairs,
+                    )
                 else:
                     remaining = shrink_patch(topology, patch.face_ids, bad, rings=repairs + 1)
                     for comp in split_patches(topology, remaining):
@@ -277,22 +290,24 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     pairs = [(p, t) for p, t, _ in results]
     stitched = stitch_patches(vertices, faces, pairs)
     for patch, tri, repairs in results:
-        reports.append(PatchReport(
-            plane_index=patch.plane_index,
-            plane_id=int(planes.planes[patch.plane_index].id),
-            status="refined",
-            reason=runner.reasons.get(id(patch), ""),
-            n_faces_before=int(patch.face_ids.size),
-            n_faces_after=int(len(tri.faces)),
-            n_boundary_vertices=int(patch.boundary_vertex_ids.size),
-            n_removed_vertices=int(patch.interior_vertex_ids.size),
-            n_grid_vertices=int(len(tri.grid_points)),
-            area_before=tri.area_before,
-            area_projected_before=tri.area_projected_before,
-            area_after=tri.area_after,
-            grid_spacing=tri.spacing,
-            repairs=repairs,
-        ))
+        reports.append(
+            PatchReport(
+                plane_index=patch.plane_index,
+                plane_id=int(planes.planes[patch.plane_index].id),
+                status="refined",
+                reason=runner.reasons.get(id(patch), ""),
+                n_faces_before=int(patch.face_ids.size),
+                n_faces_after=int(len(tri.faces)),
+                n_boundary_vertices=int(patch.boundary_vertex_ids.size),
+                n_removed_vertices=int(patch.interior_vertex_ids.size),
+                n_grid_vertices=int(len(tri.grid_points)),
+                area_before=tri.area_before,
+                area_projected_before=tri.area_projected_before,
+                area_after=tri.area_after,
+                grid_spacing=tri.spacing,
+                repairs=repairs,
+            )
+        )
     reports.sort(key=lambda r: (r.plane_index, -r.n_faces_before))
     attr = _attribute_source(vertices, stitched, results)
     return RefineResult(
@@ -324,9 +339,17 @@ class _PatchRunner:
         if self.config.strict:
             raise PatchError(f"plane {self.planes.planes[k].id}: patch of {face_ids.size} faces: {reason}")
         log.info("plane %s: patch of %d faces kept as is: %s", self.planes.planes[k].id, face_ids.size, reason)
-        reports.append(PatchReport(plane_index=k, plane_id=int(self.planes.planes[k].id), status="skipped",
-                                   reason=reason, n_faces_before=int(face_ids.size),
-                                   n_faces_after=int(face_ids.size), repairs=repairs))
+        reports.append(
+            PatchReport(
+                plane_index=k,
+                plane_id=int(self.planes.planes[k].id),
+                status="skipped",
+                reason=reason,
+                n_faces_before=int(face_ids.size),
+                n_faces_after=int(face_ids.size),
+                repairs=repairs,
+            )
+        )
 
     def drain(self, queue, results, reports, bar):
         cfg = self.config
@@ -334,17 +357,30 @@ class _PatchRunner:
             k, face_ids, repairs, why = queue.popleft()
             bar.update(1)
             if face_ids.size < max(cfg.min_patch_faces, 1):
-                reports.append(PatchReport(plane_index=k, plane_id=int(self.planes.planes[k].id), status="small",
-                                           n_faces_before=int(face_ids.size), n_faces_after=int(face_ids.size),
-                                           repairs=repairs))
+                reports.append(
+                    PatchReport(
+                        plane_index=k,
+                        plane_id=int(self.planes.planes[k].id),
+                        status="small",
+                        n_faces_before=int(face_ids.size),
+                        n_faces_after=int(face_ids.size),
+                        repairs=repairs,
+                    )
+                )
                 continue
-            out = patch_topology(self.topology, k, face_ids)
+            facing = face_normals(self.vertices, self.topology.faces[face_ids]) @ self.planes.planes[k].normal
+            out = patch_topology(self.topology, k, face_ids, facing=facing)
             if not isinstance(out, PatchProblem):
                 patch = out
                 out = retriangulate_patch(
-                    self.vertices, patch, self.planes.planes[k], spacing=cfg.grid_spacing,
-                    spacing_factor=cfg.grid_spacing_factor, grid_cells=cfg.grid_cells,
-                    margin=cfg.grid_margin, voxel_size=self.delta,
+                    self.vertices,
+                    patch,
+                    self.planes.planes[k],
+                    spacing=cfg.grid_spacing,
+                    spacing_factor=cfg.grid_spacing_factor,
+                    grid_cells=cfg.grid_cells,
+                    margin=cfg.grid_margin,
+                    voxel_size=self.delta,
                 )
                 if not isinstance(out, PatchProblem):
                     if why:
@@ -387,7 +423,7 @@ def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
     bad_v = np.unique(f[bad].ravel())
     bad_v = bad_v[moved[bad_v]]
     hit = {}
-    for i, (p, t, _) in enumerate(results):
+    for i, (_p, t, _) in enumerate(results):
         mine = np.intersect1d(t.boundary_vertex_ids, bad_v, assume_unique=False)
         if mine.size:
             hit[i] = mine

@@ -42,7 +42,15 @@ FORMAT_VERSION = 1
 
 _TOP_KEYS = {"format", "version", "units", "voxel_size", "planes"}
 _PLANE_KEYS = {
-    "id", "normal", "offset", "basis", "points", "points_file", "points_key", "label", "supportive",
+    "id",
+    "normal",
+    "offset",
+    "basis",
+    "points",
+    "points_file",
+    "points_key",
+    "label",
+    "supportive",
 }
 # normal given by normal+offset and by basis points must agree this well
 _AGREE_ANGLE_DEG = 0.5
@@ -154,8 +162,7 @@ class Plane:
                 dist = np.abs(basis @ n + d)
                 if dist.max() > _AGREE_DIST_REL * max(extent, 1e-9) + 1e-9:
                     raise PlanesSchemaError(
-                        f"{where}.basis: basis points lie {dist.max():.3g} off the plane given by "
-                        f"'normal'/'offset'"
+                        f"{where}.basis: basis points lie {dist.max():.3g} off the plane given by 'normal'/'offset'"
                     )
         else:
             n, d = _plane_from_basis(basis, f"{where}.basis")
@@ -340,8 +347,16 @@ class PlaneSet:
         for k in extra:
             log.warning("planes.json: unknown key %r in %s kept", k, where)
         try:
-            return Plane(id=pid, normal=normal, offset=offset, basis=basis, points=points,
-                         label=label, supportive=supportive, extra=extra)
+            return Plane(
+                id=pid,
+                normal=normal,
+                offset=offset,
+                basis=basis,
+                points=points,
+                label=label,
+                supportive=supportive,
+                extra=extra,
+            )
         except PlanesSchemaError as exc:  # re-anchor the message at the JSON path
             msg = str(exc).replace(f"plane {pid}", where, 1)
             raise PlanesSchemaError(msg) from None
@@ -375,8 +390,7 @@ class PlaneSet:
         arrays: dict[str, np.ndarray] = {}
         out_planes = []
         for p in self.planes:
-            entry: dict[str, Any] = {"id": int(p.id), "normal": [float(x) for x in p.normal],
-                                     "offset": float(p.offset)}
+            entry: dict[str, Any] = {"id": int(p.id), "normal": [float(x) for x in p.normal], "offset": float(p.offset)}
             if p.basis is not None:
                 entry["basis"] = p.basis.tolist()
             if p.points is not None:

@@ -139,21 +139,57 @@ def _cycles(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | None:
     return [starts[idx] for idx in np.split(key, bounds)]
 
 
-def patch_topology(topology: MeshTopology, plane_index: int, face_ids: np.ndarray) -> PatchTopology | PatchProblem:
-    """Boundary loops and interior vertices of one edge-connected patch."""
+def _orientation_conflicts(faces, inv, count, n_edges):
+    he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    forward = (he[:, 0] < he[:, 1]).astype(np.int64)
+    fsum = np.bincount(inv, weights=forward, minlength=n_edges)
+    return he, (count == 2) & (fsum != 1)
+
+
+def patch_topology(
+    topology: MeshTopology,
+    plane_index: int,
+    face_ids: np.ndarray,
+    *,
+    facing: np.ndarray | None = None,
+) -> PatchTopology | PatchProblem:
+    """Boundary loops and interior vertices of one edge-connected patch.
+
+    Parameters
+    ----------
+    topology : MeshTopology
+    plane_index : int
+    face_ids : (F,) int
+    facing : (F,) float, optional
+        Sign of each face's normal along the plane normal.  When the patch's faces
+        are inconsistently oriented (flipped faces in the input), faces facing
+        against the majority are reversed before the boundary is extracted: the
+        patch is replaced anyway, and a planar patch has one natural orientation.
+    """
     face_ids = np.asarray(face_ids, dtype=np.int64)
     faces = topology.faces[face_ids]
     fe = topology.face_edges[face_ids].ravel()
-    he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
     per_he = count[inv]
     if np.any(per_he > 2):
+        he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         bad = np.unique(he[per_he > 2])
         return PatchProblem("non-manifold edge inside the patch", bad)
     # consistent orientation: the two half-edges of an interior edge run opposite ways
-    forward = (he[:, 0] < he[:, 1]).astype(np.int64)
-    fsum = np.bincount(inv, weights=forward, minlength=uniq.size)
-    wrong = (count == 2) & (fsum != 1)
+    he, wrong = _orientation_conflicts(faces, inv, count, uniq.size)
+    if np.any(wrong) and facing is not None:
+        majority = 1.0 if float(np.sum(np.sign(facing))) >= 0 else -1.0
+        flip = np.sign(facing) == -majority
+        if flip.any():
+            # [a, b, c] -> [a, c, b]: its half-edges (ac, cb, ba) are the old edge slots (2, 1, 0)
+            faces = faces.copy()
+            faces[flip] = faces[flip][:, [0, 2, 1]]
+            fe2 = topology.face_edges[face_ids].copy()
+            fe2[flip] = fe2[flip][:, [2, 1, 0]]
+            fe = fe2.ravel()
+            uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
+            per_he = count[inv]
+            he, wrong = _orientation_conflicts(faces, inv, count, uniq.size)
     if np.any(wrong):
         bad = np.unique(topology.edges[uniq[wrong]])
         return PatchProblem("inconsistent face orientation inside the patch", bad)
@@ -177,7 +213,9 @@ def patch_topology(topology: MeshTopology, plane_index: int, face_ids: np.ndarra
     return PatchTopology(plane_index, face_ids, faces, loops, boundary, verts[~is_bnd])
 
 
-def shrink_patch(topology: MeshTopology, face_ids: np.ndarray, bad_vertex_ids: np.ndarray, rings: int = 1) -> np.ndarray:
+def shrink_patch(
+    topology: MeshTopology, face_ids: np.ndarray, bad_vertex_ids: np.ndarray, rings: int = 1
+) -> np.ndarray:
     """Faces of the patch left after removing those within ``rings`` face rings of the bad vertices."""
     face_ids = np.asarray(face_ids, dtype=np.int64)
     faces = topology.faces[face_ids]

@@ -237,7 +237,9 @@ def retriangulate_patch(
             f"constrained Delaunay gave {len(tris)} triangles, expected {expected}", np.zeros(0, dtype=np.int64)
         )
     a = pts[tris]
-    cross = (a[:, 1, 0] - a[:, 0, 0]) * (a[:, 2, 1] - a[:, 0, 1]) - (a[:, 1, 1] - a[:, 0, 1]) * (a[:, 2, 0] - a[:, 0, 0])
+    cross = (a[:, 1, 0] - a[:, 0, 0]) * (a[:, 2, 1] - a[:, 0, 1]) - (a[:, 1, 1] - a[:, 0, 1]) * (
+        a[:, 2, 0] - a[:, 0, 0]
+    )
     scale2 = float(np.ptp(xy, axis=0).max()) ** 2
     tiny = cross <= 1e-14 * scale2
     if np.any(tiny):

@@ -79,7 +79,7 @@ def stitch_patches(
         new_plane.append(np.full(g, patch.plane_index, dtype=np.int64))
         next_id += g
     all_v = np.vstack([pos, *new_pts]) if new_pts else pos
-    all_plane = np.r_[plane_of, *new_plane] if new_plane else plane_of
+    all_plane = np.concatenate([plane_of, *new_plane]) if new_plane else plane_of
     kept = np.flatnonzero(~removed)
     all_f = np.vstack([faces[kept], *new_faces]) if new_faces else faces[kept]
     face_source = np.r_[kept, np.full(len(all_f) - kept.size, -1, dtype=np.int64)]

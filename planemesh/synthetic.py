@@ -98,8 +98,9 @@ class SyntheticScene:
         return float(np.ptp(self.clean_vertices, axis=0).max())
 
 
-def sdf_scene(spec: SceneSpec, *, voxel: float = 0.02, noise: float = 0.002, bias: float = 0.002,
-              seed: int = 0) -> SyntheticScene:
+def sdf_scene(
+    spec: SceneSpec, *, voxel: float = 0.02, noise: float = 0.002, bias: float = 0.002, seed: int = 0
+) -> SyntheticScene:
     """Marching-cubes mesh of ``spec`` with white noise ``noise`` and smooth bias ``bias`` (std, metres)."""
     try:
         from skimage.measure import marching_cubes
@@ -145,7 +146,7 @@ def sdf_scene(spec: SceneSpec, *, voxel: float = 0.02, noise: float = 0.002, bia
         vn = -vn
     gt = np.full(len(verts), -1, dtype=np.int64)
     for k, (_, n, d, _) in enumerate(spec.planes):
-        on = (np.abs(verts @ np.asarray(n, float) + d) < 1e-6 * max(1.0, float(np.ptp(rhi - rlo))))
+        on = np.abs(verts @ np.asarray(n, float) + d) < 1e-6 * max(1.0, float(np.ptp(rhi - rlo)))
         on &= (vn @ np.asarray(n, float)) > 0.9
         gt[on & (gt < 0)] = k
     clean = verts.copy()
@@ -157,12 +158,26 @@ def sdf_scene(spec: SceneSpec, *, voxel: float = 0.02, noise: float = 0.002, bia
         field_ = np.sin(clean @ freq.T + phase).sum(axis=1) / 2.0
         disp = disp + bias * field_
     noisy = clean + vn * disp[:, None]
-    return SyntheticScene(noisy, faces, clean, [(lab, np.asarray(n, float), float(d), s) for lab, n, d, s in spec.planes],
-                          gt, float(noise), float(voxel))
+    return SyntheticScene(
+        noisy,
+        faces,
+        clean,
+        [(lab, np.asarray(n, float), float(d), s) for lab, n, d, s in spec.planes],
+        gt,
+        float(noise),
+        float(voxel),
+    )
 
 
-def scene_planes(scene: SyntheticScene, *, point_fraction: float = 0.05, point_noise: float = 0.001,
-                 seed: int = 0, with_points: bool = True, which: list | None = None) -> PlaneSet:
+def scene_planes(
+    scene: SyntheticScene,
+    *,
+    point_fraction: float = 0.05,
+    point_noise: float = 0.001,
+    seed: int = 0,
+    with_points: bool = True,
+    which: list | None = None,
+) -> PlaneSet:
     """PlaneSet of the scene's GT planes, with sparse noisy member points (SfM-like).
 
     Member points are a random ``point_fraction`` of the clean vertices on each plane,

@@ -18,6 +18,7 @@ __all__ = [
     "vertex_normals",
     "median_edge_length",
     "subgraph_components",
+    "exact_duplicate_map",
 ]
 
 
@@ -142,3 +143,32 @@ def subgraph_components(edges: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray
     g = sp.coo_matrix((np.ones(len(e), dtype=bool), (e[:, 0], e[:, 1])), shape=(ids.size, ids.size))
     n_comp, labels = connected_components(g, directed=False)
     return ids, labels.astype(np.int64), int(n_comp)
+
+
+def exact_duplicate_map(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """Map each vertex to the first referenced vertex with bitwise-equal coordinates.
+
+    Triangle soups (STL, per-face vertices) and meshes split at UV or normal seams
+    (GLB) repeat vertex positions; welding them restores the connectivity that
+    patches and boundary loops need.  Only exact duplicates are merged.
+
+    Returns
+    -------
+    (N,) int64 or None
+        None when no referenced vertex is duplicated.
+    """
+    used = np.unique(np.asarray(faces).ravel())
+    if used.size < 2:
+        return None
+    p = vertices[used]
+    order = np.lexsort((p[:, 2], p[:, 1], p[:, 0]))
+    ps = p[order]
+    same = np.all(ps[1:] == ps[:-1], axis=1)
+    if not same.any():
+        return None
+    group = np.r_[0, np.cumsum(~same)]
+    first = np.full(group[-1] + 1, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(first, group, used[order])
+    out = np.arange(len(vertices), dtype=np.int64)
+    out[used[order]] = first[group]
+    return out

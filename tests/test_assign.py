@@ -16,22 +16,27 @@ def test_paper_rule_on_two_coplanar_planes():
     delta = 0.1
     a_pts = np.array([[0.2, 0.0, 0.0]])
     b_pts = np.array([[0.53, 0.0, 0.0]])
-    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0, points=a_pts),
-                       Plane(id=1, normal=[0, 0, 1], offset=0, points=b_pts)])
+    planes = PlaneSet(
+        [Plane(id=0, normal=[0, 0, 1], offset=0, points=a_pts), Plane(id=1, normal=[0, 0, 1], offset=0, points=b_pts)]
+    )
     res = _assign(v, f, planes, delta)
     lab = dict(zip(np.round(v[v[:, 1] == 0, 0], 2), res.vertex_plane[v[:, 1] == 0]))
-    assert lab[0.0] == -1          # 0.2 away from A's point: outside 1.5δ
+    assert lab[0.0] == -1  # 0.2 away from A's point: outside 1.5δ
     assert lab[0.1] == 0 and lab[0.2] == 0 and lab[0.3] == 0
-    assert lab[0.4] == 1           # A at 0.2 (within 1.5δ), B at 0.13: B is nearer, both pass the rule
+    assert lab[0.4] == 1  # A at 0.2 (within 1.5δ), B at 0.13: B is nearer, both pass the rule
     assert lab[0.5] == 1 and lab[0.6] == 1
-    assert lab[0.7] == -1          # 0.17 from B: outside 1.5δ
+    assert lab[0.7] == -1  # 0.17 from B: outside 1.5δ
     assert lab[1.0] == -1
 
 
 def test_vertex_near_points_of_two_planes_is_blocked():
     v, f = grid_plane(4, 1, spacing=0.1)
-    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0, points=np.array([[0.18, 0, 0]])),
-                       Plane(id=1, normal=[0, 0, 1], offset=0, points=np.array([[0.23, 0, 0]]))])
+    planes = PlaneSet(
+        [
+            Plane(id=0, normal=[0, 0, 1], offset=0, points=np.array([[0.18, 0, 0]])),
+            Plane(id=1, normal=[0, 0, 1], offset=0, points=np.array([[0.23, 0, 0]])),
+        ]
+    )
     res = _assign(v, f, planes, 0.1)
     at = (np.round(v[:, 0], 2) == 0.2) & (v[:, 1] == 0)
     assert res.vertex_plane[at].tolist() == [-1]  # within 0.5δ of points of both planes
@@ -65,8 +70,9 @@ def test_growth_recovers_plane_from_sparse_points(room):
 
 def test_geometry_only_assignment(room):
     planes = scene_planes(room, with_points=False)
-    res = assign_vertices_to_planes(room.vertices, build_topology(len(room.vertices), room.faces), planes,
-                                    voxel_size=room.voxel_size)
+    res = assign_vertices_to_planes(
+        room.vertices, build_topology(len(room.vertices), room.faces), planes, voxel_size=room.voxel_size
+    )
     for k in range(len(planes)):
         gt = room.vertex_gt_plane == k
         mine = res.vertex_plane == k
@@ -78,8 +84,12 @@ def test_geometry_only_assignment(room):
 
 def test_two_coplanar_tables_are_one_plane(two_tables):
     planes = scene_planes(two_tables, with_points=False)
-    res = assign_vertices_to_planes(two_tables.vertices, build_topology(len(two_tables.vertices), two_tables.faces),
-                                    planes, voxel_size=two_tables.voxel_size)
+    res = assign_vertices_to_planes(
+        two_tables.vertices,
+        build_topology(len(two_tables.vertices), two_tables.faces),
+        planes,
+        voxel_size=two_tables.voxel_size,
+    )
     k = [p.label for p in planes].index("tables")
     x = two_tables.clean_vertices[res.vertex_plane == k, 0]
     assert (x < 1.5).any() and (x > 1.5).any()

@@ -54,7 +54,9 @@ def test_options_reach_the_library(tmp_path, inputs):
     mesh, planes = inputs
     a, b = tmp_path / "a.ply", tmp_path / "b.ply"
     assert main(["refine", str(mesh), str(planes), "-o", str(a), "-q", "--grid-spacing", "0"]) == 0
-    assert main(["refine", str(mesh), str(planes), "-o", str(b), "-q", "--grid-spacing", "0.08", "--voxel", "0.04"]) == 0
+    assert (
+        main(["refine", str(mesh), str(planes), "-o", str(b), "-q", "--grid-spacing", "0.08", "--voxel", "0.04"]) == 0
+    )
     assert len(load_mesh(a).vertices) < len(load_mesh(b).vertices)
 
 
@@ -71,8 +73,12 @@ def test_refuses_to_overwrite_inputs(tmp_path, inputs, capsys):
     mesh, planes = inputs
     data = mesh.read_bytes()
     _bad(capsys, ["refine", str(mesh), str(planes), "-o", str(mesh)], "refusing to overwrite", tmp_path)
-    _bad(capsys, ["refine", str(mesh), str(planes), "-o", str(tmp_path / "o.ply"), "--report", str(planes)],
-         "refusing to overwrite", tmp_path)
+    _bad(
+        capsys,
+        ["refine", str(mesh), str(planes), "-o", str(tmp_path / "o.ply"), "--report", str(planes)],
+        "refusing to overwrite",
+        tmp_path,
+    )
     assert mesh.read_bytes() == data
 
 
@@ -86,16 +92,20 @@ def test_malformed_ply(tmp_path, inputs, capsys):
 def test_nan_mesh(tmp_path, inputs, capsys):
     _, planes = inputs
     bad = tmp_path / "nan.ply"
-    bad.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-                   "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n")
+    bad.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n"
+    )
     _bad(capsys, ["refine", str(bad), str(planes), "-o", str(tmp_path / "o.ply")], "nan.ply: vertices[1]", tmp_path)
 
 
 def test_empty_mesh(tmp_path, inputs, capsys):
     _, planes = inputs
     bad = tmp_path / "empty.ply"
-    bad.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\n"
-                   "element face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    bad.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 0\nproperty list uchar int vertex_indices\nend_header\n"
+    )
     _bad(capsys, ["refine", str(bad), str(planes), "-o", str(tmp_path / "o.ply")], "empty.ply", tmp_path)
 
 
@@ -133,16 +143,27 @@ def test_plane_without_vertices_warns(tmp_path, capsys):
     mesh = tmp_path / "sheet.obj"
     save_mesh(mesh, v, f)
     planes = tmp_path / "p.json"
-    planes.write_text(json.dumps({"format": "gsplane.planes", "version": 1, "planes": [
-        {"id": 0, "normal": [0, 0, 1], "offset": 0}, {"id": 9, "normal": [1, 0, 0], "offset": 50}]}))
+    planes.write_text(
+        json.dumps(
+            {
+                "format": "gsplane.planes",
+                "version": 1,
+                "planes": [{"id": 0, "normal": [0, 0, 1], "offset": 0}, {"id": 9, "normal": [1, 0, 0], "offset": 50}],
+            }
+        )
+    )
     assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "o.obj")]) == 0
     assert "no vertices assigned: [9]" in capsys.readouterr().err
 
 
 def test_installed_entry_point_on_the_shipped_sample(tmp_path):
     out = tmp_path / "sample_refined.ply"
-    proc = subprocess.run([sys.executable, "-m", "cli.planemesh_cmd", "refine", str(SAMPLE), str(SAMPLE_PLANES),
-                           "-o", str(out), "-q"], cwd=REPO, capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "cli.planemesh_cmd", "refine", str(SAMPLE), str(SAMPLE_PLANES), "-o", str(out), "-q"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     res = load_mesh(out)
     planes = read_planes(SAMPLE_PLANES)

@@ -9,15 +9,21 @@ from planemesh.synthetic import grid_plane
 def test_round_trip_keeps_vertex_order(tmp_path):
     v, f = grid_plane(3, 3)
     v = v[::-1].copy()  # an order trimesh's processing would change
-    f = (len(v) - 1 - f)
+    f = len(v) - 1 - f
     path = tmp_path / "m.ply"
     save_mesh(path, v, f)
     m = load_mesh(path)
     assert np.array_equal(m.vertices, v) and np.array_equal(m.faces, f)
 
 
-@pytest.mark.parametrize("content", [b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n0 0\n", b"\x00\x01garbage",
-                                     b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\n"])
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n0 0\n",
+        b"\x00\x01garbage",
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\n",
+    ],
+)
 def test_malformed_ply_is_a_clear_error(tmp_path, content):
     path = tmp_path / "bad.ply"
     path.write_bytes(content)
@@ -27,8 +33,10 @@ def test_malformed_ply_is_a_clear_error(tmp_path, content):
 
 def test_point_cloud_without_faces(tmp_path):
     path = tmp_path / "pts.ply"
-    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-                    "end_header\n0 0 0\n1 0 0\n0 1 0\n")
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+        "end_header\n0 0 0\n1 0 0\n0 1 0\n"
+    )
     with pytest.raises(InvalidMeshError, match=r"pts\.ply: faces"):
         load_mesh(path)
 
@@ -39,8 +47,10 @@ def test_nan_vertices_rejected(tmp_path):
     with pytest.raises(InvalidMeshError, match=r"vertices\[4\]: non-finite"):
         as_mesh_arrays((v, f))
     path = tmp_path / "nan.ply"
-    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-                    "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n")
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n"
+    )
     with pytest.raises(InvalidMeshError, match=r"nan\.ply: vertices\[1\]"):
         load_mesh(path)
 

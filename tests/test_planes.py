@@ -87,8 +87,7 @@ def test_schema_violations_name_the_path(tmp_path, plane, match):
 
 
 def test_collinear_basis_is_rejected(tmp_path):
-    doc = {"format": "gsplane.planes", "version": 1,
-           "planes": [{"id": 0, "basis": [[0, 0, 0], [1, 1, 1], [2, 2, 2]]}]}
+    doc = {"format": "gsplane.planes", "version": 1, "planes": [{"id": 0, "basis": [[0, 0, 0], [1, 1, 1], [2, 2, 2]]}]}
     with pytest.raises(PlanesSchemaError, match=r"planes\[0\]\.basis: basis points are collinear"):
         read_planes(_write(tmp_path, doc))
 
@@ -119,9 +118,14 @@ def test_a_plane_needs_a_definition(tmp_path):
         ({"format": "gsplane.planes", "version": 2, "planes": []}, r"version: unsupported version 2"),
         ({"format": "gsplane.planes", "version": 1}, r"planes: expected a list"),
         ({"format": "gsplane.planes", "version": 1, "voxel_size": -1, "planes": []}, r"voxel_size"),
-        ({"format": "gsplane.planes", "version": 1, "planes": [{"id": 0, "normal": [0, 0, 1], "offset": 0},
-                                                                {"id": 0, "normal": [0, 1, 0], "offset": 0}]},
-         r"planes\[1\]\.id: duplicate id 0"),
+        (
+            {
+                "format": "gsplane.planes",
+                "version": 1,
+                "planes": [{"id": 0, "normal": [0, 0, 1], "offset": 0}, {"id": 0, "normal": [0, 1, 0], "offset": 0}],
+            },
+            r"planes\[1\]\.id: duplicate id 0",
+        ),
     ],
 )
 def test_document_level_errors(tmp_path, doc, match):

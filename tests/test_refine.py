@@ -25,8 +25,9 @@ def _bound(scene):
 @pytest.mark.parametrize("with_points", [True, False])
 def test_room_invariants(room, with_points):
     planes, res = _run(room, with_points=with_points)
-    m = check_refinement(room.vertices, room.faces, planes, res, hausdorff_bound=_bound(room),
-                         sample=room.voxel_size / 2)
+    m = check_refinement(
+        room.vertices, room.faces, planes, res, hausdorff_bound=_bound(room), sample=room.voxel_size / 2
+    )
     assert res.n_patches_skipped == 0
     assert res.n_planar_vertices <= 0.05 * res.n_planar_vertices_before
     assert res.n_vertices < 0.35 * len(room.vertices)
@@ -46,8 +47,9 @@ def test_new_faces_face_the_room(room):
 
 def test_l_shaped_floor_keeps_its_notch(l_shape):
     planes, res = _run(l_shape)
-    check_refinement(l_shape.vertices, l_shape.faces, planes, res, hausdorff_bound=_bound(l_shape),
-                     sample=l_shape.voxel_size / 2)
+    check_refinement(
+        l_shape.vertices, l_shape.faces, planes, res, hausdorff_bound=_bound(l_shape), sample=l_shape.voxel_size / 2
+    )
     floor = [p for p in res.patches if p.plane_index == 0 and p.status == "refined"]
     assert len(floor) == 1
     p = floor[0]
@@ -62,8 +64,9 @@ def test_l_shaped_floor_keeps_its_notch(l_shape):
 
 def test_floor_hole_around_pillar_is_kept(pillar):
     planes, res = _run(pillar)
-    check_refinement(pillar.vertices, pillar.faces, planes, res, hausdorff_bound=_bound(pillar),
-                     sample=pillar.voxel_size / 2)
+    check_refinement(
+        pillar.vertices, pillar.faces, planes, res, hausdorff_bound=_bound(pillar), sample=pillar.voxel_size / 2
+    )
     floor = [p for p in res.patches if p.plane_index == 0 and p.status == "refined"]
     assert len(floor) == 1
     p = floor[0]
@@ -78,8 +81,14 @@ def test_floor_hole_around_pillar_is_kept(pillar):
 
 def test_coplanar_tables_are_not_bridged(two_tables):
     planes, res = _run(two_tables)
-    check_refinement(two_tables.vertices, two_tables.faces, planes, res, hausdorff_bound=_bound(two_tables),
-                     sample=two_tables.voxel_size / 2)
+    check_refinement(
+        two_tables.vertices,
+        two_tables.faces,
+        planes,
+        res,
+        hausdorff_bound=_bound(two_tables),
+        sample=two_tables.voxel_size / 2,
+    )
     k = [p.label for p in planes].index("tables")
     mine = [p for p in res.patches if p.plane_index == k and p.status == "refined"]
     assert len(mine) == 2
@@ -221,3 +230,30 @@ def test_repair_recovers_a_folded_border():
     refined = [p for p in res.patches if p.status == "refined"]
     assert refined and refined[0].repairs >= 1
     check_refinement(v, f, planes, res)
+
+
+def test_triangle_soup_is_welded(small_scene):
+    planes = scene_planes(small_scene)
+    base = refine((small_scene.vertices, small_scene.faces), planes)
+    v = small_scene.vertices[small_scene.faces].reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    res = refine((v, f), planes)
+    assert res.n_vertices == base.n_vertices and res.n_planar_vertices == base.n_planar_vertices
+    assert res.n_planar_vertices_before == base.n_planar_vertices_before
+    assert np.allclose(_canonical(res), _canonical(base), atol=1e-9)
+    off = refine((v, f), planes, config=RefineConfig(weld_duplicates=False))
+    assert off.n_patches_refined == 0
+
+
+def test_flipped_input_faces_inside_a_plane_are_healed(small_scene, rng):
+    from planemesh.testing import orientation_conflicts
+
+    planes = scene_planes(small_scene)
+    base = refine((small_scene.vertices, small_scene.faces), planes)
+    f = small_scene.faces.copy()
+    flip = rng.random(len(f)) < 0.01
+    f[flip] = f[flip][:, ::-1]
+    res = refine((small_scene.vertices, f), planes)
+    assert res.n_planar_vertices <= base.n_planar_vertices * 1.02
+    assert orientation_conflicts(res.n_vertices, res.faces) < 0.5 * orientation_conflicts(len(small_scene.vertices), f)
+    check_refinement(small_scene.vertices, f, planes, res)

@@ -77,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="largest vertex-to-plane distance for assignment (default: from the noise)",
     )
     r.add_argument("--report", metavar="JSON", help="write a per-patch report")
+    r.add_argument("--png", metavar="PNG", help="write a before/after picture (planes coloured, wireframe)")
     r.add_argument("--strict", action="store_true", help="fail if any patch cannot be refined")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     r.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
@@ -105,7 +106,7 @@ def _cmd_refine(args) -> int:
         raise _BadInput(
             f"{out_path}: unsupported output format {out_path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
         )
-    outputs = [out_path] + ([Path(args.report)] if args.report else [])
+    outputs = [out_path] + [Path(p) for p in (args.report, args.png) if p]
     _check_outputs([mesh_path, planes_path], outputs)
 
     t0 = time.perf_counter()
@@ -130,6 +131,10 @@ def _cmd_refine(args) -> int:
         doc["input"] = {"mesh": str(mesh_path), "planes": str(planes_path)}
         doc["output"] = str(out_path)
         atomic_write(args.report, lambda fh: fh.write(json.dumps(doc, indent=1).encode("utf-8")))
+    if args.png:
+        from planemesh.render import write_png
+
+        write_png(args.png, result.preview((mesh.vertices, mesh.faces)))
     unmatched = [int(pid) for pid, n in zip(result.plane_ids, result.assigned_counts) if n == 0]
     if unmatched:
         logging.getLogger("planemesh").warning("planes with no vertices assigned: %s", unmatched)
@@ -139,7 +144,11 @@ def _cmd_refine(args) -> int:
         print(f"{mesh_path} -> {out_path}")
         print(f"  vertices        {s['vertices_before']:>10,} -> {s['vertices_after']:,}")
         print(f"  faces           {s['faces_before']:>10,} -> {s['faces_after']:,}")
-        print(f"  planar vertices {s['planar_vertices_before']:>10,} -> {s['planar_vertices_after']:,} (-{red:.1f}%)")
+        left = s["planar_vertices_unrefined"]
+        note = f"; {left:,} left unrefined in skipped or small patches" if left else ""
+        print(
+            f"  planar vertices {s['planar_vertices_before']:>10,} -> {s['planar_vertices_after']:,} (-{red:.1f}%){note}"
+        )
         print(
             f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped"
             f" (voxel {s['voxel_size']:.4g})"

@@ -85,6 +85,8 @@ class RefineResult:
         Plane id of each plane index.
     assigned_counts : (K,) int64
         Input vertices assigned to each plane.
+    input_vertex_plane : (N,) int64
+        Plane index assigned to each *input* vertex (-1 none): the assignment stage's output.
     patches : list of PatchReport
     voxel_size : float
         δ used.
@@ -98,6 +100,7 @@ class RefineResult:
     vertex_plane: np.ndarray
     plane_ids: np.ndarray
     assigned_counts: np.ndarray
+    input_vertex_plane: np.ndarray
     patches: list = field(default_factory=list)
     voxel_size: float = 0.0
     n_vertices_before: int = 0
@@ -121,6 +124,13 @@ class RefineResult:
         return int((self.vertex_plane >= 0).sum())
 
     @property
+    def n_planar_vertices_unrefined(self) -> int:
+        """Assigned input vertices still in the output off refined patches (skipped or small patches)."""
+        src = self.vertex_source
+        keep = (src >= 0) & (self.vertex_plane < 0)
+        return int((self.input_vertex_plane[src[keep]] >= 0).sum())
+
+    @property
     def n_patches_refined(self) -> int:
         return sum(p.status == "refined" for p in self.patches)
 
@@ -134,6 +144,23 @@ class RefineResult:
 
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
+    def preview(self, input_mesh, *, size: tuple[int, int] = (640, 480)) -> np.ndarray:
+        """Before/after picture (H, 2W, 3) uint8: planar faces coloured by plane, wireframe on.
+
+        ``input_mesh`` is what was passed to :func:`refine`.  Write it with
+        :func:`planemesh.render.write_png`.
+        """
+        from .render import plane_colors, render_meshes
+
+        vin, fin = as_mesh_arrays(input_mesh)
+        lab_in = planar_face_labels(fin, self.input_vertex_plane)
+        lab_out = planar_face_labels(self.faces, self.vertex_plane)
+        return render_meshes(
+            [(vin, fin), (self.vertices, self.faces)],
+            size=size,
+            face_colors=[plane_colors(lab_in), plane_colors(lab_out)],
+        )
+
     def summary(self) -> dict:
         """Counts before/after, patches refined/skipped, δ and seconds."""
         return {
@@ -143,6 +170,7 @@ class RefineResult:
             "faces_after": self.n_faces,
             "planar_vertices_before": self.n_planar_vertices_before,
             "planar_vertices_after": self.n_planar_vertices,
+            "planar_vertices_unrefined": self.n_planar_vertices_unrefined,
             "patches_refined": self.n_patches_refined,
             "patches_skipped": self.n_patches_skipped,
             "patches_small": sum(p.status == "small" for p in self.patches),
@@ -189,6 +217,7 @@ def _empty_result(vertices, faces, planes, delta, t0) -> RefineResult:
         vertex_plane=np.full(src.size, -1, dtype=np.int64),
         plane_ids=planes.ids,
         assigned_counts=np.zeros(k, dtype=np.int64),
+        input_vertex_plane=np.full(n, -1, dtype=np.int64),
         voxel_size=float(delta),
         n_vertices_before=n,
         n_faces_before=len(faces),
@@ -319,6 +348,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         vertex_plane=stitched.vertex_plane,
         plane_ids=planes.ids,
         assigned_counts=assignment.counts(len(planes)),
+        input_vertex_plane=assignment.vertex_plane,
         patches=reports,
         voxel_size=delta,
         n_vertices_before=len(vertices),

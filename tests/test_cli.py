@@ -171,3 +171,10 @@ def test_installed_entry_point_on_the_shipped_sample(tmp_path):
     # the sample's colours-free output still carries every plane flat: count vertices on each plane
     on = np.abs(res.vertices @ planes.as_array()[:, :3].T + planes.as_array()[:, 3]) < 1e-9
     assert on.any(axis=0).all()
+
+
+def test_png_preview(tmp_path, inputs):
+    mesh, planes = inputs
+    png = tmp_path / "preview.png"
+    assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "o.ply"), "-q", "--png", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

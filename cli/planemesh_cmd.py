@@ -176,15 +176,23 @@ def main(argv: list[str] | None = None) -> int:
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("planemesh: %(levelname)s: %(message)s"))
     lib_log = logging.getLogger("planemesh")
+    saved = (lib_log.handlers[:], lib_log.level, lib_log.propagate)
     lib_log.handlers[:] = [handler]
     lib_log.setLevel(level)
     lib_log.propagate = False
+    try:
+        return _run(args)
+    finally:  # leave the process's logging as it was (main() is also called in-process)
+        lib_log.handlers[:], lib_log.level, lib_log.propagate = saved[0], saved[1], saved[2]
+
+
+def _run(args) -> int:
     from planemesh.errors import PlaneMeshError
 
     try:
         if args.command == "refine":
             return _cmd_refine(args)
-    except (_BadInput, PlaneMeshError, ValueError) as exc:
+    except (_BadInput, PlaneMeshError) as exc:
         if getattr(args, "verbose", False):
             raise
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

@@ -59,8 +59,11 @@ class RefineConfig:
     min_patch_faces : int
         Patches with fewer faces are left as they are.
     repair_iterations : int
-        How many times a patch whose boundary pinches, self-intersects when
-        projected, or would flip a neighbouring face is shrunk and retried.
+        How many times a patch whose boundary pinches or self-intersects when
+        projected is shrunk (by one more face ring each time) and retried.
+    flip_repair_rounds : int
+        How many rounds of shrinking patches whose moved boundary would flip or
+        collapse a neighbouring face (one face ring each) before giving up on them.
     weld_duplicates : bool
         Merge vertices with bitwise-equal coordinates before refining (triangle
         soups, meshes split at UV/normal seams).  Output ids then refer to the
@@ -86,6 +89,7 @@ class RefineConfig:
     grid_margin: float = 0.5
     min_patch_faces: int = 4
     repair_iterations: int = 4
+    flip_repair_rounds: int = 8
     weld_duplicates: bool = True
     strict: bool = False
     progress: bool = False

@@ -286,31 +286,28 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     runner = _PatchRunner(vertices, topology, planes, config, delta)
     try:
         runner.drain(queue, results, reports, bar)
-        for round_ in range(config.repair_iterations + 1):
+        # moving boundary vertices onto their plane must not flip or collapse the faces around them:
+        # shrink the offending patches there and retry; give up on a patch after flip_repair_rounds
+        flip_round = 0
+        while True:
             hit = _flipping_patches(vertices, faces, results)
             if not hit:
                 break
-            last = round_ == config.repair_iterations
+            flip_round += 1
             keep = []
             for i, item in enumerate(results):
                 if i not in hit:
                     keep.append(item)
                     continue
                 patch, _tri, repairs = item
-                bad = hit[i]
-                if last or repairs >= config.repair_iterations:
-                    runner.skip(
-                        reports,
-                        patch.plane_index,
-                        patch.face_ids,
-                        "would flip or degenerate neighbouring faces",
-                        repairs,
-                    )
-                else:
-                    remaining = shrink_patch(topology, patch.face_ids, bad, rings=repairs + 1)
-                    for comp in split_patches(topology, remaining):
-                        queue.append((patch.plane_index, comp, repairs + 1, "neighbouring face would flip"))
-                        bar.total += 1
+                if flip_round > config.flip_repair_rounds:
+                    reason = "would flip or degenerate neighbouring faces"
+                    runner.skip(reports, patch.plane_index, patch.face_ids, reason, repairs)
+                    continue
+                remaining = shrink_patch(topology, patch.face_ids, hit[i], rings=1)
+                for comp in split_patches(topology, remaining):
+                    queue.append((patch.plane_index, comp, repairs, "neighbouring face would flip"))
+                    bar.total += 1
             results = keep
             runner.drain(queue, results, reports, bar)
     finally:

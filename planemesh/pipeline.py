@@ -281,7 +281,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
             queue.append((k, comp, 0, ""))
 
     bar = progress_bar(enabled=config.progress, total=len(queue), desc="refine patches")
-    results: list[tuple[PatchTopology, PatchTriangulation, int]] = []
+    results: list[tuple[PatchTopology, PatchTriangulation, int, str]] = []
     reports: list[PatchReport] = []
     runner = _PatchRunner(vertices, topology, planes, config, delta)
     try:
@@ -299,7 +299,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
                 if i not in hit:
                     keep.append(item)
                     continue
-                patch, _tri, repairs = item
+                patch, _tri, repairs, _why = item
                 if flip_round > config.flip_repair_rounds:
                     reason = "would flip or degenerate neighbouring faces"
                     runner.skip(reports, patch.plane_index, patch.face_ids, reason, repairs)
@@ -313,15 +313,15 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     finally:
         bar.close()
 
-    pairs = [(p, t) for p, t, _ in results]
+    pairs = [(p, t) for p, t, _, _ in results]
     stitched = stitch_patches(vertices, faces, pairs)
-    for patch, tri, repairs in results:
+    for patch, tri, repairs, why in results:
         reports.append(
             PatchReport(
                 plane_index=patch.plane_index,
                 plane_id=int(planes.planes[patch.plane_index].id),
                 status="refined",
-                reason=runner.reasons.get(id(patch), ""),
+                reason=f"repaired: {why}" if why else "",
                 n_faces_before=int(patch.face_ids.size),
                 n_faces_after=int(len(tri.faces)),
                 n_boundary_vertices=int(patch.boundary_vertex_ids.size),
@@ -360,7 +360,6 @@ class _PatchRunner:
     def __init__(self, vertices, topology, planes, config, delta):
         self.vertices, self.topology, self.planes = vertices, topology, planes
         self.config, self.delta = config, delta
-        self.reasons: dict[int, str] = {}
 
     def skip(self, reports, k, face_ids, reason, repairs):
         if self.config.strict:
@@ -410,9 +409,7 @@ class _PatchRunner:
                     voxel_size=self.delta,
                 )
                 if not isinstance(out, PatchProblem):
-                    if why:
-                        self.reasons[id(patch)] = f"repaired: {why}"
-                    results.append((patch, out, repairs))
+                    results.append((patch, out, repairs, why))
                     continue
             if out.bad_vertex_ids.size and repairs < cfg.repair_iterations:
                 remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=repairs + 1)
@@ -431,9 +428,9 @@ def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
     """
     if not results:
         return {}
-    pos = moved_positions(vertices, [(p, t) for p, t, _ in results])
+    pos = moved_positions(vertices, [(p, t) for p, t, _, _ in results])
     removed = np.zeros(len(faces), dtype=bool)
-    for p, _, _ in results:
+    for p, *_ in results:
         removed[p.face_ids] = True
     moved = np.any(pos != vertices, axis=1)
     cand = np.flatnonzero(~removed & moved[faces].any(axis=1))
@@ -450,7 +447,7 @@ def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
     bad_v = np.unique(f[bad].ravel())
     bad_v = bad_v[moved[bad_v]]
     hit = {}
-    for i, (_p, t, _) in enumerate(results):
+    for i, (_p, t, *_) in enumerate(results):
         mine = np.intersect1d(t.boundary_vertex_ids, bad_v, assume_unique=False)
         if mine.size:
             hit[i] = mine
@@ -458,22 +455,15 @@ def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
 
 
 def _attribute_source(vertices, stitched, results) -> np.ndarray:
+    """Input vertex to copy attributes from: itself, or for a grid vertex the nearest vertex it replaced."""
     attr = stitched.vertex_source.copy()
     new = np.flatnonzero(attr < 0)
-    if new.size == 0:
-        return attr
-    # grid vertices: nearest original vertex of the patch that produced them
-    offset = len(vertices)
-    donor = np.full(offset + sum(len(t.grid_points) for _, t, _ in results), -1, dtype=np.int64)
-    start = offset
-    for patch, tri, _ in results:
-        g = len(tri.grid_points)
-        if g:
+    donors = []
+    for patch, tri, *_ in results:  # grid vertices are appended in the order of `results`
+        if len(tri.grid_points):
             ids = np.unique(patch.faces.ravel())
             _, j = cKDTree(vertices[ids]).query(tri.grid_points, k=1)
-            donor[start : start + g] = ids[j]
-        start += g
-    # stitched keeps vertices in order [input (used), grid...]; grid order matches `results`
-    grid_donors = donor[offset:]
-    attr[new] = grid_donors[: new.size] if grid_donors.size == new.size else attr[new]
+            donors.append(ids[j])
+    if donors:
+        attr[new] = np.concatenate(donors)
     return attr

@@ -199,11 +199,12 @@ def retriangulate_patch(
         spacing = max(spacing_factor * voxel_size, np.sqrt(area2d) / max(grid_cells, 1e-9))
     grid = np.zeros((0, 2))
     if spacing > 0:
-        rect = np.asarray(shapely.minimum_rotated_rectangle(shapely.MultiPoint(shell)).exterior.coords)[:4]
-        try:
-            grid = grid_in_rectangle(rect, spacing)
-        except ValueError as exc:
-            return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
+        mer = shapely.minimum_rotated_rectangle(shapely.MultiPoint(shell))
+        if isinstance(mer, shapely.Polygon) and len(mer.exterior.coords) >= 5:
+            try:
+                grid = grid_in_rectangle(np.asarray(mer.exterior.coords)[:4], spacing)
+            except ValueError as exc:
+                return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
         if len(grid):
             grid = grid[shapely.contains_xy(poly, grid[:, 0], grid[:, 1])]
         if len(grid):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
 from pathlib import Path
@@ -22,24 +23,27 @@ class _BadInput(Exception):
     pass
 
 
-def _positive(text: str) -> float:
+def _number(text: str, *, lo: float, strict: bool) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or value != value or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    if not math.isfinite(value) or value < lo or (strict and value == lo):
+        raise argparse.ArgumentTypeError(f"expected a number {'>' if strict else '>='} {lo:g}, got {text!r}")
     return value
+
+
+def _positive(text: str) -> float:
+    return _number(text, lo=0.0, strict=True)
 
 
 def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value >= 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
+    return _number(text, lo=0.0, strict=False)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    p.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,14 +53,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
     r = sub.add_parser(
         "refine",
         help="re-triangulate the planar regions of a mesh",
-        description="Assign vertices to the planes of planes.json, replace each planar patch by a "
-        "flat constrained-Delaunay triangulation stitched back by vertex id, write the mesh.",
+        description="Assign vertices to the planes of planes.json (or to planes detected on the mesh), "
+        "replace each planar patch by a flat constrained-Delaunay triangulation stitched back by vertex id, "
+        "write the mesh.",
     )
     r.add_argument("mesh", help="input mesh (PLY, OBJ, OFF, GLB, STL)")
-    r.add_argument("planes", help="planes.json (format gsplane.planes v1)")
+    r.add_argument(
+        "planes",
+        nargs="?",
+        help="planes.json (format gsplane.planes v1); without it planes are detected first (planemesh detect defaults)",
+    )
     r.add_argument("-o", "--output", help="output mesh (default: <mesh>_refined<suffix>)")
     r.add_argument(
         "--voxel",
@@ -68,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--grid-spacing",
         type=_non_negative,
         metavar="S",
-        help="interior grid spacing; 0 = no interior points (default: per patch, max(10δ, sqrt(area)/8))",
+        help="interior grid spacing; 0 = no interior points (default: per patch max(10δ, sqrt(area)/8))",
     )
     r.add_argument(
         "--max-distance",
@@ -78,9 +88,36 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--report", metavar="JSON", help="write a per-patch report")
     r.add_argument("--png", metavar="PNG", help="write a before/after picture (planes coloured, wireframe)")
+    r.add_argument("--save-planes", metavar="JSON", help="with detection: also write the detected planes.json")
     r.add_argument("--strict", action="store_true", help="fail if any patch cannot be refined")
-    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
-    r.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
+    _common(r)
+
+    d = sub.add_parser(
+        "detect",
+        help="find the planes of a mesh and write planes.json",
+        description="Region growing over mesh faces (smoothed normals + distance to the fitted plane), merging "
+        "of coplanar neighbours, minimum area; marks supportive planes (objects standing on them).",
+    )
+    d.add_argument("mesh", help="input mesh (PLY, OBJ, OFF, GLB, STL)")
+    d.add_argument("-o", "--output", help="planes.json to write (default: <mesh>.planes.json)")
+    d.add_argument(
+        "--angle", type=_positive, default=20.0, metavar="DEG", help="largest normal deviation in a plane (20)"
+    )
+    d.add_argument(
+        "--max-distance", type=_positive, metavar="T", help="largest vertex distance to its plane (3 x median edge)"
+    )
+    d.add_argument(
+        "--min-area", type=_non_negative, default=0.05, metavar="A", help="smallest plane area kept (0.05 units²)"
+    )
+    d.add_argument(
+        "--up",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="gravity-up direction (default: inferred from planes with objects on them)",
+    )
+    d.add_argument("--png", metavar="PNG", help="write a picture of the planes found")
+    _common(d)
     return parser
 
 
@@ -95,25 +132,48 @@ def _check_outputs(inputs: list[Path], outputs: list[Path]) -> None:
             raise _BadInput(f"{out}: is a directory")
 
 
+def _mesh_output(path: Path) -> Path:
+    from planemesh.io import MESH_SUFFIXES
+
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise _BadInput(f"{path}: unsupported output format {path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+    return path
+
+
+def _write_json(path, doc) -> None:
+    from planemesh.io import atomic_write
+
+    atomic_write(path, lambda fh: fh.write(json.dumps(doc, indent=1).encode("utf-8")))
+
+
 def _cmd_refine(args) -> int:
     import planemesh
-    from planemesh.io import MESH_SUFFIXES, atomic_write
 
     mesh_path = Path(args.mesh)
-    planes_path = Path(args.planes)
-    out_path = Path(args.output) if args.output else mesh_path.with_name(f"{mesh_path.stem}_refined{mesh_path.suffix}")
-    if out_path.suffix.lower() not in MESH_SUFFIXES:
-        raise _BadInput(
-            f"{out_path}: unsupported output format {out_path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
-        )
-    outputs = [out_path] + [Path(p) for p in (args.report, args.png) if p]
-    _check_outputs([mesh_path, planes_path], outputs)
+    planes_path = Path(args.planes) if args.planes else None
+    out_path = _mesh_output(
+        Path(args.output) if args.output else mesh_path.with_name(f"{mesh_path.stem}_refined{mesh_path.suffix}")
+    )
+    if args.save_planes and planes_path is not None:
+        raise _BadInput("--save-planes: only with plane detection (no planes.json given)")
+    outputs = [out_path] + [Path(p) for p in (args.report, args.png, args.save_planes) if p]
+    _check_outputs([mesh_path] + ([planes_path] if planes_path else []), outputs)
 
     t0 = time.perf_counter()
-    planes = planemesh.read_planes(planes_path)
-    if len(planes) == 0:
-        raise _BadInput(f"{planes_path}: planes: the file lists no planes")
+    if planes_path is not None:
+        planes = planemesh.read_planes(planes_path)
+        if len(planes) == 0:
+            raise _BadInput(f"{planes_path}: planes: the file lists no planes")
     mesh = planemesh.load_mesh(mesh_path)
+    if planes_path is None:
+        found = planemesh.detect_planes(mesh, config=planemesh.DetectConfig(progress=not args.quiet))
+        planes = found.planes
+        if len(planes) == 0:
+            raise _BadInput(f"{mesh_path}: no planes detected (try planemesh detect with a smaller --min-area)")
+        if not args.quiet:
+            print(f"detected {len(planes)} planes ({sum(p.supportive for p in planes)} supportive)")
+        if args.save_planes:
+            planemesh.write_planes(planes, args.save_planes)
     config = planemesh.RefineConfig(
         voxel_size=args.voxel,
         grid_spacing=args.grid_spacing,
@@ -122,15 +182,13 @@ def _cmd_refine(args) -> int:
         progress=not args.quiet,
     )
     result = planemesh.refine(mesh, planes, config=config)
-    colors = None
-    if mesh.vertex_colors is not None:
-        colors = mesh.vertex_colors[result.attribute_source]
+    colors = None if mesh.vertex_colors is None else mesh.vertex_colors[result.attribute_source]
     planemesh.save_mesh(out_path, result.vertices, result.faces, vertex_colors=colors)
     if args.report:
         doc = result.report()
-        doc["input"] = {"mesh": str(mesh_path), "planes": str(planes_path)}
+        doc["input"] = {"mesh": str(mesh_path), "planes": str(planes_path) if planes_path else "detected"}
         doc["output"] = str(out_path)
-        atomic_write(args.report, lambda fh: fh.write(json.dumps(doc, indent=1).encode("utf-8")))
+        _write_json(args.report, doc)
     if args.png:
         from planemesh.render import write_png
 
@@ -141,20 +199,55 @@ def _cmd_refine(args) -> int:
     if not args.quiet:
         s = result.summary()
         red = 100.0 * (1 - s["planar_vertices_after"] / max(s["planar_vertices_before"], 1))
+        left = s["planar_vertices_unrefined"]
+        note = f"; {left:,} left unrefined in skipped or small patches" if left else ""
         print(f"{mesh_path} -> {out_path}")
         print(f"  vertices        {s['vertices_before']:>10,} -> {s['vertices_after']:,}")
         print(f"  faces           {s['faces_before']:>10,} -> {s['faces_after']:,}")
-        left = s["planar_vertices_unrefined"]
-        note = f"; {left:,} left unrefined in skipped or small patches" if left else ""
         print(
             f"  planar vertices {s['planar_vertices_before']:>10,} -> {s['planar_vertices_after']:,} (-{red:.1f}%){note}"
         )
         print(
-            f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped"
-            f" (voxel {s['voxel_size']:.4g})"
+            f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped (voxel {s['voxel_size']:.4g})"
         )
         print(f"  seconds         {time.perf_counter() - t0:.2f}")
     return EXIT_OK
+
+
+def _cmd_detect(args) -> int:
+    import planemesh
+
+    mesh_path = Path(args.mesh)
+    out_path = Path(args.output) if args.output else mesh_path.with_name(f"{mesh_path.stem}.planes.json")
+    _check_outputs([mesh_path], [out_path] + ([Path(args.png)] if args.png else []))
+    if args.up is not None and not (all(math.isfinite(x) for x in args.up) and any(args.up)):
+        raise _BadInput(f"--up: expected a finite non-zero direction, got {args.up}")
+    t0 = time.perf_counter()
+    mesh = planemesh.load_mesh(mesh_path)
+    config = planemesh.DetectConfig(
+        angle_deg=args.angle,
+        max_distance=args.max_distance,
+        min_area=args.min_area,
+        up=tuple(args.up) if args.up else None,
+        progress=not args.quiet,
+    )
+    found = planemesh.detect_planes(mesh, config=config)
+    planemesh.write_planes(found.planes, out_path)
+    if args.png:
+        from planemesh.render import plane_colors, render_meshes, write_png
+
+        img = render_meshes([(mesh.vertices, mesh.faces)], face_colors=[plane_colors(found.face_plane)])
+        write_png(args.png, img)
+    if not args.quiet:
+        print(f"{mesh_path} -> {out_path}: {len(found.planes)} planes in {time.perf_counter() - t0:.2f} s")
+        for p, reg in zip(found.planes, found.regions):
+            flag = "  supportive" if p.supportive else ""
+            n = ", ".join(f"{x:+.3f}" for x in p.normal)
+            print(f"  {p.id:>3} {p.label:<10} normal ({n}) offset {p.offset:+.4f} area {reg.area:.3f}{flag}")
+    return EXIT_OK
+
+
+_COMMANDS = {"refine": _cmd_refine, "detect": _cmd_detect}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -168,11 +261,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
-    level = (
-        logging.INFO
-        if getattr(args, "verbose", False)
-        else (logging.ERROR if getattr(args, "quiet", False) else logging.WARNING)
-    )
+    if args.verbose:
+        level = logging.INFO
+    else:
+        level = logging.ERROR if args.quiet else logging.WARNING
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("planemesh: %(levelname)s: %(message)s"))
     lib_log = logging.getLogger("planemesh")
@@ -183,17 +275,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _run(args)
     finally:  # leave the process's logging as it was (main() is also called in-process)
-        lib_log.handlers[:], lib_log.level, lib_log.propagate = saved[0], saved[1], saved[2]
+        lib_log.handlers[:], lib_log.level, lib_log.propagate = saved
 
 
 def _run(args) -> int:
     from planemesh.errors import PlaneMeshError
 
     try:
-        if args.command == "refine":
-            return _cmd_refine(args)
+        return _COMMANDS[args.command](args)
     except (_BadInput, PlaneMeshError) as exc:
-        if getattr(args, "verbose", False):
+        if args.verbose:
             raise
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"planemesh {args.command}: error: {msg}", file=sys.stderr)
@@ -202,14 +293,13 @@ def _run(args) -> int:
         print("planemesh: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # unexpected: short message unless -v
-        if getattr(args, "verbose", False):
+        if args.verbose:
             raise
         print(
             f"planemesh {args.command}: internal error: {type(exc).__name__}: {exc} (run with -v for details)",
             file=sys.stderr,
         )
         return EXIT_FAILURE
-    return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

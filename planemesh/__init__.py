@@ -11,6 +11,7 @@ The Mesh Layout Refinement of GSPlane (ICLR 2026) as a standalone toolkit::
 
 from .assign import Assignment, assign_vertices_to_planes
 from .config import RefineConfig
+from .detect import DetectConfig, DetectedPlane, DetectResult, detect_planes
 from .errors import InvalidMeshError, MissingDependencyError, PatchError, PlaneMeshError, PlanesSchemaError
 from .io import MeshData, load_mesh, save_mesh
 from .pipeline import PatchReport, RefineResult, refine
@@ -24,6 +25,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Assignment",
+    "DetectConfig",
+    "DetectResult",
+    "DetectedPlane",
     "InvalidMeshError",
     "MeshData",
     "MeshTopology",
@@ -42,6 +46,7 @@ __all__ = [
     "StitchedMesh",
     "assign_vertices_to_planes",
     "build_topology",
+    "detect_planes",
     "load_mesh",
     "patch_topology",
     "read_planes",

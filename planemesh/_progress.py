@@ -16,7 +16,7 @@ class _NoBar:
         pass
 
 
-def progress_bar(*, enabled: bool, total: int, desc: str):
+def progress_bar(*, enabled: bool, total: int, desc: str, unit: str = "patch"):
     """A tqdm bar writing to stderr, or a silent stand-in with the same methods."""
     if not enabled:
         return _NoBar()
@@ -24,4 +24,5 @@ def progress_bar(*, enabled: bool, total: int, desc: str):
         from tqdm.auto import tqdm
     except ImportError:  # tqdm is a core dependency, but stay quiet if it was removed
         return _NoBar()
-    return tqdm(total=total, desc=desc, unit="patch", leave=False, dynamic_ncols=True)
+    # disable=None: silent when stderr is not a terminal (logs, CI)
+    return tqdm(total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True, disable=None)

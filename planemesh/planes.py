@@ -247,6 +247,10 @@ class PlaneSet:
     def __iter__(self):
         return iter(self.planes)
 
+    def __getitem__(self, index: int) -> Plane:
+        """The plane at position ``index`` (not its id; see :meth:`by_id`)."""
+        return self.planes[index]
+
     @property
     def ids(self) -> np.ndarray:
         """(K,) int64 plane ids in order."""

@@ -178,3 +178,40 @@ def test_png_preview(tmp_path, inputs):
     png = tmp_path / "preview.png"
     assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "o.ply"), "-q", "--png", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_detect_writes_planes(tmp_path, small_scene, capsys):
+    mesh = tmp_path / "room.ply"
+    save_mesh(mesh, small_scene.vertices, small_scene.faces)
+    out = tmp_path / "found.json"
+    assert main(["detect", str(mesh), "-o", str(out), "--up", "0", "0", "1", "--png", str(tmp_path / "p.png")]) == 0
+    text = capsys.readouterr().out
+    assert "floor" in text and "supportive" in text
+    planes = read_planes(out)
+    assert len(planes) >= 5 and any(p.supportive for p in planes)
+    assert (tmp_path / "p.png").exists()
+
+
+def test_detect_bad_up(tmp_path, inputs, capsys):
+    mesh, _ = inputs
+    _bad(capsys, ["detect", str(mesh), "-o", str(tmp_path / "x.json"), "--up", "0", "0", "0"], "--up", tmp_path)
+
+
+def test_refine_without_planes_detects_first(tmp_path, inputs, capsys):
+    mesh, _ = inputs
+    out, saved = tmp_path / "o.ply", tmp_path / "detected.json"
+    assert main(["refine", str(mesh), "-o", str(out), "--save-planes", str(saved)]) == 0
+    assert "detected" in capsys.readouterr().out
+    assert len(read_planes(saved)) >= 5
+    assert len(load_mesh(out).vertices) < 0.5 * len(load_mesh(mesh).vertices)
+
+
+def test_refine_without_planes_on_a_curved_mesh(tmp_path, capsys):
+    t = np.linspace(0, np.pi, 60)
+    z = np.linspace(0, 1.0, 30)
+    tt, zz = np.meshgrid(t, z, indexing="ij")
+    v = np.stack([0.3 * np.cos(tt).ravel(), 0.3 * np.sin(tt).ravel(), zz.ravel()], axis=1)
+    _, f = grid_plane(59, 29)
+    mesh = tmp_path / "tube.ply"
+    save_mesh(mesh, v, f)
+    _bad(capsys, ["refine", str(mesh), "-o", str(tmp_path / "o.ply")], "no planes detected", tmp_path)

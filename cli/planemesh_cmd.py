@@ -118,6 +118,38 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--png", metavar="PNG", help="write a picture of the planes found")
     _common(d)
+
+    e = sub.add_parser(
+        "evaluate",
+        help="scene-wise, planar-wise and mesh-quality metrics of a mesh against a GT mesh",
+        description="Scene-wise Accuracy / Completion / Precision / Recall / F-score (NeuralRecon-PlanarRecon "
+        "protocol, 2 cm voxels, at 5 cm and 2 cm), planar-wise Fidelity / Accuracy / Chamfer on the top-k GT planes "
+        "(AirPlanes protocol, needs --gt-planes and --pred-planes), mesh quality (counts, planar RMS, normal "
+        "consistency, open / non-manifold edges, degenerate faces).",
+    )
+    e.add_argument("pred", help="predicted mesh")
+    e.add_argument("gt", help="ground-truth mesh")
+    e.add_argument("--gt-planes", metavar="JSON", help="planes.json of the GT mesh")
+    e.add_argument("--pred-planes", metavar="JSON", help="planes.json of the prediction (e.g. the refined mesh's)")
+    e.add_argument("--k", type=int, nargs="+", default=[20, 30], help="top-k GT planes (20 30)")
+    e.add_argument(
+        "--sampling", choices=["surface", "vertices"], default="surface", help="points for scene-wise metrics"
+    )
+    e.add_argument("--plane-tol", type=_positive, default=0.01, metavar="T", help="face-to-plane tolerance (0.01)")
+    e.add_argument("--json", metavar="JSON", help="write all metrics as JSON")
+    _common(e)
+
+    x = sub.add_parser(
+        "export-planes",
+        help="write the planes-only mesh (one colour per plane), as the planar protocol needs",
+        description="Faces whose three vertices lie within --tol of a plane, split per plane (no face spans two "
+        "planes, no vertex is shared between planes), each plane in its own colour.",
+    )
+    x.add_argument("mesh", help="input mesh")
+    x.add_argument("planes", help="planes.json")
+    x.add_argument("-o", "--output", required=True, help="output mesh (PLY keeps the colours)")
+    x.add_argument("--tol", type=_positive, default=1e-6, metavar="T", help="face-to-plane tolerance (1e-6)")
+    _common(x)
     return parser
 
 
@@ -247,7 +279,82 @@ def _cmd_detect(args) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"refine": _cmd_refine, "detect": _cmd_detect}
+def _cmd_evaluate(args) -> int:
+    import planemesh
+    from planemesh.metrics import evaluate
+
+    if any(k <= 0 for k in args.k):
+        raise _BadInput(f"--k: expected positive integers, got {args.k}")
+    outputs = [Path(args.json)] if args.json else []
+    inputs = [Path(p) for p in (args.pred, args.gt, args.gt_planes, args.pred_planes) if p]
+    _check_outputs(inputs, outputs)
+    gt_planes = planemesh.read_planes(args.gt_planes) if args.gt_planes else None
+    pred_planes = planemesh.read_planes(args.pred_planes) if args.pred_planes else None
+    pred = planemesh.load_mesh(args.pred)
+    gt = planemesh.load_mesh(args.gt)
+    res = evaluate(
+        pred,
+        gt,
+        gt_planes=gt_planes,
+        pred_planes=pred_planes,
+        k=tuple(args.k),
+        plane_tol=args.plane_tol,
+        sampling=args.sampling,
+    )
+    res["input"] = {"pred": args.pred, "gt": args.gt, "gt_planes": args.gt_planes, "pred_planes": args.pred_planes}
+    if args.json:
+        _write_json(args.json, res)
+    if not args.quiet:
+        sc = res["scene"]
+        print(f"{args.pred} vs {args.gt}")
+        print(f"  scene    acc {sc['acc']:.4f}  comp {sc['comp']:.4f}  chamfer {sc['chamfer']:.4f}")
+        for t in ("5cm", "2cm"):
+            if f"fscore@{t}" in sc:
+                print(
+                    f"  @{t:<4}    prec {sc[f'prec@{t}']:.3f}  recall {sc[f'recall@{t}']:.3f}  F {sc[f'fscore@{t}']:.3f}"
+                )
+        for key, pm in res.get("planar", {}).items():
+            print(
+                f"  planar {key:<4} fidelity {pm['fidelity_cm']:.2f} cm  accuracy {pm['accuracy_cm']:.2f} cm  "
+                f"chamfer {pm['chamfer_cm']:.2f} cm ({pm['n_gt_planes']} GT planes)"
+            )
+        for who in ("pred", "gt"):
+            q = res["quality"][who]
+            line = (
+                f"  {who:<5}    vertices {q['vertices']:,}  faces {q['faces']:,}  open {q['open_edges']:,}  "
+                f"non-manifold {q['non_manifold_edges']:,}  degenerate {q['degenerate_faces']:,}"
+            )
+            if "planar_rms" in q:
+                line += f"  planar rms {q['planar_rms']:.4g}  normals {q['normal_consistency']:.4f}"
+            print(line)
+    return EXIT_OK
+
+
+def _cmd_export_planes(args) -> int:
+    import planemesh
+    from planemesh.metrics import face_plane_labels, planes_only_mesh
+
+    out = _mesh_output(Path(args.output))
+    _check_outputs([Path(args.mesh), Path(args.planes)], [out])
+    planes = planemesh.read_planes(args.planes)
+    mesh = planemesh.load_mesh(args.mesh)
+    labels = face_plane_labels(mesh.vertices, mesh.faces, planes, tol=args.tol)
+    v, f, colors, _ = planes_only_mesh(mesh.vertices, mesh.faces, labels)
+    if len(f) == 0:
+        raise _BadInput(f"{args.mesh}: no face lies within {args.tol:g} of any plane of {args.planes}")
+    planemesh.save_mesh(out, v, f, vertex_colors=colors)
+    if not args.quiet:
+        n = len(set(labels[labels >= 0].tolist()))
+        print(f"{args.mesh} -> {out}: {len(f):,} faces on {n} planes")
+    return EXIT_OK
+
+
+_COMMANDS = {
+    "refine": _cmd_refine,
+    "detect": _cmd_detect,
+    "evaluate": _cmd_evaluate,
+    "export-planes": _cmd_export_planes,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

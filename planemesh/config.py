@@ -64,6 +64,10 @@ class RefineConfig:
     flip_repair_rounds : int
         How many rounds of shrinking patches whose moved boundary would flip or
         collapse a neighbouring face (one face ring each) before giving up on them.
+    snap_leftovers : bool
+        Assigned vertices that no refined patch took (patches skipped, faces shed by
+        repairs) are moved onto their plane in place where that flips or collapses
+        none of their faces: flat, though not simplified.
     weld_duplicates : bool
         Merge vertices with bitwise-equal coordinates before refining (triangle
         soups, meshes split at UV/normal seams).  Output ids then refer to the
@@ -87,9 +91,10 @@ class RefineConfig:
     grid_spacing_factor: float = 10.0
     grid_cells: float = 8.0
     grid_margin: float = 0.5
-    min_patch_faces: int = 4
+    min_patch_faces: int = 1
     repair_iterations: int = 4
     flip_repair_rounds: int = 8
+    snap_leftovers: bool = True
     weld_duplicates: bool = True
     strict: bool = False
     progress: bool = False

@@ -50,6 +50,7 @@ __all__ = [
     "planes_only_mesh",
     "sample_labelled",
     "evaluate",
+    "planar_reference",
 ]
 
 
@@ -303,6 +304,34 @@ def mesh_quality(
     return out
 
 
+def planar_reference(
+    vertices,
+    faces,
+    face_labels,
+    planes: PlaneSet,
+    *,
+    n_samples: int = 200_000,
+    margin: float = 0.02,
+    max_distance: float | None = None,
+) -> tuple:
+    """Samples of the interiors of labelled planar regions, for :func:`mesh_quality` ``gt_planar``.
+
+    Samples on faces with ``face_labels >= 0``, less those within ``margin`` of another
+    surface (and, with ``max_distance``, those farther than it from their plane).
+    With a GT mesh and GT planes this measures planarity against the truth;
+    with an input mesh and the planes it was refined with (``RefineResult.input_vertex_plane``
+    turned into face labels) it measures every output, a peer's too, against those planes.
+    """
+    pts, lab = sample_labelled(vertices, faces, face_labels, n_samples, seed=1)
+    if len(pts) == 0:
+        return pts, lab, planes
+    core = _plane_interiors(vertices, faces, face_labels, pts, lab, margin=margin)
+    if max_distance is not None:
+        eq = planes.as_array()
+        core &= np.abs(np.einsum("ij,ij->i", pts, eq[lab, :3]) + eq[lab, 3]) <= max_distance
+    return pts[core], lab[core], planes
+
+
 def _plane_interiors(vertices, faces, labels, pts, pts_labels, *, margin: float) -> np.ndarray:
     """Mask of planar samples farther than ``margin`` from any sample of another surface."""
     other = np.where(labels >= 0, labels, -1)
@@ -385,10 +414,9 @@ def evaluate(
     gt_planar = None
     if gt_planes is not None and len(gt_planes):
         glab = face_plane_labels(vg, fg, gt_planes, tol=plane_tol)
+        gt_planar = planar_reference(vg, fg, glab, gt_planes, n_samples=n_planar_samples, margin=planar_margin)
+        gpts, glab_s = gt_planar[0], gt_planar[1]
         gpts, glab_s = sample_labelled(vg, fg, glab, n_planar_samples, seed=1)
-        if len(gpts):
-            core = _plane_interiors(vg, fg, glab, gpts, glab_s, margin=planar_margin)
-            gt_planar = (gpts[core], glab_s[core], gt_planes)
         if pred_planes is not None and len(pred_planes) and len(gpts):
             plab = face_plane_labels(vp, fp, pred_planes, tol=plane_tol)
             ppts, plab_s = sample_labelled(vp, fp, plab, n_planar_samples, seed=2)

@@ -314,7 +314,10 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         bar.close()
 
     pairs = [(p, t) for p, t, _, _ in results]
-    stitched = stitch_patches(vertices, faces, pairs)
+    snapped = (
+        _snap_leftovers(vertices, faces, pairs, assignment.vertex_plane, planes) if config.snap_leftovers else None
+    )
+    stitched = stitch_patches(vertices, faces, pairs, snapped=snapped)
     for patch, tri, repairs, why in results:
         reports.append(
             PatchReport(
@@ -452,6 +455,47 @@ def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
         if mine.size:
             hit[i] = mine
     return hit
+
+
+def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, rounds: int = 20):
+    """Move assigned vertices that no refined patch took (skipped patches, faces shed by repairs)
+    onto their plane, in place, where that flips or collapses none of their faces.
+
+    Returns ``(ids, positions, plane)`` for :func:`stitch_patches`.
+    """
+    pos = moved_positions(vertices, pairs)
+    removed = np.zeros(len(faces), dtype=bool)
+    for p, _ in pairs:
+        removed[p.face_ids] = True
+    moved = np.any(pos != vertices, axis=1)
+    kept = faces[~removed]
+    used = np.zeros(len(vertices), dtype=bool)
+    used[kept.ravel()] = True
+    cand = np.flatnonzero((vertex_plane >= 0) & ~moved & used)
+    if cand.size == 0:
+        return None
+    eq = planes.as_array()
+    k = vertex_plane[cand]
+    target = vertices[cand] - (np.einsum("ij,ij->i", vertices[cand], eq[k, :3]) + eq[k, 3])[:, None] * eq[k, :3]
+    scale2 = float(np.ptp(vertices, axis=0).max()) ** 2
+    active = np.ones(cand.size, dtype=bool)
+    touch = kept[np.isin(kept, cand).any(axis=1)]
+    n_old = face_normals(vertices, touch)
+    old_ok = np.linalg.norm(n_old, axis=1) > 1e-12 * scale2
+    for _ in range(rounds):
+        trial = pos.copy()
+        trial[cand[active]] = target[active]
+        n_new = face_normals(trial, touch)
+        bad = old_ok & ((np.einsum("ij,ij->i", n_old, n_new) <= 0) | (np.linalg.norm(n_new, axis=1) <= 1e-12 * scale2))
+        if not bad.any():
+            break
+        offenders = np.isin(cand, touch[bad].ravel())
+        if not (offenders & active).any():
+            break
+        active &= ~offenders
+    else:
+        return None
+    return cand[active], target[active], k[active]
 
 
 def _attribute_source(vertices, stitched, results) -> np.ndarray:

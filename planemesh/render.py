@@ -141,7 +141,8 @@ def _rasterise(p2, depth, faces, shade, width, height, edge_px=0.9):
     l1 = ((b[:, 1] - c[:, 1]) * (cx - c[:, 0]) + (c[:, 0] - b[:, 0]) * (cy - c[:, 1])) / den
     l2 = ((c[:, 1] - a[:, 1]) * (cx - c[:, 0]) + (a[:, 0] - c[:, 0]) * (cy - c[:, 1])) / den
     l3 = 1 - l1 - l2
-    hit = good & (l1 >= 0) & (l2 >= 0) & (l3 >= 0)
+    eps = -1e-9  # pixel centres on a shared edge belong to both triangles (no cracks in the picture)
+    hit = good & (l1 >= eps) & (l2 >= eps) & (l3 >= eps)
     owner, px, py, l1, l2, l3 = owner[hit], px[hit], py[hit], l1[hit], l2[hit], l3[hit]
     z = l1 * zt[owner, 0] + l2 * zt[owner, 1] + l3 * zt[owner, 2]
     # distance to the nearest edge in pixels: barycentric / gradient length

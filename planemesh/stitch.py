@@ -53,6 +53,8 @@ def stitch_patches(
     vertices: np.ndarray,
     faces: np.ndarray,
     results: list[tuple[PatchTopology, PatchTriangulation]],
+    *,
+    snapped: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> StitchedMesh:
     """Replace each patch's faces by its new triangulation.
 
@@ -62,11 +64,16 @@ def stitch_patches(
     faces : (M, 3) int64
     results : list of (PatchTopology, PatchTriangulation)
         Patches must not share faces.
+    snapped : (ids (S,), positions (S, 3), plane (S,)), optional
+        Further vertices moved onto their plane in place (faces kept as they are).
     """
     n, m = len(vertices), len(faces)
     pos = moved_positions(vertices, results)
     removed = np.zeros(m, dtype=bool)
     plane_of = np.full(n, -1, dtype=np.int64)
+    if snapped is not None and len(snapped[0]):
+        pos[snapped[0]] = snapped[1]
+        plane_of[snapped[0]] = snapped[2]
     new_pts, new_faces, new_plane = [], [], []
     next_id = n
     for patch, tri in results:

@@ -242,7 +242,8 @@ def test_triangle_soup_is_welded(small_scene):
     assert res.n_planar_vertices_before == base.n_planar_vertices_before
     assert np.allclose(_canonical(res), _canonical(base), atol=1e-9)
     off = refine((v, f), planes, config=RefineConfig(weld_duplicates=False))
-    assert off.n_patches_refined == 0
+    assert all(p.n_faces_before == 1 for p in off.patches)  # without welding every face is its own patch
+    assert off.n_vertices > 2 * res.n_vertices
 
 
 def test_flipped_input_faces_inside_a_plane_are_healed(small_scene, rng):

@@ -1,0 +1,51 @@
+"""Make synthetic benchmark scenes: GT mesh + planes, TSDF reconstruction, posed images (COLMAP text).
+
+    python data/make_scenes.py                                  # the shipped scene, data/scenes/tiny_0
+    python data/make_scenes.py --size medium --seed 3 --out /tmp/scenes   # a larger one, on demand
+
+Sizes (room extent, TSDF voxel, views; reconstruction vertices roughly): tiny (2.6-3.2 m, 3 cm, 24; ~90k),
+small (3-4 m, 2 cm, 40; ~300k), medium (4-5.5 m, 1.2 cm, 80; ~1M), large (5-7 m, 8 mm, 140; ~2M),
+xl (6-8 m, 6.5 mm, 200).  Deterministic by seed.  Needs scikit-image (pip install -e ".[synthetic]").
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from planemesh.scenes import SCENE_SIZES, build_scene, random_room
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", choices=list(SCENE_SIZES), default="tiny")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=str(Path(__file__).parent / "scenes"), help="parent folder")
+    parser.add_argument("--width", type=int, default=None, help="image width (default 160 for tiny, else 320)")
+    parser.add_argument("--no-images", action="store_true", help="skip RGB/depth/normal images")
+    args = parser.parse_args()
+    _, voxel, views = SCENE_SIZES[args.size]
+    width = args.width or (160 if args.size == "tiny" else 320)
+    out = Path(args.out) / f"{args.size}_{args.seed}"
+    t0 = time.perf_counter()
+    built = build_scene(
+        random_room(args.seed, args.size),
+        voxel=voxel,
+        n_views=views,
+        out=out,
+        width=width,
+        height=width * 3 // 4,
+        images=not args.no_images,
+        seed=args.seed,
+    )
+    m = built.meta
+    print(
+        f"{out}: GT {m['gt_vertices']:,} vertices, reconstruction {m['recon_vertices']:,} vertices, "
+        f"{len(built.gt_planes)} GT planes, {m['points']:,} sparse points, {views} views "
+        f"({time.perf_counter() - t0:.1f} s)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -18,6 +18,8 @@ The rule, in three steps:
    cross it.  A vertex reached by several planes goes to the nearest plane.
 3. **Islands.**  Small unassigned islands enclosed by one plane (noise bumps)
    that stay within 2τ of it join that plane.
+4. **Opening.**  Each region is opened morphologically (one ring): spurs and
+   one-vertex bridges, which would pinch its boundary, are dropped.
 
 τ (``max_distance``) is, unless given, estimated per plane from the residuals of
 its seeds: ``clip(3 * 1.4826 * MAD, δ, max_distance_factor * δ)``.
@@ -86,13 +88,19 @@ def _seed_from_points(vertices, planes: PlaneSet, delta: float, config: RefineCo
     best_plane = np.full(n, -1, dtype=np.int64)
     best_dist = np.full(n, np.inf)
     n_close = np.zeros(n, dtype=np.int64)
+    # candidates per plane from its points' bounding box: a slice of the x-sorted vertices, then y, z
+    x_order = np.argsort(vertices[:, 0], kind="stable")
+    xs = vertices[x_order, 0]
     for k, plane in enumerate(planes):
         pts = plane.points
         if pts is None or len(pts) == 0:
             continue
         lo = pts.min(axis=0) - r_seed
         hi = pts.max(axis=0) + r_seed
-        cand = np.flatnonzero(np.all((vertices >= lo) & (vertices <= hi), axis=1))
+        i0, i1 = np.searchsorted(xs, [lo[0], hi[0]], side="left")[0], np.searchsorted(xs, hi[0], side="right")
+        cand = x_order[i0:i1]
+        sub = vertices[cand, 1:]
+        cand = cand[np.all((sub >= lo[1:]) & (sub <= hi[1:]), axis=1)]
         if cand.size == 0:
             continue
         d, _ = cKDTree(pts).query(vertices[cand], k=1, distance_upper_bound=r_seed)
@@ -145,7 +153,6 @@ def assign_vertices_to_planes(
     seed_mask = np.zeros(n, dtype=bool)
     tolerance = np.zeros(k_planes)
     has_faces = topology.vertex_face_count > 0
-    grow_candidates = []
     for k, plane in enumerate(planes):
         dist = vertices @ eq[k, :3] + eq[k, 3]
         agree = np.abs(normals @ eq[k, :3]) >= cos_min
@@ -161,14 +168,19 @@ def assign_vertices_to_planes(
         seed_mask |= seeds
         free = seeds & (label < 0)
         label[free] = k
-        grow_candidates.append((dist, agree, tol))
 
     if config.grow:
         best = np.full(n, np.inf)
         grown = np.full(n, -1, dtype=np.int64)
-        for k, (dist, agree, tol) in enumerate(grow_candidates):
-            region = ((np.abs(dist) <= tol) & agree & (label < 0) & ~blocked) | (label == k)
-            ids, comp, n_comp = subgraph_components(topology.edges, region)
+        for k in range(k_planes):
+            # recomputed rather than kept: K planes x N vertices would not fit for large meshes
+            dist = vertices @ eq[k, :3] + eq[k, 3]
+            region = np.abs(dist) <= tolerance[k]
+            region &= (label < 0) & ~blocked
+            idx = np.flatnonzero(region)
+            region[idx[np.abs(normals[idx] @ eq[k, :3]) < cos_min]] = False
+            region |= label == k
+            ids, comp, n_comp = subgraph_components(topology, region)
             if n_comp == 0:
                 continue
             has_seed = np.zeros(n_comp, dtype=bool)
@@ -182,14 +194,39 @@ def assign_vertices_to_planes(
 
     if config.max_island_vertices > 0:
         label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
+    if config.open_regions:
+        label = _open_regions(topology, label)
     label[~has_faces] = -1  # vertices no face uses are not part of any surface
     return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta)
+
+
+def _open_regions(topology, label):
+    """Morphological opening of each plane's region on the mesh graph (one ring).
+
+    Erode (drop vertices with a neighbour of another label or none), then dilate back
+    within the original region: spurs, one-vertex bridges and threads thinner than
+    two rings disappear.  Those are what make a noisy region's boundary pinch.
+    """
+    e = topology.edges
+    a, b = e[:, 0], e[:, 1]
+    border = np.zeros(len(label), dtype=bool)
+    diff = label[a] != label[b]
+    border[a[diff]] = True
+    border[b[diff]] = True
+    core = (label >= 0) & ~border
+    keep = core.copy()
+    same = label[a] == label[b]
+    keep[b[same & core[a]]] = True
+    keep[a[same & core[b]]] = True
+    out = label.copy()
+    out[(label >= 0) & ~keep] = -1
+    return out
 
 
 def _absorb_islands(vertices, topology, label, eq, tolerance, max_size):
     """Step 3: give small enclosed unassigned islands to the single plane around them."""
     free = label < 0
-    ids, comp, n_comp = subgraph_components(topology.edges, free)
+    ids, comp, n_comp = subgraph_components(topology, free)
     if n_comp == 0:
         return label
     size = np.bincount(comp, minlength=n_comp)

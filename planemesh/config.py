@@ -47,6 +47,9 @@ class RefineConfig:
     max_island_vertices : int
         Unassigned islands of at most this many vertices, enclosed by one plane's
         vertices and within 2τ of it, are absorbed into that plane (noise bumps).
+    open_regions : bool
+        Morphological opening (one ring) of each plane's region: drops spurs and
+        one-vertex bridges that would pinch the boundary of noisy regions.
     grid_spacing : float or None
         Spacing of the interior grid on each patch.  None: per patch
         ``max(grid_spacing_factor * δ, sqrt(patch area) / grid_cells)``.
@@ -56,11 +59,18 @@ class RefineConfig:
     grid_margin : float
         Grid points closer than ``grid_margin * spacing`` to the patch boundary are
         dropped (avoids slivers).
+    tile_size : float or None
+        A patch of at least ``min_tile_faces`` faces that cannot be refined as a whole
+        (pinch, fold) is cut into square tiles of this side on its plane and each tile is
+        retried: a defect then costs one tile.  None: ``tile_size_factor * δ``; 0: no tiles.
+    tile_size_factor : float
+    min_tile_faces : int
     min_patch_faces : int
-        Patches with fewer faces are left as they are.
+        Patches with fewer faces are not re-triangulated (their vertices are still
+        moved onto the plane by ``snap_leftovers``).
     repair_iterations : int
         How many times a patch whose boundary pinches or self-intersects when
-        projected is shrunk (by one more face ring each time) and retried.
+        projected is shrunk (by ``1 + repairs // 2`` face rings) and retried.
     flip_repair_rounds : int
         How many rounds of shrinking patches whose moved boundary would flip or
         collapse a neighbouring face (one face ring each) before giving up on them.
@@ -87,12 +97,16 @@ class RefineConfig:
     normal_angle_deg: float = 45.0
     normal_smoothing: int = 2
     max_island_vertices: int = 64
+    open_regions: bool = True
     grid_spacing: float | None = None
     grid_spacing_factor: float = 10.0
     grid_cells: float = 8.0
     grid_margin: float = 0.5
-    min_patch_faces: int = 1
-    repair_iterations: int = 4
+    tile_size: float | None = None
+    tile_size_factor: float = 150.0
+    min_tile_faces: int = 20_000
+    min_patch_faces: int = 4
+    repair_iterations: int = 6
     flip_repair_rounds: int = 8
     snap_leftovers: bool = True
     weld_duplicates: bool = True

@@ -286,11 +286,14 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     runner = _PatchRunner(vertices, topology, planes, config, delta)
     try:
         runner.drain(queue, results, reports, bar)
-        # moving boundary vertices onto their plane must not flip or collapse the faces around them:
-        # shrink the offending patches there and retry; give up on a patch after flip_repair_rounds
+        # moving boundary vertices onto their plane must not flip or collapse the faces around them, and
+        # new faces must not make an edge non-manifold: shrink the offending patches there and retry;
+        # give up on a patch after flip_repair_rounds
         flip_round = 0
         while True:
             hit = _flipping_patches(vertices, faces, results)
+            for i, bad in _edge_conflicts(faces, results).items():
+                hit[i] = np.union1d(hit.get(i, np.zeros(0, dtype=np.int64)), bad)
             if not hit:
                 break
             flip_round += 1
@@ -301,12 +304,16 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
                     continue
                 patch, _tri, repairs, _why = item
                 if flip_round > config.flip_repair_rounds:
-                    reason = "would flip or degenerate neighbouring faces"
+                    reason = "would flip or degenerate neighbouring faces, or make an edge non-manifold"
                     runner.skip(reports, patch.plane_index, patch.face_ids, reason, repairs)
                     continue
                 remaining = shrink_patch(topology, patch.face_ids, hit[i], rings=1)
-                for comp in split_patches(topology, remaining):
-                    queue.append((patch.plane_index, comp, repairs, "neighbouring face would flip"))
+                comps = split_patches(topology, remaining)
+                if not comps:
+                    reason = "nothing left after shrinking away flipping faces or edge clashes"
+                    runner.skip(reports, patch.plane_index, patch.face_ids, reason, repairs)
+                for comp in comps:
+                    queue.append((patch.plane_index, comp, repairs, "neighbouring face would flip or edge clash"))
                     bar.total += 1
             results = keep
             runner.drain(queue, results, reports, bar)
@@ -355,6 +362,31 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         n_faces_before=len(faces),
         seconds=time.perf_counter() - t0,
     )
+
+
+def _tiles(vertices, topology, face_ids, plane, config, delta) -> list[np.ndarray]:
+    """Split a large patch that has a defect into square tiles on its plane (cut along mesh edges).
+
+    Tiles share their seam vertices, which every tile moves onto the same plane, so
+    they stitch without cracks; a defect (pinch, fold) then costs one tile, not a whole
+    floor, and each constrained triangulation stays small.
+    """
+    size = config.tile_size if config.tile_size is not None else config.tile_size_factor * delta
+    if size <= 0:
+        return [face_ids]
+    origin, u, v = plane.frame()
+    cent = vertices[topology.faces[face_ids]].mean(axis=1) - origin
+    iu = np.floor((cent @ u) / size).astype(np.int64)
+    iv = np.floor((cent @ v) / size).astype(np.int64)
+    if iu.max() == iu.min() and iv.max() == iv.min():
+        return [face_ids]
+    key = (iu - iu.min()) * (int(iv.max() - iv.min()) + 1) + (iv - iv.min())
+    order = np.argsort(key, kind="stable")
+    bounds = np.flatnonzero(np.diff(key[order])) + 1
+    out = []
+    for part in np.split(face_ids[order], bounds):
+        out.extend(split_patches(topology, part))
+    return out
 
 
 class _PatchRunner:
@@ -414,11 +446,22 @@ class _PatchRunner:
                 if not isinstance(out, PatchProblem):
                     results.append((patch, out, repairs, why))
                     continue
+            if face_ids.size >= cfg.min_tile_faces and not why.startswith("tile"):
+                # a large patch with a defect: retry it in tiles, so a defect costs one tile
+                tiles = _tiles(self.vertices, self.topology, face_ids, self.planes.planes[k], cfg, self.delta)
+                if len(tiles) > 1:
+                    for t in tiles:
+                        queue.append((k, t, 0, f"tile of a patch with: {out.reason}"))
+                    bar.total += len(tiles)
+                    continue
             if out.bad_vertex_ids.size and repairs < cfg.repair_iterations:
-                remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=repairs + 1)
+                rings = 1 + repairs // 2  # widen slowly: shrinking by many rings opens new defects
+                remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=rings)
                 comps = split_patches(self.topology, remaining)
+                if not comps:
+                    self.skip(reports, k, face_ids, f"nothing left after repair: {out.reason}", repairs)
                 for comp in comps:
-                    queue.append((k, comp, repairs + 1, out.reason))
+                    queue.append((k, comp, repairs + 1, why if why.startswith("tile") else out.reason))
                 bar.total += len(comps)
                 continue
             self.skip(reports, k, face_ids, out.reason, repairs)
@@ -455,6 +498,47 @@ def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
         if mine.size:
             hit[i] = mine
     return hit
+
+
+def _edge_conflicts(faces, results) -> dict[int, np.ndarray]:
+    """Refined patches whose new faces would make an edge non-manifold.
+
+    A constrained triangulation may add a chord between two boundary vertices that
+    an untouched face (or another patch's new faces) already joins; the edge would
+    then carry three or more faces.  Returns {index into results: the chord's vertices}.
+    """
+    if not results:
+        return {}
+    n = np.int64(max(int(faces.max()) + 1, 1) if len(faces) else 1)
+    removed = np.zeros(len(faces), dtype=bool)
+    new_faces, owner = [], []
+    next_id = n
+    for i, (p, t, *_) in enumerate(results):
+        removed[p.face_ids] = True
+        g = len(t.grid_points)
+        l2g = np.r_[t.boundary_vertex_ids, np.arange(next_id, next_id + g)]
+        next_id += g
+        new_faces.append(l2g[t.faces])
+        owner.append(np.full(len(t.faces), i, dtype=np.int64))
+    new_f = np.vstack(new_faces)
+    new_owner = np.concatenate(owner)
+    all_f = np.vstack([faces[~removed], new_f])
+    is_new = np.r_[np.zeros(int((~removed).sum()), bool), np.ones(len(new_f), bool)]
+    he = all_f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    big = np.int64(next_id)
+    key = np.minimum(he[:, 0], he[:, 1]) * big + np.maximum(he[:, 0], he[:, 1])
+    uniq, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+    from_new = np.zeros(uniq.size, dtype=bool)
+    from_new[inv[np.repeat(is_new, 3)]] = True
+    bad_edge = (count > 2) & from_new
+    if not bad_edge.any():
+        return {}
+    he_bad = bad_edge[inv] & np.repeat(is_new, 3)
+    rows = np.flatnonzero(he_bad) // 3 - int((~removed).sum())
+    hit: dict[int, list] = {}
+    for r, e in zip(new_owner[rows], he[he_bad]):
+        hit.setdefault(int(r), []).extend(int(x) for x in e if x < n)
+    return {i: np.unique(np.asarray(v, dtype=np.int64)) for i, v in hit.items()}
 
 
 def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, rounds: int = 20):

@@ -168,10 +168,13 @@ def retriangulate_patch(
     areas = np.array([_signed_area(xy[s : s + n]) for s, n in zip(starts, sizes)])
     outer = np.flatnonzero(areas > 0)
     if outer.size != 1:
-        return PatchProblem(
-            f"projected boundary has {outer.size} counter-clockwise loops (expected 1 outer loop)",
-            np.zeros(0, dtype=np.int64),
-        )
+        # extra counter-clockwise loops are holes whose projection folded over (noise around a
+        # small hole): shrink the patch there; without any, the patch is not a disk on this plane
+        bad = np.zeros(0, dtype=np.int64)
+        if outer.size > 1:
+            main = outer[np.argmax(areas[outer])]
+            bad = np.concatenate([patch.loops[k] for k in outer if k != main])
+        return PatchProblem(f"projected boundary has {outer.size} counter-clockwise loops (expected 1 outer loop)", bad)
 
     # exact duplicates after projection make the polygon degenerate
     _, first, counts = np.unique(xy, axis=0, return_index=True, return_counts=True)

@@ -637,8 +637,24 @@ def tsdf_mesh(
     hi = np.asarray(scene.room_hi, float) + pad
     shape = tuple(int(x) for x in np.ceil((hi - lo) / voxel) + 1)
     n_vox = int(np.prod(shape))
-    tsdf_sum = np.zeros(n_vox, dtype=np.float64)
-    w_sum = np.zeros(n_vox, dtype=np.float64)
+    tsdf_sum = np.zeros(n_vox, dtype=np.float32)
+    w_sum = np.zeros(n_vox, dtype=np.float32)
+    pending_idx: list = []
+    pending_val: list = []
+    n_pending = 0
+
+    def flush():
+        # one pass over the volume for many views' updates (bincount's cost grows with the volume)
+        nonlocal n_pending
+        if not pending_idx:
+            return
+        idx = np.concatenate(pending_idx)
+        tsdf_sum[:] += np.bincount(idx, weights=np.concatenate(pending_val), minlength=n_vox).astype(np.float32)
+        w_sum[:] += np.bincount(idx, minlength=n_vox).astype(np.float32)
+        pending_idx.clear()
+        pending_val.clear()
+        n_pending = 0
+
     trunc = trunc_voxels * voxel
     steps = np.arange(-int(math.ceil(trunc / voxel)), int(math.ceil(trunc / voxel)) + 1) * voxel
     planes = _plane_table(scene)
@@ -661,12 +677,13 @@ def tsdf_mesh(
             centre = lo + ijk * voxel
             sdf = rr - np.einsum("ij,ij->i", centre - o, dd)  # projective distance along the ray
             keep = sdf > -trunc
-            flat = np.ravel_multi_index(ijk[keep].T, shape)
-            val = np.clip(sdf[keep], -trunc, trunc) / trunc
-            tsdf_sum += np.bincount(flat, weights=val, minlength=n_vox)
-            w_sum += np.bincount(flat, minlength=n_vox)
+            pending_idx.append(np.ravel_multi_index(ijk[keep].T, shape))
+            pending_val.append((np.clip(sdf[keep], -trunc, trunc) / trunc).astype(np.float32))
+            n_pending += int(keep.sum())
+        if n_pending > 20_000_000 or k == len(cameras) - 1:
+            flush()
     seen = w_sum > 0
-    tsdf = np.ones(n_vox)
+    tsdf = np.ones(n_vox, dtype=np.float32)
     tsdf[seen] = tsdf_sum[seen] / w_sum[seen]
     vol = tsdf.reshape(shape)
     seen3 = seen.reshape(shape)

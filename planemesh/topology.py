@@ -117,12 +117,15 @@ def median_edge_length(vertices: np.ndarray, edges: np.ndarray) -> float:
     return float(np.median(np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)))
 
 
-def subgraph_components(edges: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Connected components of the graph induced by the vertices in ``mask``.
+
+    Only the adjacency rows of the masked vertices are read, so the cost follows the
+    size of the subgraph, not of the mesh.
 
     Parameters
     ----------
-    edges : (E, 2) int
+    topology : MeshTopology
     mask : (N,) bool
 
     Returns
@@ -138,9 +141,13 @@ def subgraph_components(edges: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray
         return ids, np.zeros(0, dtype=np.int64), 0
     local = np.full(len(mask), -1, dtype=np.int64)
     local[ids] = np.arange(ids.size)
-    keep = mask[edges[:, 0]] & mask[edges[:, 1]]
-    e = local[edges[keep]]
-    g = sp.coo_matrix((np.ones(len(e), dtype=bool), (e[:, 0], e[:, 1])), shape=(ids.size, ids.size))
+    adj = topology.adjacency
+    start, count = adj.indptr[ids], adj.indptr[ids + 1] - adj.indptr[ids]
+    offsets = np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
+    nb = adj.indices[offsets]
+    src = np.repeat(np.arange(ids.size), count)
+    keep = mask[nb]
+    g = sp.coo_matrix((np.ones(int(keep.sum()), dtype=bool), (src[keep], local[nb[keep]])), shape=(ids.size, ids.size))
     n_comp, labels = connected_components(g, directed=False)
     return ids, labels.astype(np.int64), int(n_comp)
 

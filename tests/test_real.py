@@ -24,8 +24,8 @@ def test_kinect_table_becomes_flat_and_light(kinect):
     assert res.n_planar_vertices_before > 50_000
     assert res.n_planar_vertices < 0.1 * res.n_planar_vertices_before
     assert res.n_vertices < 0.6 * len(kinect.vertices)
-    main = max((p for p in res.patches if p.status == "refined"), key=lambda p: p.n_faces_before)
-    assert main.n_faces_before > 100_000
+    # the table is refined (in tiles of 250 δ): most of its faces went into refined patches
+    assert sum(p.n_faces_before for p in res.patches if p.status == "refined") > 150_000
     # the mug is not flattened: vertices well above the table keep their positions
     above = kinect.vertices @ plane[:3] + plane[3]
     far = np.abs(above) > 0.02

@@ -258,3 +258,31 @@ def test_flipped_input_faces_inside_a_plane_are_healed(small_scene, rng):
     assert res.n_planar_vertices <= base.n_planar_vertices * 1.02
     assert orientation_conflicts(res.n_vertices, res.faces) < 0.5 * orientation_conflicts(len(small_scene.vertices), f)
     check_refinement(small_scene.vertices, f, planes, res)
+
+
+def test_chord_that_already_exists_outside_is_not_duplicated():
+    """A rhombus patch whose short diagonal a-c is also an edge of a face outside the patch:
+    the constrained Delaunay would add a-c again and make it non-manifold."""
+    from planemesh.testing import edge_stats
+
+    v = np.array([[-1, 0, 0], [0, -2, 0], [1, 0, 0], [0, 2, 0], [0.1, 0.1, 0], [0, 0, 1.0]], float)
+    a, b, c, d, e, x = range(6)
+    f = np.array([[a, b, e], [b, c, e], [c, d, e], [d, a, e], [a, c, x]])
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
+    res = refine((v, f), planes, config=RefineConfig(grid_spacing=0, max_distance=0.5))
+    assert edge_stats(res.n_vertices, res.faces)["non_manifold"] == 0
+    check_refinement(v, f, planes, res)
+    assert res.patches and all(p.status == "skipped" for p in res.patches)
+
+
+def test_shipped_tsdf_scene_invariants():
+    from pathlib import Path
+
+    from planemesh import detect_planes, load_mesh
+
+    root = Path(__file__).resolve().parents[1] / "data" / "scenes" / "tiny_0"
+    mesh = load_mesh(root / "recon_mesh.ply")
+    found = detect_planes(mesh)
+    res = refine(mesh, found.planes)
+    check_refinement(mesh.vertices, mesh.faces, found.planes, res)
+    assert res.n_planar_vertices < 0.2 * res.n_planar_vertices_before

@@ -1,0 +1,302 @@
+"""Benchmark: planemesh refine against quadric-decimation peers at the same final vertex count.
+
+    python bench/run_bench.py                 # writes BENCHMARKS.md (about 15 minutes on 2 cores)
+    python bench/run_bench.py --quick         # one small scene, for a smoke run
+
+Needs the bench extra: pip install -e ".[bench,synthetic]".
+
+Inputs: synthetic scenes (planemesh.scenes: TSDF fusion of noisy ray-cast depth, ~250k and ~1.3M vertices,
+exact GT mesh and planes) and the real Kinect meshes of ../shared/data/real when present.  Planes come from
+``planemesh detect`` on the input (no GT leaks into refinement).  The peers run at the vertex count refine
+reached: ``fast_simplification.simplify(target_count=F)`` and pymeshlab
+``meshing_decimation_quadric_edge_collapse(targetfacenum=F, planarquadric=True, preserveboundary=True)``,
+with F tuned until the vertex count matches within 2%.  Every tool runs 3 times in its own process; the table
+gives the median compute seconds and the largest peak RSS.
+
+Metrics (planemesh.metrics): planar vertices, RMS distance of planar vertices to their plane and area-weighted
+normal consistency of planar faces, measured the same way for every output against (a) the detected planes
+on the interiors of the input's planar regions ("own") and (b) the GT planes on the GT planar interiors
+("GT"); F-score at 5 cm and 2 cm against the GT mesh (against the input for real scans); open and
+non-manifold edges.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+sys.path.insert(0, str(REPO))
+
+from planemesh import (  # noqa: E402
+    Plane,
+    PlaneSet,
+    detect_planes,
+    load_mesh,
+    read_planes,
+    refine,
+    save_mesh,
+    write_planes,
+)
+from planemesh.metrics import mesh_quality, planar_reference, scene_metrics  # noqa: E402
+from planemesh.regions import planar_face_labels  # noqa: E402
+from planemesh.scenes import SCENE_SIZES, build_scene, random_room  # noqa: E402
+
+
+def run_worker(*args) -> dict:
+    cmd = [sys.executable, str(HERE / "worker.py"), *map(str, args)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def timed(*args, runs: int = 3) -> dict:
+    rs = [run_worker(*args) for _ in range(runs)]
+    return {
+        "seconds": statistics.median(r["seconds"] for r in rs),
+        "peak_mb": max(r["peak_mb"] for r in rs),
+        "vertices": rs[-1]["vertices"],
+        "faces": rs[-1]["faces"],
+        "all_seconds": [r["seconds"] for r in rs],
+    }
+
+
+def match_faces(tool, mesh_path, out_path, target_vertices, n_faces_in) -> int:
+    """Face target for which ``tool`` ends at ``target_vertices`` (within 2%)."""
+    faces = int(2 * target_vertices)
+    best = None
+    for _ in range(6):
+        faces = int(np.clip(faces, 4, n_faces_in))
+        r = run_worker(tool, mesh_path, out_path, "--faces", faces)
+        err = r["vertices"] / target_vertices - 1
+        if best is None or abs(err) < abs(best[1]):
+            best = (faces, err)
+        if abs(err) <= 0.02:
+            break
+        faces = int(faces * target_vertices / max(r["vertices"], 1))
+    return best[0]
+
+
+def quality_row(name, mesh, refs, gt_mesh, timing=None):
+    v, f = mesh
+    row = {"tool": name}
+    own = mesh_quality((v, f), gt_planar=refs["own"], radius=0.01)
+    row.update(
+        {
+            "vertices": own["vertices"],
+            "planar_vertices": own["planar_vertices"],
+            "planar_rms_own": own["planar_rms"],
+            "normals_own": own["normal_consistency"],
+            "open": own["open_edges"],
+            "non_manifold": own["non_manifold_edges"],
+        }
+    )
+    if refs.get("gt") is not None:
+        g = mesh_quality((v, f), gt_planar=refs["gt"], radius=0.01)
+        row.update({"planar_rms_gt": g["planar_rms"], "normals_gt": g["normal_consistency"]})
+    sm = scene_metrics((v, f), gt_mesh)
+    row.update({"f5": sm["fscore@5cm"], "f2": sm["fscore@2cm"]})
+    if timing:
+        row.update({"seconds": timing["seconds"], "peak_mb": timing["peak_mb"]})
+    return row
+
+
+def bench_input(name, mesh_path, work, gt=None, log=print):
+    mesh = load_mesh(mesh_path)
+    t0 = time.perf_counter()
+    found = detect_planes(mesh)
+    t_detect = time.perf_counter() - t0
+    planes_path = work / f"{name}.planes.json"
+    write_planes(found.planes, planes_path)
+    res = refine(mesh, found.planes)
+    labels = planar_face_labels(mesh.faces, res.input_vertex_plane)
+    refs = {"own": planar_reference(mesh.vertices, mesh.faces, labels, found.planes, max_distance=0.01)}
+    gt_mesh = (mesh.vertices, mesh.faces)
+    if gt is not None:
+        gv, gf, gfp, gplanes = gt
+        refs["gt"] = planar_reference(gv, gf, gfp, gplanes)
+        gt_mesh = (gv, gf)
+    rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, gt_mesh)]
+    out_pm = work / f"{name}.planemesh.ply"
+    tm = timed("planemesh", mesh_path, out_pm, "--planes", planes_path)
+    log(f"  planemesh: {tm['vertices']:,} vertices, {tm['seconds']:.2f} s")
+    pm = load_mesh(out_pm)
+    rows.append(quality_row("planemesh refine", (pm.vertices, pm.faces), refs, gt_mesh, tm))
+    target = tm["vertices"]
+    for tool, label in (("fast_simplification", "fast_simplification"), ("pymeshlab", "pymeshlab quadric (planar)")):
+        out = work / f"{name}.{tool}.ply"
+        faces = match_faces(tool, mesh_path, out, target, len(mesh.faces))
+        t = timed(tool, mesh_path, out, "--faces", faces)
+        log(f"  {tool}: {t['vertices']:,} vertices, {t['seconds']:.2f} s")
+        m = load_mesh(out)
+        rows.append(quality_row(label, (m.vertices, m.faces), refs, gt_mesh, t))
+    return {
+        "name": name,
+        "input_vertices": len(mesh.vertices),
+        "planes": len(found.planes),
+        "detect_seconds": t_detect,
+        "rows": rows,
+    }
+
+
+def make_scene(size, seed, cache: Path):
+    d = cache / f"{size}_{seed}"
+    if not (d / "recon_mesh.ply").exists():
+        _, voxel, views = SCENE_SIZES[size]
+        build_scene(random_room(seed, size), voxel=voxel, n_views=views, out=d, images=False, seed=seed)
+    gplanes = read_planes(d / "gt_planes.json")
+    gt = load_mesh(d / "gt_mesh.ply")
+    gfp = np.load(d / "gt_face_plane.npy").astype(np.int64)
+    return d / "recon_mesh.ply", (gt.vertices, gt.faces, gfp, gplanes)
+
+
+def tile(mesh_path, planes_path, copies, out_dir: Path):
+    """``copies`` translated copies of a mesh and its planes, side by side (a building of rooms)."""
+    mesh = load_mesh(mesh_path)
+    planes = read_planes(planes_path)
+    ext = np.ptp(mesh.vertices, axis=0)
+    cols = int(math.ceil(math.sqrt(copies)))
+    vs, fs, ps = [], [], []
+    for c in range(copies):
+        t = np.array([(c % cols) * (ext[0] + 1.0), (c // cols) * (ext[1] + 1.0), 0.0])
+        vs.append(mesh.vertices + t)
+        fs.append(mesh.faces + c * len(mesh.vertices))
+        for p in planes:
+            pts = None if p.points is None else np.asarray(p.points) + t
+            ps.append(
+                Plane(
+                    id=len(ps), normal=np.array(p.normal), offset=p.offset - float(np.array(p.normal) @ t), points=pts
+                )
+            )
+    mp, pp = out_dir / f"tile{copies}.ply", out_dir / f"tile{copies}.planes.json"
+    save_mesh(mp, np.vstack(vs), np.vstack(fs))
+    write_planes(PlaneSet(ps, voxel_size=planes.voxel_size), pp)
+    return mp, pp, sum(len(v) for v in vs)
+
+
+def fmt_table(result) -> list[str]:
+    has_gt = "planar_rms_gt" in result["rows"][0]
+    head = ["tool", "vertices", "planar vertices", "planar RMS own (mm)", "normals own"]
+    if has_gt:
+        head += ["planar RMS GT (mm)", "normals GT"]
+    head += ["F@5cm", "F@2cm", "open edges", "non-manifold", "median s", "peak MB"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in result["rows"]:
+        cells = [
+            r["tool"],
+            f"{r['vertices']:,}",
+            f"{r['planar_vertices']:,}",
+            f"{1000 * r['planar_rms_own']:.3f}",
+            f"{r['normals_own']:.4f}",
+        ]
+        if has_gt:
+            cells += [f"{1000 * r['planar_rms_gt']:.3f}", f"{r['normals_gt']:.4f}"]
+        cells += [
+            f"{r['f5']:.3f}",
+            f"{r['f2']:.3f}",
+            f"{r['open']:,}",
+            f"{r['non_manifold']:,}",
+            f"{r['seconds']:.2f}" if "seconds" in r else "–",
+            f"{r['peak_mb']:.0f}" if "peak_mb" in r else "–",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cache", default=str(HERE / ".cache"))
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=str(REPO / "BENCHMARKS.md"))
+    a = ap.parse_args()
+    cache = Path(a.cache)
+    work = cache / "work"
+    work.mkdir(parents=True, exist_ok=True)
+    specs = [("small", 0)] if a.quick else [("small", 0), ("small", 1), ("medium", 0), ("medium", 1)]
+    results = []
+    for size, seed in specs:
+        print(f"scene {size}_{seed}")
+        mesh_path, gt = make_scene(size, seed, cache)
+        results.append(bench_input(f"{size}_{seed}", mesh_path, work, gt))
+    real = REPO.parent / "shared" / "data" / "real"
+    if not a.quick:
+        for name in ("kinect_table_mug.ply", "kinect_room_capture0001.ply"):
+            if (real / name).exists():
+                print(name)
+                results.append(bench_input(Path(name).stem, real / name, work))
+    # scaling: tiles of the first scene with its detected planes
+    scaling = []
+    base_mesh = cache / f"{specs[0][0]}_{specs[0][1]}" / "recon_mesh.ply"
+    base_planes = work / f"{specs[0][0]}_{specs[0][1]}.planes.json"
+    for copies in [1, 2] if a.quick else [1, 4, 8]:
+        mp, pp, n = tile(base_mesh, base_planes, copies, work)
+        t = timed("planemesh", mp, work / f"tile{copies}.out.ply", "--planes", pp)
+        scaling.append({"copies": copies, "vertices": n, "seconds": t["seconds"], "peak_mb": t["peak_mb"]})
+        print(f"  tile x{copies}: {n:,} vertices {t['seconds']:.2f} s {t['peak_mb']:.0f} MB")
+
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Made by `python bench/run_bench.py{' --quick' if a.quick else ''}` on {datetime.date.today()} "
+        f"({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}); "
+        "all numbers below come from that one run.",
+        "",
+        "How: see the docstring of `bench/run_bench.py`. Planes are detected on each input with "
+        "`planemesh detect` defaults; every tool ends at the vertex count `planemesh refine` reached; "
+        "seconds are the median of 3 runs in separate processes (compute only, I/O excluded), memory "
+        "is the largest peak RSS of those processes (including the loaded mesh).",
+        "",
+    ]
+    for r in results:
+        lines += [
+            f"## {r['name']} ({r['input_vertices']:,} input vertices, {r['planes']} planes detected in "
+            f"{r['detect_seconds']:.1f} s)",
+            "",
+        ]
+        lines += fmt_table(r)
+        pm = r["rows"][1]
+        inp = r["rows"][0]
+        ratio = pm["planar_rms_own"] / inp["planar_rms_own"] if inp["planar_rms_own"] else float("nan")
+        red = 1 - pm["planar_vertices"] / max(inp["planar_vertices"], 1)
+        lines += [
+            "",
+            f"planemesh vs input: planar vertices -{100 * red:.1f}%, planar RMS (own planes) x{ratio:.3f}.",
+            "",
+        ]
+    lines += [
+        "## Scaling of `planemesh refine` (tiled copies of the first scene, its detected planes)",
+        "",
+        "| copies | vertices | median s | peak MB | s per 100k vertices |",
+        "|---|---|---|---|---|",
+    ]
+    for s in scaling:
+        lines.append(
+            f"| {s['copies']} | {s['vertices']:,} | {s['seconds']:.2f} | {s['peak_mb']:.0f} | "
+            f"{1e5 * s['seconds'] / s['vertices']:.3f} |"
+        )
+    if len(scaling) >= 2:
+        a0, a1 = scaling[0], scaling[-1]
+        nlogn = (a1["vertices"] * math.log(a1["vertices"])) / (a0["vertices"] * math.log(a0["vertices"]))
+        lines += [
+            "",
+            f"Time grew x{a1['seconds'] / a0['seconds']:.2f} for x{a1['vertices'] / a0['vertices']:.2f} "
+            f"vertices (n log n would be x{nlogn:.2f}).",
+        ]
+    Path(a.out).write_text("\n".join(lines) + "\n")
+    (cache / "results.json").write_text(json.dumps({"results": results, "scaling": scaling}, indent=1))
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()

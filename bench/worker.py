@@ -1,0 +1,66 @@
+"""One timed run of one tool, in its own process (for honest peak memory).
+
+    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json
+    python bench/worker.py fast_simplification IN.ply OUT.ply --faces F
+    python bench/worker.py pymeshlab IN.ply OUT.ply --faces F
+
+Prints one JSON line: compute seconds (loading and saving excluded), peak RSS in MB, output counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+
+import numpy as np
+
+from planemesh import load_mesh, read_planes, refine, save_mesh
+
+
+def _peak_mb() -> float:
+    """Peak resident memory of this process (VmHWM; ru_maxrss would carry the parent's peak over exec)."""
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("tool", choices=["planemesh", "fast_simplification", "pymeshlab"])
+    ap.add_argument("mesh")
+    ap.add_argument("out")
+    ap.add_argument("--planes")
+    ap.add_argument("--faces", type=int)
+    a = ap.parse_args()
+    mesh = load_mesh(a.mesh)
+    planes = read_planes(a.planes) if a.planes else None
+    t0 = time.perf_counter()
+    if a.tool == "planemesh":
+        res = refine(mesh, planes)
+        v, f = res.vertices, res.faces
+    elif a.tool == "fast_simplification":
+        import fast_simplification
+
+        v, f = fast_simplification.simplify(mesh.vertices, mesh.faces.astype(np.int32), target_count=a.faces)
+    else:
+        import pymeshlab
+
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(mesh.vertices, mesh.faces))
+        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=a.faces, planarquadric=True, preserveboundary=True)
+        m = ms.current_mesh()
+        v, f = m.vertex_matrix(), m.face_matrix()
+    seconds = time.perf_counter() - t0
+    save_mesh(a.out, np.asarray(v, np.float64), np.asarray(f, np.int64))
+    peak = _peak_mb()
+    print(json.dumps({"seconds": seconds, "peak_mb": peak, "vertices": int(len(np.unique(f))), "faces": int(len(f))}))
+
+
+if __name__ == "__main__":
+    main()

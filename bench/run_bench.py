@@ -13,8 +13,9 @@ reached: ``fast_simplification.simplify(target_count=F)`` and pymeshlab
 with F tuned until the vertex count matches within 2%.  Every tool runs 3 times in its own process; the table
 gives the median compute seconds and the largest peak RSS.
 
-Metrics (planemesh.metrics): planar vertices, RMS distance of planar vertices to their plane and area-weighted
-normal consistency of planar faces, measured the same way for every output against (a) the detected planes
+Metrics (planemesh.metrics): planar vertices, RMS distance to their plane of planar vertices and of uniform
+surface samples near the planes (by area: fair between dense and sparse meshes), area-weighted normal
+consistency of planar faces, measured the same way for every output against (a) the detected planes
 on the interiors of the input's planar regions ("own") and (b) the GT planes on the GT planar interiors
 ("GT"); F-score at 5 cm and 2 cm against the GT mesh (against the input for real scans); open and
 non-manifold edges.
@@ -97,6 +98,7 @@ def quality_row(name, mesh, refs, gt_mesh, timing=None):
             "vertices": own["vertices"],
             "planar_vertices": own["planar_vertices"],
             "planar_rms_own": own["planar_rms"],
+            "planar_rms_area_own": own["planar_rms_area"],
             "normals_own": own["normal_consistency"],
             "open": own["open_edges"],
             "non_manifold": own["non_manifold_edges"],
@@ -104,7 +106,7 @@ def quality_row(name, mesh, refs, gt_mesh, timing=None):
     )
     if refs.get("gt") is not None:
         g = mesh_quality((v, f), gt_planar=refs["gt"], radius=0.01)
-        row.update({"planar_rms_gt": g["planar_rms"], "normals_gt": g["normal_consistency"]})
+        row.update({"planar_rms_gt": g["planar_rms_area"], "normals_gt": g["normal_consistency"]})
     sm = scene_metrics((v, f), gt_mesh)
     row.update({"f5": sm["fscore@5cm"], "f2": sm["fscore@2cm"]})
     if timing:
@@ -187,9 +189,16 @@ def tile(mesh_path, planes_path, copies, out_dir: Path):
 
 def fmt_table(result) -> list[str]:
     has_gt = "planar_rms_gt" in result["rows"][0]
-    head = ["tool", "vertices", "planar vertices", "planar RMS own (mm)", "normals own"]
+    head = [
+        "tool",
+        "vertices",
+        "planar vertices",
+        "planar RMS own, vertices (mm)",
+        "planar RMS own, area (mm)",
+        "normals own",
+    ]
     if has_gt:
-        head += ["planar RMS GT (mm)", "normals GT"]
+        head += ["planar RMS GT, area (mm)", "normals GT"]
     head += ["F@5cm", "F@2cm", "open edges", "non-manifold", "median s", "peak MB"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in result["rows"]:
@@ -198,6 +207,7 @@ def fmt_table(result) -> list[str]:
             f"{r['vertices']:,}",
             f"{r['planar_vertices']:,}",
             f"{1000 * r['planar_rms_own']:.3f}",
+            f"{1000 * r['planar_rms_area_own']:.3f}",
             f"{r['normals_own']:.4f}",
         ]
         if has_gt:
@@ -219,11 +229,14 @@ def main() -> None:
     ap.add_argument("--cache", default=str(HERE / ".cache"))
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=str(REPO / "BENCHMARKS.md"))
+    ap.add_argument(
+        "--scenes", default="small:0,small:1,medium:0,medium:1", help="comma-separated size:seed synthetic scenes"
+    )
     a = ap.parse_args()
     cache = Path(a.cache)
     work = cache / "work"
     work.mkdir(parents=True, exist_ok=True)
-    specs = [("small", 0)] if a.quick else [("small", 0), ("small", 1), ("medium", 0), ("medium", 1)]
+    specs = [("small", 0)] if a.quick else [(x.split(":")[0], int(x.split(":")[1])) for x in a.scenes.split(",")]
     results = []
     for size, seed in specs:
         print(f"scene {size}_{seed}")
@@ -248,7 +261,8 @@ def main() -> None:
     lines = [
         "# Benchmarks",
         "",
-        f"Made by `python bench/run_bench.py{' --quick' if a.quick else ''}` on {datetime.date.today()} "
+        f"Made by `python bench/run_bench.py{' --quick' if a.quick else ' --scenes ' + a.scenes}` on "
+        f"{datetime.date.today()} "
         f"({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}); "
         "all numbers below come from that one run.",
         "",
@@ -268,10 +282,12 @@ def main() -> None:
         pm = r["rows"][1]
         inp = r["rows"][0]
         ratio = pm["planar_rms_own"] / inp["planar_rms_own"] if inp["planar_rms_own"] else float("nan")
+        ra = pm["planar_rms_area_own"] / inp["planar_rms_area_own"] if inp["planar_rms_area_own"] else float("nan")
         red = 1 - pm["planar_vertices"] / max(inp["planar_vertices"], 1)
         lines += [
             "",
-            f"planemesh vs input: planar vertices -{100 * red:.1f}%, planar RMS (own planes) x{ratio:.3f}.",
+            f"planemesh vs input: planar vertices -{100 * red:.1f}%, planar RMS (own planes) x{ratio:.3f} by "
+            f"vertices, x{ra:.3f} by area.",
             "",
         ]
     lines += [

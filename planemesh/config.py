@@ -78,10 +78,12 @@ class RefineConfig:
         Assigned vertices that no refined patch took (patches skipped, faces shed by
         repairs) are moved onto their plane in place where that flips or collapses
         none of their faces: flat, though not simplified.
-    weld_duplicates : bool
+    weld_duplicates : bool or None
         Merge vertices with bitwise-equal coordinates before refining (triangle
         soups, meshes split at UV/normal seams).  Output ids then refer to the
-        first of each group of duplicates.
+        first of each group of duplicates.  None (default): only when at least 1% of
+        the vertices are duplicates, so a few stray coincident vertices of a surface
+        mesh are not welded into a non-manifold edge.
     strict : bool
         Raise :class:`planemesh.errors.PatchError` instead of skipping a patch.
     progress : bool
@@ -109,7 +111,7 @@ class RefineConfig:
     repair_iterations: int = 6
     flip_repair_rounds: int = 8
     snap_leftovers: bool = True
-    weld_duplicates: bool = True
+    weld_duplicates: bool | None = None
     strict: bool = False
     progress: bool = False
 

@@ -260,8 +260,14 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     if not isinstance(planes, PlaneSet):
         raise PlanesSchemaError(f"planes: expected a PlaneSet, got {type(planes).__name__}")
     vertices, faces = as_mesh_arrays(mesh)
-    if config.weld_duplicates and len(faces):
+    if config.weld_duplicates is not False and len(faces):
         canonical = exact_duplicate_map(vertices, faces)
+        if canonical is not None and config.weld_duplicates is None:
+            # auto: weld soups and seam-split meshes (many duplicates), not a few stray coincident
+            # vertices of a surface mesh, where welding could join two sheets into a non-manifold edge
+            n_dup = int((canonical != np.arange(len(vertices))).sum())
+            if n_dup < 0.01 * len(np.unique(faces)):
+                canonical = None
         if canonical is not None:
             log.info("welded %d duplicate vertices", int((canonical != np.arange(len(vertices))).sum()))
             faces = canonical[faces]

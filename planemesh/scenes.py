@@ -12,8 +12,9 @@ Everything is deterministic by seed.
   faces, cylinder tops) with member points taken from the sparse SfM-like points,
   and ``supportive`` set where objects stand on it (floor, table tops, shelf boards).
 - **Reconstruction**: depth maps are ray-cast analytically against the primitives
-  from cameras inside the room, corrupted like a depth sensor / MVS depth (white
-  noise growing with depth, plus a smooth per-view bias), fused into a TSDF
+  from cameras inside the room, corrupted like MVS / rendered-GS depth (white noise,
+  2 mm, plus a smooth per-view bias, 2 mm; ``quad`` adds depth-sensor-like noise
+  growing with depth squared, off by default), fused into a TSDF
   (projective distance, truncation 4 voxels) and meshed by marching cubes.
 - **Posed images** (:func:`build_scene` with ``out``): RGB images with per-object colours, a
   procedural checker texture and Lambert shading; depth maps (16-bit PNG, depth in
@@ -614,8 +615,8 @@ def tsdf_mesh(
     cameras: list[Camera],
     *,
     voxel: float,
-    white: float = 0.001,
-    quad: float = 0.0015,
+    white: float = 0.002,
+    quad: float = 0.0,
     bias: float = 0.002,
     trunc_voxels: float = 4.0,
     seed: int = 0,
@@ -854,7 +855,7 @@ def build_scene(
     planes = _plane_table(scene)
     cams = make_cameras(scene, n_views, width=width, height=height, seed=seed)
     views = [render_view(scene, c, planes) for c in cams]
-    noise = {"white": 0.001, "quad": 0.0015, "bias": 0.002} | (noise or {})
+    noise = {"white": 0.002, "quad": 0.0, "bias": 0.002} | (noise or {})
     rv, rf = tsdf_mesh(scene, cams, voxel=voxel, seed=seed, depths=[v[0] for v in views], **noise)
     gv, gf, gfp = gt_mesh(scene, res=gt_res or max(voxel, 0.01), planes=planes)
     # visibility culling (as NeuralRecon's evaluation): keep GT faces some camera saw

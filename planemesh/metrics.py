@@ -241,7 +241,9 @@ def mesh_quality(
     -------
     dict
         ``vertices``, ``faces``, ``open_edges``, ``non_manifold_edges``, ``degenerate_faces``
-        and, when planarity is measured, ``planar_vertices``, ``planar_rms``, ``planar_max``,
+        and, when planarity is measured, ``planar_vertices``, ``planar_rms``, ``planar_max`` (over
+        planar vertices), ``planar_rms_area`` (``gt_planar`` only: over uniform surface samples near
+        the planes, so a sparse mesh is weighed by area, not by its few vertices) and
         ``normal_consistency`` (area-weighted mean |n_face . n_plane| over planar faces).
     """
     v, f = as_mesh_arrays(mesh)
@@ -274,11 +276,18 @@ def mesh_quality(
         flab = labels[jf[planar_f]]
         cons = np.abs(np.einsum("ij,ij->i", unit[planar_f], eq[flab, :3]))
         wts = area2[planar_f]
+        # area-weighted: uniform surface samples near the planes (fair across vertex densities)
+        samp = sample_surface(v, f, radius / 2, seed=3)
+        ds, js = tree.query(samp, k=1, distance_upper_bound=radius)
+        hit = np.isfinite(ds)
+        slab = labels[js[hit]]
+        serr = np.abs(np.einsum("ij,ij->i", samp[hit], eq[slab, :3]) + eq[slab, 3])
         out.update(
             {
                 "planar_vertices": int(planar_v.sum()),
                 "planar_rms": float(np.sqrt(np.mean(err**2))) if err.size else 0.0,
                 "planar_max": float(err.max()) if err.size else 0.0,
+                "planar_rms_area": float(np.sqrt(np.mean(serr**2))) if serr.size else 0.0,
                 "normal_consistency": float(np.average(cons, weights=wts)) if wts.sum() > 0 else 1.0,
             }
         )

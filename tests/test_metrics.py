@@ -8,6 +8,7 @@ from planemesh.metrics import (
     face_plane_labels,
     mesh_quality,
     planar_metrics,
+    planar_reference,
     planes_only_mesh,
     sample_labelled,
     scene_metrics,
@@ -161,3 +162,17 @@ def test_cli_evaluate_and_export(tmp_path, capsys):
     assert main(["export-planes", str(b), str(planes), "-o", str(po), "-q"]) == 0
     assert po.exists()
     assert main(["export-planes", str(a), str(planes), "-o", str(tmp_path / "none.ply"), "-q"]) == 2
+
+
+def test_area_weighted_planar_rms_ignores_vertex_density():
+    v, f = _sheet(10, 1.0)
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
+    ref = planar_reference(v, f, np.zeros(len(f), int), planes, margin=0.0)
+    q = mesh_quality((v + [0, 0, 0.003], f), gt_planar=ref)
+    assert q["planar_rms"] == pytest.approx(0.003) and q["planar_rms_area"] == pytest.approx(0.003)
+    # one noisy vertex in a dense sheet weighs little by area, much by vertex count in a sparse one
+    dense_v, dense_f = _sheet(40, 1.0)
+    bumped = dense_v.copy()
+    bumped[0, 2] = 0.005
+    qd = mesh_quality((bumped, dense_f), gt_planar=ref)
+    assert qd["planar_rms_area"] < qd["planar_rms"] * 2

@@ -35,8 +35,16 @@ import scipy.sparse as sp
 from ._progress import progress_bar
 from .fitting import fit_plane_lstsq
 from .io import as_mesh_arrays
-from .planes import Plane, PlaneSet
-from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length, vertex_normals
+from .planes import Plane, PlaneSet, spread_basis
+from .topology import (
+    build_topology,
+    exact_duplicate_map,
+    face_adjacency_pairs,
+    face_normals,
+    gather_rows,
+    median_edge_length,
+    vertex_normals,
+)
 
 __all__ = ["DetectConfig", "DetectedPlane", "DetectResult", "detect_planes"]
 
@@ -121,12 +129,7 @@ class DetectResult:
 
 def _face_adjacency(topology) -> sp.csr_matrix:
     """(M, M) faces sharing an edge."""
-    fe = topology.face_edges.ravel()
-    owner = np.repeat(np.arange(len(topology.faces)), 3)
-    order = np.argsort(fe, kind="stable")
-    fe_s, ow_s = fe[order], owner[order]
-    same = fe_s[1:] == fe_s[:-1]
-    a, b = ow_s[:-1][same], ow_s[1:][same]
+    a, b = face_adjacency_pairs(topology.face_edges)
     m = len(topology.faces)
     return sp.coo_matrix((np.ones(2 * a.size, bool), (np.r_[a, b], np.r_[b, a])), shape=(m, m)).tocsr()
 
@@ -142,11 +145,8 @@ def _grow(seed, adj, fn, cent, tri, area, free, cos_min, tau):
     frontier = region
     refit_at = 8
     tau_eff = tau
-    indptr, indices = adj.indptr, adj.indices
     while frontier.size:
-        start, count = indptr[frontier], indptr[frontier + 1] - indptr[frontier]
-        offsets = np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
-        nb = np.unique(indices[offsets])
+        nb = np.unique(gather_rows(adj, frontier)[0])
         nb = nb[free[nb] & ~in_region[nb]]
         if nb.size == 0:
             break
@@ -465,16 +465,5 @@ def _to_plane(k, r: DetectedPlane, vertices, faces, config) -> Plane:
     pts = vertices[ids]
     if len(pts) > config.max_points:
         pts = pts[np.linspace(0, len(pts) - 1, config.max_points).astype(np.int64)]
-    proj = vertices[ids] - np.outer(vertices[ids] @ n + d, n)
-    # basis: two far-apart points and the one farthest from their line
-    a = proj[np.argmax(np.linalg.norm(proj - proj.mean(axis=0), axis=1))]
-    b = proj[np.argmax(np.linalg.norm(proj - a, axis=1))]
-    ab = (b - a) / max(np.linalg.norm(b - a), 1e-300)
-    off = (proj - a) - np.outer((proj - a) @ ab, ab)
-    c = proj[np.argmax(np.linalg.norm(off, axis=1))]
-    basis = np.stack([a, b, c])
-    # the basis must span the plane; fall back to none for sliver regions
-    cross = np.linalg.norm(np.cross(b - a, c - a))
-    if cross <= 1e-6 * max(np.linalg.norm(b - a), 1e-300) ** 2:
-        basis = None
+    basis = spread_basis(vertices[ids] - np.outer(vertices[ids] @ n + d, n))  # None for sliver regions
     return Plane(id=k, normal=n, offset=d, basis=basis, points=pts, label=r.label, supportive=r.supportive)

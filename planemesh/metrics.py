@@ -343,16 +343,12 @@ def planar_reference(
 
 def _plane_interiors(vertices, faces, labels, pts, pts_labels, *, margin: float) -> np.ndarray:
     """Mask of planar samples farther than ``margin`` from any sample of another surface."""
-    other = np.where(labels >= 0, labels, -1)
-    all_pts, all_lab = sample_labelled(vertices, faces, np.where(other >= 0, other, 2**40), 4 * len(pts), seed=7)
-    all_lab = np.where(all_lab == 2**40, -1, all_lab)
-    foreign_ok = np.ones(len(pts), dtype=bool)
-    tree = cKDTree(all_pts)
-    d, j = tree.query(pts, k=64, distance_upper_bound=margin)
-    found = np.isfinite(d)
-    lab = np.where(found, all_lab[np.minimum(j, len(all_lab) - 1)], pts_labels[:, None])
-    foreign_ok &= np.all(lab == pts_labels[:, None], axis=1)
-    return foreign_ok
+    # every face sampled (labels shifted so that -1, "no plane", is sampled too)
+    all_pts, all_lab = sample_labelled(vertices, faces, labels + 1, 4 * len(pts), seed=7)
+    all_lab -= 1
+    d, j = cKDTree(all_pts).query(pts, k=64, distance_upper_bound=margin)
+    lab = np.where(np.isfinite(d), all_lab[np.minimum(j, len(all_lab) - 1)], pts_labels[:, None])
+    return np.all(lab == pts_labels[:, None], axis=1)
 
 
 def planes_only_mesh(vertices, faces, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -423,9 +419,10 @@ def evaluate(
     gt_planar = None
     if gt_planes is not None and len(gt_planes):
         glab = face_plane_labels(vg, fg, gt_planes, tol=plane_tol)
-        gt_planar = planar_reference(vg, fg, glab, gt_planes, n_samples=n_planar_samples, margin=planar_margin)
-        gpts, glab_s = gt_planar[0], gt_planar[1]
+        # the same samples serve both: all of them for AirPlanes, their interiors for mesh quality
         gpts, glab_s = sample_labelled(vg, fg, glab, n_planar_samples, seed=1)
+        core = _plane_interiors(vg, fg, glab, gpts, glab_s, margin=planar_margin) if len(gpts) else []
+        gt_planar = (gpts[core], glab_s[core], gt_planes)
         if pred_planes is not None and len(pred_planes) and len(gpts):
             plab = face_plane_labels(vp, fp, pred_planes, tol=plane_tol)
             ppts, plab_s = sample_labelled(vp, fp, plab, n_planar_samples, seed=2)

@@ -31,7 +31,7 @@ from .io import as_mesh_arrays
 from .planes import PlaneSet
 from .regions import PatchProblem, PatchTopology, patch_topology, planar_face_labels, shrink_patch, split_patches
 from .retriangulate import PatchTriangulation, retriangulate_patch
-from .stitch import moved_positions, stitch_patches
+from .stitch import moved_positions, spliced_faces, stitch_patches
 from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
 
 __all__ = ["PatchReport", "RefineResult", "refine"]
@@ -298,7 +298,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         flip_round = 0
         while True:
             hit = _flipping_patches(vertices, faces, results)
-            for i, bad in _edge_conflicts(faces, results).items():
+            for i, bad in _edge_conflicts(len(vertices), faces, results).items():
                 hit[i] = np.union1d(hit.get(i, np.zeros(0, dtype=np.int64)), bad)
             if not hit:
                 break
@@ -473,6 +473,19 @@ class _PatchRunner:
             self.skip(reports, k, face_ids, out.reason, repairs)
 
 
+def _spoiled(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) mask of faces that flip or collapse when their vertices move from ``before`` to ``after``.
+
+    Faces already degenerate before the move are never blamed.
+    """
+    scale2 = float(np.ptp(before, axis=0).max()) ** 2
+    n_old = face_normals(before, faces)
+    n_new = face_normals(after, faces)
+    old_ok = np.linalg.norm(n_old, axis=1) > 1e-12 * scale2
+    flipped = np.einsum("ij,ij->i", n_old, n_new) <= 0
+    return old_ok & (flipped | (np.linalg.norm(n_new, axis=1) <= 1e-12 * scale2))
+
+
 def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
     """Refined patches whose moved boundary would flip or collapse an untouched face.
 
@@ -489,11 +502,7 @@ def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
     if cand.size == 0:
         return {}
     f = faces[cand]
-    n_old = face_normals(vertices, f)
-    n_new = face_normals(pos, f)
-    scale2 = float(np.ptp(vertices, axis=0).max()) ** 2
-    old_ok = np.linalg.norm(n_old, axis=1) > 1e-12 * scale2
-    bad = old_ok & ((np.einsum("ij,ij->i", n_old, n_new) <= 0) | (np.linalg.norm(n_new, axis=1) <= 1e-12 * scale2))
+    bad = _spoiled(vertices, pos, f)
     if not bad.any():
         return {}
     bad_v = np.unique(f[bad].ravel())
@@ -506,7 +515,7 @@ def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
     return hit
 
 
-def _edge_conflicts(faces, results) -> dict[int, np.ndarray]:
+def _edge_conflicts(n_vertices, faces, results) -> dict[int, np.ndarray]:
     """Refined patches whose new faces would make an edge non-manifold.
 
     A constrained triangulation may add a chord between two boundary vertices that
@@ -515,18 +524,14 @@ def _edge_conflicts(faces, results) -> dict[int, np.ndarray]:
     """
     if not results:
         return {}
-    n = np.int64(max(int(faces.max()) + 1, 1) if len(faces) else 1)
+    n = np.int64(n_vertices)
     removed = np.zeros(len(faces), dtype=bool)
-    new_faces, owner = [], []
-    next_id = n
+    owner = []
     for i, (p, t, *_) in enumerate(results):
         removed[p.face_ids] = True
-        g = len(t.grid_points)
-        l2g = np.r_[t.boundary_vertex_ids, np.arange(next_id, next_id + g)]
-        next_id += g
-        new_faces.append(l2g[t.faces])
         owner.append(np.full(len(t.faces), i, dtype=np.int64))
-    new_f = np.vstack(new_faces)
+    new_f = np.vstack(spliced_faces(results, int(n)))
+    next_id = n + sum(len(t.grid_points) for _, t, *_ in results)
     new_owner = np.concatenate(owner)
     all_f = np.vstack([faces[~removed], new_f])
     is_new = np.r_[np.zeros(int((~removed).sum()), bool), np.ones(len(new_f), bool)]
@@ -567,16 +572,12 @@ def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, rounds: int = 
     eq = planes.as_array()
     k = vertex_plane[cand]
     target = vertices[cand] - (np.einsum("ij,ij->i", vertices[cand], eq[k, :3]) + eq[k, 3])[:, None] * eq[k, :3]
-    scale2 = float(np.ptp(vertices, axis=0).max()) ** 2
     active = np.ones(cand.size, dtype=bool)
     touch = kept[np.isin(kept, cand).any(axis=1)]
-    n_old = face_normals(vertices, touch)
-    old_ok = np.linalg.norm(n_old, axis=1) > 1e-12 * scale2
     for _ in range(rounds):
         trial = pos.copy()
         trial[cand[active]] = target[active]
-        n_new = face_normals(trial, touch)
-        bad = old_ok & ((np.einsum("ij,ij->i", n_old, n_new) <= 0) | (np.linalg.norm(n_new, axis=1) <= 1e-12 * scale2))
+        bad = _spoiled(vertices, trial, touch)
         if not bad.any():
             break
         offenders = np.isin(cand, touch[bad].ravel())

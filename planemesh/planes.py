@@ -33,7 +33,7 @@ import numpy as np
 from .errors import PlanesSchemaError
 from .io import atomic_write
 
-__all__ = ["Plane", "PlaneSet", "read_planes", "write_planes", "FORMAT_NAME", "FORMAT_VERSION"]
+__all__ = ["Plane", "PlaneSet", "read_planes", "write_planes", "spread_basis", "FORMAT_NAME", "FORMAT_VERSION"]
 
 log = logging.getLogger(__name__)
 
@@ -416,6 +416,28 @@ class PlaneSet:
         doc["planes"] = out_planes
         doc.update(self.extra)
         return doc, arrays
+
+
+def spread_basis(points: np.ndarray) -> np.ndarray | None:
+    """Three well-spread points of a planar point set, usable as a plane's ``basis``.
+
+    The point farthest from the centroid, the point farthest from it, and the point
+    farthest from the line through both.  None when the points are (nearly) collinear.
+
+    Parameters
+    ----------
+    points : (P, 3) float
+        Points on the plane (project them first).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    a = p[np.argmax(np.linalg.norm(p - p.mean(axis=0), axis=1))]
+    b = p[np.argmax(np.linalg.norm(p - a, axis=1))]
+    ab = (b - a) / max(np.linalg.norm(b - a), 1e-300)
+    off = (p - a) - np.outer((p - a) @ ab, ab)
+    c = p[np.argmax(np.linalg.norm(off, axis=1))]
+    if np.linalg.norm(np.cross(b - a, c - a)) <= 1e-6 * max(np.linalg.norm(b - a), 1e-300) ** 2:
+        return None
+    return np.stack([a, b, c])
 
 
 def read_planes(path: str | os.PathLike) -> PlaneSet:

@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .topology import MeshTopology
+from .topology import MeshTopology, face_adjacency_pairs
 
 __all__ = [
     "PatchTopology",
@@ -94,12 +94,7 @@ def split_patches(topology: MeshTopology, face_ids: np.ndarray) -> list[np.ndarr
     face_ids = np.asarray(face_ids, dtype=np.int64)
     if face_ids.size == 0:
         return []
-    fe = topology.face_edges[face_ids].ravel()
-    owner = np.repeat(np.arange(face_ids.size), 3)
-    order = np.argsort(fe, kind="stable")
-    fe_s, ow_s = fe[order], owner[order]
-    same = fe_s[1:] == fe_s[:-1]
-    a, b = ow_s[:-1][same], ow_s[1:][same]
+    a, b = face_adjacency_pairs(topology.face_edges[face_ids])
     g = sp.coo_matrix((np.ones(a.size, dtype=bool), (a, b)), shape=(face_ids.size, face_ids.size))
     n_comp, comp = connected_components(g, directed=False)
     order = np.argsort(comp, kind="stable")

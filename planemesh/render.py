@@ -49,15 +49,20 @@ def plane_colors(face_plane: np.ndarray, *, other=(200, 200, 200)) -> np.ndarray
 
 
 def write_png(path: str | Path, image: np.ndarray) -> None:
-    """Write an (H, W, 3) uint8 image as PNG (atomically)."""
-    img = np.ascontiguousarray(image, dtype=np.uint8)
+    """Write an (H, W, 3) uint8 colour image or an (H, W) uint16 grey image as PNG (atomically)."""
+    if np.asarray(image).ndim == 2:  # 16-bit grey (depth maps)
+        img = np.ascontiguousarray(image, dtype=">u2")
+        depth, colour = 16, 0
+    else:
+        img = np.ascontiguousarray(image, dtype=np.uint8)
+        depth, colour = 8, 2
     h, w = img.shape[:2]
     raw = b"".join(b"\x00" + img[y].tobytes() for y in range(h))
 
     def chunk(tag: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
 
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, depth, colour, 0, 0, 0))
     png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
     atomic_write(path, lambda fh: fh.write(png))
 

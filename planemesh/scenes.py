@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MissingDependencyError
-from .planes import Plane, PlaneSet
+from .planes import Plane, PlaneSet, spread_basis
+from .synthetic import _sdf_box
 
 __all__ = [
     "Solid",
@@ -258,10 +259,7 @@ def random_room(seed: int = 0, size: str = "small") -> Scene:
 # --------------------------------------------------------------------------------------------- signed distance
 def _sdf(solid: Solid, p: np.ndarray) -> np.ndarray:
     if solid.kind == "box":
-        lo, hi = np.asarray(solid.lo), np.asarray(solid.hi)
-        c, hh = (lo + hi) / 2, (hi - lo) / 2
-        q = np.abs(p - c) - hh
-        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
+        return _sdf_box(p, np.asarray(solid.lo, float), np.asarray(solid.hi, float))
     if solid.kind == "cylinder":
         r = np.linalg.norm(p[..., :2] - np.asarray(solid.centre), axis=-1) - solid.radius
         zc = (solid.z[0] + solid.z[1]) / 2
@@ -797,24 +795,6 @@ def _visible(
     return count >= min_views
 
 
-def _write_png16(path, img16):
-    import struct
-    import zlib
-
-    from .io import atomic_write
-
-    img = np.ascontiguousarray(img16, dtype=">u2")
-    h, w = img.shape
-    raw = b"".join(b"\x00" + img[y].tobytes() for y in range(h))
-
-    def chunk(tag, data):
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0))
-    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    atomic_write(path, lambda fh: fh.write(png))
-
-
 @dataclass
 class BuiltScene:
     """Everything :func:`build_scene` made (also written to disk when ``out`` is given)."""
@@ -900,14 +880,7 @@ def build_scene(
     for new_id, k in enumerate(present):
         p = planes[k]
         member = pts[pplane == k]
-        sel = gf[gfp == k]
-        corner = gv[sel[:, 0]]
-        a = corner[0]
-        b = corner[np.argmax(np.linalg.norm(corner - a, axis=1))]
-        ab = (b - a) / max(np.linalg.norm(b - a), 1e-12)
-        off = (corner - a) - np.outer((corner - a) @ ab, ab)
-        c = corner[np.argmax(np.linalg.norm(off, axis=1))]
-        basis = np.stack([a, b, c]) if np.linalg.norm(np.cross(b - a, c - a)) > 1e-9 else None
+        basis = spread_basis(gv[gf[gfp == k][:, 0]])
         plane_list.append(
             Plane(
                 id=new_id,
@@ -983,7 +956,7 @@ def build_scene(
         for k, (cam, (depth, normal, solid, _plane)) in enumerate(zip(cams, views)):
             rgb = _shade(scene, cam, depth, normal, solid, planes)
             write_png(out / "images" / f"{k:04d}.png", rgb)
-            _write_png16(out / "depths" / f"{k:04d}.png", np.clip(np.round(depth * 1000), 0, 65535).astype(np.uint16))
+            write_png(out / "depths" / f"{k:04d}.png", np.clip(np.round(depth * 1000), 0, 65535).astype(np.uint16))
             n_cam = normal.reshape(-1, 3) @ cam.R.T
             (out / "normals").mkdir(exist_ok=True)
             np.save(out / "normals" / f"{k:04d}.npy", n_cam.reshape(cam.height, cam.width, 3).astype(np.float16))

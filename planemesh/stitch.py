@@ -15,7 +15,7 @@ import numpy as np
 from .regions import PatchTopology
 from .retriangulate import PatchTriangulation
 
-__all__ = ["StitchedMesh", "stitch_patches", "moved_positions"]
+__all__ = ["StitchedMesh", "stitch_patches", "moved_positions", "spliced_faces"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,6 +49,18 @@ def moved_positions(vertices: np.ndarray, results: list[tuple[PatchTopology, Pat
     return out
 
 
+def spliced_faces(results: list, first_new_id: int) -> list[np.ndarray]:
+    """Each patch's new faces in output ids: boundary vertices keep theirs, grid vertices are
+    numbered from ``first_new_id`` on, patch after patch."""
+    out = []
+    next_id = first_new_id
+    for _, tri, *_ in results:
+        g = len(tri.grid_points)
+        out.append(np.r_[tri.boundary_vertex_ids, np.arange(next_id, next_id + g)][tri.faces])
+        next_id += g
+    return out
+
+
 def stitch_patches(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -74,17 +86,13 @@ def stitch_patches(
     if snapped is not None and len(snapped[0]):
         pos[snapped[0]] = snapped[1]
         plane_of[snapped[0]] = snapped[2]
-    new_pts, new_faces, new_plane = [], [], []
-    next_id = n
+    new_pts, new_plane = [], []
+    new_faces = spliced_faces(results, n)
     for patch, tri in results:
         removed[patch.face_ids] = True
         plane_of[tri.boundary_vertex_ids] = patch.plane_index
-        g = len(tri.grid_points)
-        local_to_global = np.r_[tri.boundary_vertex_ids, np.arange(next_id, next_id + g)]
-        new_faces.append(local_to_global[tri.faces])
         new_pts.append(tri.grid_points)
-        new_plane.append(np.full(g, patch.plane_index, dtype=np.int64))
-        next_id += g
+        new_plane.append(np.full(len(tri.grid_points), patch.plane_index, dtype=np.int64))
     all_v = np.vstack([pos, *new_pts]) if new_pts else pos
     all_plane = np.concatenate([plane_of, *new_plane]) if new_plane else plane_of
     kept = np.flatnonzero(~removed)

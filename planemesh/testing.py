@@ -13,7 +13,7 @@ from .topology import build_topology, face_normals
 
 __all__ = [
     "edge_stats",
-    "open_edge_set",
+    "open_edges_by_source",
     "degenerate_face_count",
     "orientation_conflicts",
     "sample_surface",
@@ -28,14 +28,6 @@ def edge_stats(n_vertices: int, faces: np.ndarray) -> dict:
     t = build_topology(n_vertices, faces)
     c = t.edge_face_count
     return {"open": int((c == 1).sum()), "manifold": int((c == 2).sum()), "non_manifold": int((c > 2).sum())}
-
-
-def open_edge_set(vertices: np.ndarray, faces: np.ndarray, *, decimals: int = 9) -> set:
-    """Open edges as frozensets of rounded endpoint coordinates (comparable across meshes)."""
-    t = build_topology(len(vertices), faces)
-    e = t.edges[t.edge_face_count == 1]
-    p = np.round(vertices[e], decimals)
-    return {frozenset((tuple(a), tuple(b))) for a, b in p}
 
 
 def degenerate_face_count(vertices: np.ndarray, faces: np.ndarray, *, rel_tol: float = 1e-12) -> int:
@@ -87,15 +79,24 @@ def hausdorff_distance(mesh_a, mesh_b, spacing: float) -> float:
     return float(max(d_ab, d_ba))
 
 
-def assert_no_new_cracks(before, after, *, decimals: int = 6) -> None:
-    """The refined mesh has no more open or non-manifold edges than the input.
+def open_edges_by_source(vertex_source: np.ndarray, faces: np.ndarray) -> set:
+    """Open edges as pairs of *input* vertex ids (``vertex_source`` maps output to input, -1 new)."""
+    t = build_topology(len(vertex_source), faces)
+    src = vertex_source[t.edges[t.edge_face_count == 1]]
+    return {(int(min(a, b)), int(max(a, b))) for a, b in src}
 
-    Open edges of the output must also lie where open edges of the input were
-    (up to the projection of boundary vertices, compared by count here).
-    """
-    sb = edge_stats(len(before[0]), before[1])
-    sa = edge_stats(len(after[0]), after[1])
-    if sa["open"] > sb["open"]:
-        raise AssertionError(f"open edges grew from {sb['open']} to {sa['open']}")
-    if sa["non_manifold"] > sb["non_manifold"]:
-        raise AssertionError(f"non-manifold edges grew from {sb['non_manifold']} to {sa['non_manifold']}")
+
+def assert_no_new_cracks(vertices_in: np.ndarray, faces_in: np.ndarray, result) -> None:
+    """No cracks: every open edge of a refinement result was an open edge of its input
+    (by vertex identity, so a moved boundary vertex still counts as itself), no new
+    vertex lies on an open edge, and no edge became non-manifold."""
+    before = open_edges_by_source(np.arange(len(vertices_in)), faces_in)
+    after = open_edges_by_source(result.vertex_source, result.faces)
+    if -1 in {a for a, _ in after}:
+        raise AssertionError("a new grid vertex lies on an open edge")
+    if not after <= before:
+        raise AssertionError(f"{len(after - before)} new open boundary edges")
+    nb = edge_stats(len(vertices_in), faces_in)["non_manifold"]
+    na = edge_stats(len(result.vertices), result.faces)["non_manifold"]
+    if na > nb:
+        raise AssertionError(f"new non-manifold edges ({nb} -> {na})")

@@ -19,6 +19,8 @@ __all__ = [
     "median_edge_length",
     "subgraph_components",
     "exact_duplicate_map",
+    "gather_rows",
+    "face_adjacency_pairs",
 ]
 
 
@@ -117,6 +119,23 @@ def median_edge_length(vertices: np.ndarray, edges: np.ndarray) -> float:
     return float(np.median(np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)))
 
 
+def gather_rows(csr: sp.csr_matrix, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Column indices of the given rows of a CSR matrix, and the position in ``rows`` each came from."""
+    start, count = csr.indptr[rows], csr.indptr[rows + 1] - csr.indptr[rows]
+    offsets = np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
+    return csr.indices[offsets], np.repeat(np.arange(len(rows)), count)
+
+
+def face_adjacency_pairs(face_edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (a, b) of positions in the (F, 3) ``face_edges`` whose faces share an edge."""
+    fe = np.asarray(face_edges).ravel()
+    owner = np.repeat(np.arange(len(face_edges)), 3)
+    order = np.argsort(fe, kind="stable")
+    fe_s, ow_s = fe[order], owner[order]
+    same = fe_s[1:] == fe_s[:-1]
+    return ow_s[:-1][same], ow_s[1:][same]
+
+
 def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Connected components of the graph induced by the vertices in ``mask``.
 
@@ -141,11 +160,7 @@ def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.nd
         return ids, np.zeros(0, dtype=np.int64), 0
     local = np.full(len(mask), -1, dtype=np.int64)
     local[ids] = np.arange(ids.size)
-    adj = topology.adjacency
-    start, count = adj.indptr[ids], adj.indptr[ids + 1] - adj.indptr[ids]
-    offsets = np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
-    nb = adj.indices[offsets]
-    src = np.repeat(np.arange(ids.size), count)
+    nb, src = gather_rows(topology.adjacency, ids)
     keep = mask[nb]
     g = sp.coo_matrix((np.ones(int(keep.sum()), dtype=bool), (src[keep], local[nb[keep]])), shape=(ids.size, ids.size))
     n_comp, labels = connected_components(g, directed=False)

@@ -30,7 +30,7 @@ from .planes import Plane
 from .regions import PatchProblem, PatchTopology
 from .topology import face_normals
 
-__all__ = ["PatchTriangulation", "retriangulate_patch", "patch_frame", "grid_in_rectangle"]
+__all__ = ["PatchTriangulation", "retriangulate_patch", "patch_frame", "grid_in_rectangle", "triangulate_polygon"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,7 +147,6 @@ def retriangulate_patch(
     voxel_size : float
         δ, used for the automatic spacing.
     """
-    import pythoncdt as cdt
     import shapely
 
     fn = face_normals(vertices, patch.faces)
@@ -200,9 +199,53 @@ def retriangulate_patch(
 
     if spacing is None:
         spacing = max(spacing_factor * voxel_size, np.sqrt(area2d) / max(grid_cells, 1e-9))
+    filled = triangulate_polygon(xy, seg, poly, spacing=spacing, margin=margin)
+    if isinstance(filled, PatchProblem):
+        return PatchProblem(filled.reason, bids[filled.bad_vertex_ids])
+    grid, tris = filled
+
+    grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
+    new3 = np.vstack([proj, grid3])
+    area_after = 0.5 * float(np.linalg.norm(face_normals(new3, tris), axis=1).sum())
+    n_frame = np.cross(u, v)
+    area_proj = 0.5 * float(fn.sum(axis=0) @ n_frame)
+    return PatchTriangulation(bids, proj, grid3, tris, area_before, area_after, area_proj, float(spacing))
+
+
+def triangulate_polygon(
+    xy: np.ndarray, seg: np.ndarray, poly, *, spacing: float, margin: float = 0.5, extra: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray] | PatchProblem:
+    """Constrained Delaunay triangulation of a polygon with holes, plus a grid inside it.
+
+    Parameters
+    ----------
+    xy : (B, 2) float64
+        Loop vertices (2D).
+    seg : (B, 2) int
+        Constraint segments (the loops) in local indices of ``xy``.
+    poly : shapely.Polygon
+        The same polygon (used for the containment and area checks).
+    spacing : float
+        Grid spacing on the polygon's minimum enclosing rectangle (0 = no grid points).
+    margin : float
+        Grid points closer than ``margin * spacing`` to a loop are dropped.
+    extra : (E, 2) float64, optional
+        More interior points, inserted after the grid (kept whatever their distance).
+
+    Returns
+    -------
+    (grid (G, 2), triangles (T, 3)) with triangles counter-clockwise in local indices
+    (0..B-1 loop vertices, B.. grid points), or a PatchProblem whose ``bad_vertex_ids``
+    are *local* loop indices.
+    """
+    import pythoncdt as cdt
+    import shapely
+
+    area2d = float(poly.area)
+    n_holes = len(poly.interiors)
     grid = np.zeros((0, 2))
     if spacing > 0:
-        mer = shapely.minimum_rotated_rectangle(shapely.MultiPoint(shell))
+        mer = shapely.minimum_rotated_rectangle(shapely.MultiPoint(np.asarray(poly.exterior.coords)))
         if isinstance(mer, shapely.Polygon) and len(mer.exterior.coords) >= 5:
             try:
                 grid = grid_in_rectangle(np.asarray(mer.exterior.coords)[:4], spacing)
@@ -221,6 +264,8 @@ def retriangulate_patch(
             samples = p0[owner] + t[:, None] * (p1 - p0)[owner]
             d, _ = cKDTree(samples).query(grid, k=1)
             grid = grid[d >= margin * spacing]
+    if extra is not None and len(extra):
+        grid = np.vstack([grid, extra])
 
     pts = np.ascontiguousarray(np.vstack([xy, grid]), dtype=np.float64)
     tri = cdt.Triangulation(cdt.VertexInsertionOrder.AUTO, cdt.IntersectingConstraintEdges.NOT_ALLOWED, 0.0)
@@ -234,7 +279,6 @@ def retriangulate_patch(
     if len(out_v) != len(pts):
         return PatchProblem("constrained Delaunay added vertices", np.zeros(0, dtype=np.int64))
     tris = tri.triangles_array()["vertices"].astype(np.int64)
-    n_holes = len(patch.loops) - 1
     expected = len(xy) + 2 * len(grid) + 2 * n_holes - 2
     if len(tris) != expected:
         return PatchProblem(
@@ -248,7 +292,7 @@ def retriangulate_patch(
     tiny = cross <= 1e-14 * scale2
     if np.any(tiny):
         bad = np.unique(tris[tiny][tris[tiny] < len(xy)])
-        return PatchProblem("degenerate triangle between boundary vertices", bids[bad])
+        return PatchProblem("degenerate triangle between boundary vertices", bad)
     if abs(0.5 * float(cross.sum()) - area2d) > 1e-6 * max(area2d, 1e-300):
         return PatchProblem("triangulated area differs from the patch polygon", np.zeros(0, dtype=np.int64))
     # every constraint edge must appear once, in the loop's direction
@@ -260,9 +304,4 @@ def retriangulate_patch(
     if not np.all(he_key[pos] == seg_key):
         return PatchProblem("boundary edge missing or reversed in the triangulation", np.zeros(0, dtype=np.int64))
 
-    grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
-    new3 = np.vstack([proj, grid3])
-    area_after = 0.5 * float(np.linalg.norm(face_normals(new3, tris), axis=1).sum())
-    n_frame = np.cross(u, v)
-    area_proj = 0.5 * float(fn.sum(axis=0) @ n_frame)
-    return PatchTriangulation(bids, proj, grid3, tris, area_before, area_after, area_proj, float(spacing))
+    return grid, tris

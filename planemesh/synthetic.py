@@ -23,7 +23,7 @@ import numpy as np
 from .errors import MissingDependencyError
 from .planes import Plane, PlaneSet
 
-__all__ = ["grid_plane", "Box", "SceneSpec", "SyntheticScene", "sdf_scene", "scene_planes", "room_scene"]
+__all__ = ["grid_plane", "Box", "Cylinder", "SceneSpec", "SyntheticScene", "sdf_scene", "scene_planes", "room_scene"]
 
 
 def grid_plane(nx: int, ny: int, *, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -46,10 +46,28 @@ class Box:
 
 
 @dataclass(frozen=True)
+class Cylinder:
+    """A solid vertical cylinder: axis through ``centre`` (x, y), radius, from z0 to z1 (metres)."""
+
+    centre: tuple
+    radius: float
+    z0: float
+    z1: float
+    label: str = "cylinder"
+
+
+def _sdf_cylinder(p: np.ndarray, c: Cylinder) -> np.ndarray:
+    dxy = np.linalg.norm(p[..., :2] - np.asarray(c.centre, float), axis=-1) - c.radius
+    dz = np.abs(p[..., 2] - 0.5 * (c.z0 + c.z1)) - 0.5 * (c.z1 - c.z0)
+    q = np.stack([dxy, dz], axis=-1)
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+
+@dataclass(frozen=True)
 class SceneSpec:
     """A scene: the inside of a room (walls, floor, ceiling) plus solid boxes.
 
-    ``room`` is the interior box; ``open_ceiling`` cuts the ceiling away, leaving an
+    ``room`` is the interior box, ``boxes`` and ``cylinders`` the solids in it; ``open_ceiling`` cuts the ceiling away, leaving an
     open boundary like a real scan.  ``planes`` lists ground-truth planes as
     ``(label, normal, offset, supportive)``.
     """
@@ -58,6 +76,7 @@ class SceneSpec:
     boxes: tuple = ()
     planes: tuple = ()
     open_ceiling: bool = True
+    cylinders: tuple = ()
 
 
 def _sdf_box(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -118,6 +137,8 @@ def sdf_scene(
     solid = -_sdf_box(p, rlo, rhi)  # outside the room interior is solid
     for b in spec.boxes:
         solid = np.minimum(solid, _sdf_box(p, np.asarray(b.lo, float), np.asarray(b.hi, float)))
+    for c in spec.cylinders:
+        solid = np.minimum(solid, _sdf_cylinder(p, c))
     # marching cubes on -sdf gives normals pointing out of the solid (into the room)
     verts, faces, _, _ = marching_cubes(-solid, level=0.0, spacing=(voxel, voxel, voxel), allow_degenerate=False)
     verts = verts + np.array([a[0] for a in axes])
@@ -141,6 +162,8 @@ def sdf_scene(
     free = -_sdf_box(probe, rlo, rhi)
     for b in spec.boxes:
         free = np.minimum(free, _sdf_box(probe, np.asarray(b.lo, float), np.asarray(b.hi, float)))
+    for c in spec.cylinders:
+        free = np.minimum(free, _sdf_cylinder(probe, c))
     if np.median(free) < 0:
         faces = faces[:, ::-1].copy()
         vn = -vn
@@ -209,6 +232,15 @@ def _room_planes(lo, hi, extra=()):
     return tuple(planes) + tuple(extra)
 
 
+def _table_boxes(t_lo, t_hi, top, *, leg: float = 0.06, thickness: float = 0.05) -> list:
+    """A table: a top ``t_lo..t_hi`` (x, y) at height ``top`` on four square legs."""
+    boxes = [Box((t_lo[0], t_lo[1], top - thickness), (t_hi[0], t_hi[1], top), "table")]
+    for x in (t_lo[0], t_hi[0] - leg):
+        for y in (t_lo[1], t_hi[1] - leg):
+            boxes.append(Box((x, y, -0.1), (x + leg, y + leg, top - thickness + 0.01), "leg"))
+    return boxes
+
+
 def room_scene(kind: str = "room", *, voxel: float = 0.03, noise: float | None = None, seed: int = 0) -> SyntheticScene:
     """Named test scenes.
 
@@ -216,18 +248,17 @@ def room_scene(kind: str = "room", *, voxel: float = 0.03, noise: float | None =
     cabinet against a wall and a pillar.  ``l_shape``: a floor made L-shaped by a
     big block in one corner.  ``pillar``: a floor with a pillar in the middle (a
     hole).  ``two_tables``: two separate tables with tops at the same height.
+    ``table``: a room with a table (top 1.1 x 0.8 m at 0.72 m) carrying a box, a
+    cylindrical cup and a box overhanging its edge, and a cabinet standing free on
+    the floor (for Supportive Plane Correction); ``extra["table_top"]`` holds the
+    top's GT rectangle ``(x0, y0, x1, y1, z)``.
     """
     noise = voxel * 0.1 if noise is None else noise
     bias = voxel * 0.05
     if kind == "room":
         lo, hi = (0, 0, 0), (3.0, 2.4, 1.5)
-        leg = 0.06
-        t_lo, t_hi = np.array([0.8, 0.7]), np.array([1.9, 1.5])
-        top = 0.72
-        boxes = [Box((t_lo[0], t_lo[1], top - 0.05), (t_hi[0], t_hi[1], top), "table")]
-        for x in (t_lo[0], t_hi[0] - leg):
-            for y in (t_lo[1], t_hi[1] - leg):
-                boxes.append(Box((x, y, -0.1), (x + leg, y + leg, top - 0.04), "leg"))
+        t_lo, t_hi, top = np.array([0.8, 0.7]), np.array([1.9, 1.5]), 0.72
+        boxes = _table_boxes(t_lo, t_hi, top)
         boxes.append(Box((1.1, 0.9, top - 0.01), (1.4, 1.15, top + 0.2), "box_on_table"))
         boxes.append(Box((2.4, -0.1, -0.1), (3.1, 0.5, 0.9), "cabinet"))
         boxes.append(Box((0.3, 1.8, -0.1), (0.55, 2.05, 1.6), "pillar"))
@@ -248,7 +279,20 @@ def room_scene(kind: str = "room", *, voxel: float = 0.03, noise: float | None =
             boxes.append(Box((x0, 0.4, top - 0.05), (x0 + 0.9, 1.2, top), "table"))
             boxes.append(Box((x0 + 0.35, 0.7, -0.1), (x0 + 0.55, 0.9, top - 0.04), "stand"))
         planes = _room_planes(lo, hi, [("tables", (0, 0, 1), -top, True)])
+    elif kind == "table":
+        lo, hi = (0, 0, 0), (3.0, 2.4, 1.2)
+        t_lo, t_hi, top = np.array([0.8, 0.7]), np.array([1.9, 1.5]), 0.72
+        boxes = _table_boxes(t_lo, t_hi, top)
+        boxes.append(Box((1.0, 0.85, top - 0.01), (1.25, 1.05, top + 0.15), "box_on_table"))
+        boxes.append(Box((1.74, 0.8, top - 0.01), (1.94, 0.98, top + 0.1), "box_at_edge"))
+        boxes.append(Box((2.3, 1.7, -0.1), (2.65, 2.0, 0.6), "cabinet"))
+        cylinders = (Cylinder((1.5, 1.25), 0.05, top - 0.01, top + 0.12, "cup"),)
+        planes = _room_planes(lo, hi, [("table", (0, 0, 1), -top, True), ("cabinet_top", (0, 0, 1), -0.6, False)])
+        spec = SceneSpec(Box(lo, hi, "room"), tuple(boxes), planes, cylinders=cylinders)
+        scene = sdf_scene(spec, voxel=voxel, noise=noise, bias=bias, seed=seed)
+        scene.extra["table_top"] = (*t_lo, *t_hi, top)
+        return scene
     else:
-        raise ValueError(f"kind: expected one of 'room', 'l_shape', 'pillar', 'two_tables', got {kind!r}")
+        raise ValueError(f"kind: expected one of 'room', 'l_shape', 'pillar', 'two_tables', 'table', got {kind!r}")
     spec = SceneSpec(Box(lo, hi, "room"), tuple(boxes), planes)
     return sdf_scene(spec, voxel=voxel, noise=noise, bias=bias, seed=seed)

@@ -139,6 +139,39 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", metavar="JSON", help="write all metrics as JSON")
     _common(e)
 
+    s = sub.add_parser(
+        "support-correct",
+        help="complete supportive planes (tables, floors), detach the objects on them and seal them",
+        description="Supportive Plane Correction (GSPlane Sec. 3.4): refine, then for each supportive plane fill the "
+        "voids under the objects standing on it, grow its outline to the chosen extent across open edges and object "
+        "contacts, detach each object into its own mesh and seal its contact loop with a cap on the plane.  Writes "
+        "OUTDIR/scene.glb (named nodes), scene.ply, objects/object_K.ply and report.json.",
+    )
+    s.add_argument("mesh", help="input mesh (PLY, OBJ, OFF, GLB, STL)")
+    s.add_argument("planes", nargs="?", help="planes.json; without it planes are detected first")
+    s.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+    s.add_argument(
+        "--planes",
+        dest="plane_ids",
+        default="auto",
+        metavar="IDS|auto",
+        help="comma-separated plane ids to correct, or auto (planes marked supportive, horizontal, facing up, "
+        "with objects standing on them; default)",
+    )
+    s.add_argument(
+        "--extent",
+        choices=["region", "hull", "rectangle"],
+        default="hull",
+        help="outline of a completed plane: the patch's outer loop, its convex hull (default) or its minimum "
+        "enclosing rectangle; it only grows across open edges and object contacts",
+    )
+    s.add_argument("--grid-spacing", type=_non_negative, metavar="S", help="grid spacing of the completed planes")
+    s.add_argument("--voxel", type=_positive, metavar="D", help="voxel size δ (as for refine)")
+    s.add_argument(
+        "--up", type=float, nargs=3, metavar=("X", "Y", "Z"), help="gravity up for auto mode (default: inferred)"
+    )
+    _common(s)
+
     x = sub.add_parser(
         "export-planes",
         help="write the planes-only mesh (one colour per plane), as the planar protocol needs",
@@ -178,6 +211,22 @@ def _write_json(path, doc) -> None:
     atomic_write(path, lambda fh: fh.write(json.dumps(doc, indent=1).encode("utf-8")))
 
 
+def _mesh_and_planes(mesh_path: Path, planes_path: Path | None, *, quiet: bool):
+    """Read the planes (checked first: a cheap file) and the mesh; detect planes when there is no file."""
+    import planemesh
+
+    if planes_path is not None:
+        planes = planemesh.read_planes(planes_path)
+        if len(planes) == 0:
+            raise _BadInput(f"{planes_path}: planes: the file lists no planes")
+    mesh = planemesh.load_mesh(mesh_path)
+    if planes_path is None:
+        planes = planemesh.detect_planes(mesh, config=planemesh.DetectConfig(progress=not quiet)).planes
+        if len(planes) == 0:
+            raise _BadInput(f"{mesh_path}: no planes detected (try planemesh detect with a smaller --min-area)")
+    return mesh, planes
+
+
 def _cmd_refine(args) -> int:
     import planemesh
 
@@ -192,16 +241,8 @@ def _cmd_refine(args) -> int:
     _check_outputs([mesh_path] + ([planes_path] if planes_path else []), outputs)
 
     t0 = time.perf_counter()
-    if planes_path is not None:
-        planes = planemesh.read_planes(planes_path)
-        if len(planes) == 0:
-            raise _BadInput(f"{planes_path}: planes: the file lists no planes")
-    mesh = planemesh.load_mesh(mesh_path)
+    mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
     if planes_path is None:
-        found = planemesh.detect_planes(mesh, config=planemesh.DetectConfig(progress=not args.quiet))
-        planes = found.planes
-        if len(planes) == 0:
-            raise _BadInput(f"{mesh_path}: no planes detected (try planemesh detect with a smaller --min-area)")
         if not args.quiet:
             print(f"detected {len(planes)} planes ({sum(p.supportive for p in planes)} supportive)")
         if args.save_planes:
@@ -330,6 +371,63 @@ def _cmd_evaluate(args) -> int:
     return EXIT_OK
 
 
+def _parse_ids(text: str):
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        ids = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise _BadInput(f"--planes: expected comma-separated integer plane ids or auto, got {text!r}") from None
+    if not ids:
+        raise _BadInput(f"--planes: expected comma-separated integer plane ids or auto, got {text!r}")
+    return ids
+
+
+def _cmd_support_correct(args) -> int:
+    import planemesh
+    from planemesh.support import SupportConfig, support_correct
+
+    mesh_path = Path(args.mesh)
+    planes_path = Path(args.planes) if args.planes else None
+    outdir = Path(args.output)
+    if outdir.exists() and not outdir.is_dir():
+        raise _BadInput(f"{outdir}: exists and is not a folder")
+    out_root = outdir.resolve()
+    for inp in [mesh_path] + ([planes_path] if planes_path else []):
+        rp = inp.resolve()
+        if (rp.parent == out_root and rp.name in ("scene.glb", "scene.ply", "report.json")) or (
+            rp.parent == out_root / "objects"
+        ):
+            raise _BadInput(f"{inp}: refusing to overwrite an input file (choose another OUTDIR)")
+    ids = _parse_ids(args.plane_ids)
+    if args.up is not None and not (all(math.isfinite(x) for x in args.up) and any(args.up)):
+        raise _BadInput(f"--up: expected a finite non-zero direction, got {args.up}")
+    t0 = time.perf_counter()
+    mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
+    config = SupportConfig(
+        extent=args.extent,
+        refine=planemesh.RefineConfig(voxel_size=args.voxel, grid_spacing=args.grid_spacing, progress=not args.quiet),
+        up=tuple(args.up) if args.up else None,
+    )
+    where = planes_path or mesh_path
+    try:
+        result = support_correct(mesh, planes, plane_ids=ids, config=config)
+    except planemesh.PlaneMeshError as exc:
+        raise _BadInput(f"{where}: {exc}") from None
+    result.write(outdir)
+    if not args.quiet:
+        print(f"{mesh_path} -> {outdir}/ in {time.perf_counter() - t0:.2f} s")
+        for r in result.plane_reports:
+            print(
+                f"  plane {r['plane_id']:>3} {r['label'] or '':<10} area {r['area_before']:.4g} -> {r['area_after']:.4g}"
+                f"  objects {', '.join(map(str, r['objects'])) or '-'}"
+            )
+        for o in result.objects:
+            state = "closed" if o.closed else ("sealed" if not o.unsealed else "open: " + "; ".join(o.unsealed))
+            print(f"  object_{o.index:<3} on plane {o.plane_id:>3}  footprint {o.footprint_area:.4g}  {state}")
+    return EXIT_OK
+
+
 def _cmd_export_planes(args) -> int:
     import planemesh
     from planemesh.metrics import face_plane_labels, planes_only_mesh
@@ -354,6 +452,7 @@ _COMMANDS = {
     "detect": _cmd_detect,
     "evaluate": _cmd_evaluate,
     "export-planes": _cmd_export_planes,
+    "support-correct": _cmd_support_correct,
 }
 
 

@@ -19,6 +19,7 @@ from .planes import Plane, PlaneSet, read_planes, write_planes
 from .regions import PatchProblem, PatchTopology, patch_topology, split_patches
 from .retriangulate import PatchTriangulation, retriangulate_patch
 from .stitch import StitchedMesh, stitch_patches
+from .support import NoSupportivePlaneError, SupportConfig, SupportObject, SupportResult, support_correct
 from .topology import MeshTopology, build_topology
 
 __version__ = "0.1.0"
@@ -32,6 +33,7 @@ __all__ = [
     "MeshData",
     "MeshTopology",
     "MissingDependencyError",
+    "NoSupportivePlaneError",
     "PatchError",
     "PatchProblem",
     "PatchReport",
@@ -44,6 +46,9 @@ __all__ = [
     "RefineConfig",
     "RefineResult",
     "StitchedMesh",
+    "SupportConfig",
+    "SupportObject",
+    "SupportResult",
     "assign_vertices_to_planes",
     "build_topology",
     "detect_planes",
@@ -55,5 +60,6 @@ __all__ = [
     "save_mesh",
     "split_patches",
     "stitch_patches",
+    "support_correct",
     "write_planes",
 ]

@@ -618,8 +618,12 @@ def _correct_plane(state, k, plane, up, offset, pf, config, rconf, delta) -> Non
     keep[np.concatenate(drop_faces)] = False
     obj_of_face = np.full(len(f), -1, dtype=np.int64)
     first = len(state.objects)
-    for i, fids in enumerate(object_faces):
-        obj_of_face[fids] = first + i
+    unique_objects = []
+    for fids in object_faces:
+        if np.all(obj_of_face[fids] < 0):  # a component touching two patches of the plane is one object
+            obj_of_face[fids] = first + len(unique_objects)
+            unique_objects.append(fids)
+    object_faces = unique_objects
     tris = np.vstack(new_faces)
     f_new = np.vstack([f[keep], tris])
     fo = np.r_[state.face_object[keep], np.full(len(tris), -1, dtype=np.int64)]

@@ -211,6 +211,15 @@ def _write_json(path, doc) -> None:
     atomic_write(path, lambda fh: fh.write(json.dumps(doc, indent=1).encode("utf-8")))
 
 
+def _up_direction(up) -> tuple | None:
+    """``--up`` as a tuple (None when not given); a zero or non-finite direction is bad input."""
+    if up is None:
+        return None
+    if not (all(math.isfinite(x) for x in up) and any(up)):
+        raise _BadInput(f"--up: expected a finite non-zero direction, got {up}")
+    return tuple(up)
+
+
 def _mesh_and_planes(mesh_path: Path, planes_path: Path | None, *, quiet: bool):
     """Read the planes (checked first: a cheap file) and the mesh; detect planes when there is no file."""
     import planemesh
@@ -293,15 +302,14 @@ def _cmd_detect(args) -> int:
     mesh_path = Path(args.mesh)
     out_path = Path(args.output) if args.output else mesh_path.with_name(f"{mesh_path.stem}.planes.json")
     _check_outputs([mesh_path], [out_path] + ([Path(args.png)] if args.png else []))
-    if args.up is not None and not (all(math.isfinite(x) for x in args.up) and any(args.up)):
-        raise _BadInput(f"--up: expected a finite non-zero direction, got {args.up}")
+    up = _up_direction(args.up)
     t0 = time.perf_counter()
     mesh = planemesh.load_mesh(mesh_path)
     config = planemesh.DetectConfig(
         angle_deg=args.angle,
         max_distance=args.max_distance,
         min_area=args.min_area,
-        up=tuple(args.up) if args.up else None,
+        up=up,
         progress=not args.quiet,
     )
     found = planemesh.detect_planes(mesh, config=config)
@@ -400,14 +408,13 @@ def _cmd_support_correct(args) -> int:
         ):
             raise _BadInput(f"{inp}: refusing to overwrite an input file (choose another OUTDIR)")
     ids = _parse_ids(args.plane_ids)
-    if args.up is not None and not (all(math.isfinite(x) for x in args.up) and any(args.up)):
-        raise _BadInput(f"--up: expected a finite non-zero direction, got {args.up}")
+    up = _up_direction(args.up)
     t0 = time.perf_counter()
     mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
     config = SupportConfig(
         extent=args.extent,
         refine=planemesh.RefineConfig(voxel_size=args.voxel, grid_spacing=args.grid_spacing, progress=not args.quiet),
-        up=tuple(args.up) if args.up else None,
+        up=up,
     )
     where = planes_path or mesh_path
     try:

@@ -51,7 +51,15 @@ from .errors import PlaneMeshError, PlanesSchemaError
 from .io import as_mesh_arrays, save_mesh
 from .pipeline import refine
 from .planes import PlaneSet
-from .regions import PatchProblem, _cycles, patch_topology, planar_face_labels, shrink_patch, split_patches
+from .regions import (
+    PatchProblem,
+    _cycles,
+    _orientation_conflicts,
+    patch_topology,
+    planar_face_labels,
+    shrink_patch,
+    split_patches,
+)
 from .retriangulate import _signed_area, triangulate_polygon
 from .topology import build_topology, face_adjacency_pairs, face_normals, half_edges
 
@@ -311,13 +319,32 @@ class SupportResult:
         return written
 
 
+def _boundary_half_edges(faces: np.ndarray) -> np.ndarray:
+    """(B, 2) half-edges of ``faces`` whose edge no other face of the set uses."""
+    if len(faces) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    t = build_topology(int(faces.max()) + 1, faces)
+    return half_edges(faces)[t.edge_face_count[t.face_edges.ravel()] == 1]
+
+
+def _up_frame(plane, up: np.ndarray, offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(origin, u, v)`` on the plane with ``u x v = up``: counter-clockwise faces look up."""
+    _, u, v = plane.frame()
+    if float(np.cross(u, v) @ up) < 0:
+        u, v = v, u
+    return -offset * up, u, v
+
+
+def _auto_spacing(rconf: RefineConfig, delta: float, area: float) -> float:
+    """The refinement's grid spacing for a polygon of ``area``: ``max(factor * δ, sqrt(area) / cells)``."""
+    if rconf.grid_spacing is not None:
+        return rconf.grid_spacing
+    return max(rconf.grid_spacing_factor * delta, math.sqrt(area) / max(rconf.grid_cells, 1e-9))
+
+
 def _open_loops(faces: np.ndarray) -> list[np.ndarray]:
     """Open boundary loops of a face set, in the direction of its half-edges ([] when pinched)."""
-    he = half_edges(faces)
-    n = np.int64(faces.max() + 1 if len(faces) else 1)
-    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    bnd = he[cnt[inv] == 1]
+    bnd = _boundary_half_edges(faces)
     if len(bnd) == 0 or np.unique(bnd[:, 0]).size != len(bnd):
         return []
     return _cycles(bnd[:, 0], bnd[:, 1]) or []
@@ -545,13 +572,9 @@ def _correct_plane(state, k, plane, up, offset, pf, config, rconf, delta) -> Non
     v, f = state.vertices, state.faces
     topo = build_topology(len(v), f)
     comp, h = _object_components(state, topo, k, up, offset, delta, config)
-    facing = np.sign(face_normals(v, f[pf]) @ up)
     patches = split_patches(topo, pf)
     areas = np.array([_area(state, p) for p in patches])
-    origin = -offset * up
-    _, u0, v0 = plane.frame()
-    if float(np.cross(u0, v0) @ up) < 0:
-        u0, v0 = v0, u0
+    origin, u0, v0 = _up_frame(plane, up, offset)
     report = {
         "plane_id": int(plane.id),
         "label": plane.label,
@@ -562,7 +585,6 @@ def _correct_plane(state, k, plane, up, offset, pf, config, rconf, delta) -> Non
         "patches": [],
         "objects": [],
     }
-    fpos = {int(x): i for i, x in enumerate(pf)}
     face_in_patch = np.zeros(len(f), dtype=bool)
     new_faces, drop_faces, new_points = [], [], []
     next_id = len(v)
@@ -574,7 +596,7 @@ def _correct_plane(state, k, plane, up, offset, pf, config, rconf, delta) -> Non
             entry["status"] = "skipped: small fragment"
             report["area_after"] += float(areas[p_idx])
             continue
-        pt = patch_topology(topo, k, patch_faces, facing=facing[[fpos[int(x)] for x in patch_faces]])
+        pt = patch_topology(topo, k, patch_faces, facing=face_normals(v, f[patch_faces]) @ up)
         for _ in range(rconf.repair_iterations):
             # pinches and the like on a real scan: give up the faces around them (they stay as they are)
             if not isinstance(pt, PatchProblem) or pt.bad_vertex_ids.size == 0:
@@ -583,7 +605,7 @@ def _correct_plane(state, k, plane, up, offset, pf, config, rconf, delta) -> Non
             if not comps:
                 break
             patch_faces = comps[0]
-            pt = patch_topology(topo, k, patch_faces, facing=facing[[fpos[int(x)] for x in patch_faces]])
+            pt = patch_topology(topo, k, patch_faces, facing=face_normals(v, f[patch_faces]) @ up)
         if isinstance(pt, PatchProblem):
             entry["status"] = f"skipped: {pt.reason}"
             report["area_after"] += float(areas[p_idx])
@@ -802,9 +824,7 @@ def _complete_patch(state, topo, pt, comp, h, up, origin, u0, v0, face_in_patch,
         have = {(min(ids[a_], ids[b_]), max(ids[a_], ids[b_])) for a_, b_ in seg if ids[a_] >= 0 and ids[b_] >= 0}
         if not required <= have:
             continue
-        spacing = rconf.grid_spacing
-        if spacing is None:
-            spacing = max(rconf.grid_spacing_factor * delta, math.sqrt(poly.area) / max(rconf.grid_cells, 1e-9))
+        spacing = _auto_spacing(rconf, delta, poly.area)
         filled_tri = _triangulate_clear_of(xy, seg, poly, ids, avoid, spacing=spacing, margin=rconf.grid_margin)
         if isinstance(filled_tri, PatchProblem):
             continue
@@ -849,18 +869,10 @@ def _detach_and_seal(state, index, plane_index, plane, up, offset, delta, rconf)
     mv = np.unique(f[mine])
     state.vertex_plane[mv[state.vertex_plane[mv] == plane_index]] = -1  # contact vertices belong to the object
     obj_faces = f[mine]
-    # open loops of the object
-    he = half_edges(obj_faces)
-    n = np.int64(len(v))
-    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    bnd = he[cnt[inv] == 1]
+    bnd = _boundary_half_edges(obj_faces)
     caps, unsealed, footprint = [], [], 0.0
     eps = max(delta, 1e-12)
-    origin = -offset * up
-    _, u0, v0 = plane.frame()
-    if float(np.cross(u0, v0) @ up) < 0:
-        u0, v0 = v0, u0
+    origin, u0, v0 = _up_frame(plane, up, offset)
     loops, avoid = [], None
     if len(bnd):
         starts = bnd[:, 0]
@@ -884,9 +896,7 @@ def _detach_and_seal(state, index, plane_index, plane, up, offset, delta, rconf)
             unsealed.append(f"contact loop of {len(lp)} vertices is not a simple polygon on the plane")
             continue
         seg = np.stack([np.arange(len(lp)), np.roll(np.arange(len(lp)), -1)], axis=1)
-        spacing = rconf.grid_spacing
-        if spacing is None:
-            spacing = max(rconf.grid_spacing_factor * delta, math.sqrt(poly.area) / max(rconf.grid_cells, 1e-9))
+        spacing = _auto_spacing(rconf, delta, poly.area)
         if avoid is None:
             on_open = np.zeros(len(v), dtype=bool)
             on_open[bnd.ravel()] = True
@@ -918,9 +928,7 @@ def _detach_and_seal(state, index, plane_index, plane, up, offset, delta, rconf)
         if isinstance(hull, shapely.Polygon) and hull.area > 0:
             xy = np.asarray(shapely.geometry.polygon.orient(hull).exterior.coords)[:-1]
             seg = np.stack([np.arange(len(xy)), np.roll(np.arange(len(xy)), -1)], axis=1)
-            spacing = rconf.grid_spacing
-            if spacing is None:
-                spacing = max(rconf.grid_spacing_factor * delta, math.sqrt(hull.area) / max(rconf.grid_cells, 1e-9))
+            spacing = _auto_spacing(rconf, delta, hull.area)
             tri = triangulate_polygon(xy, seg, hull, spacing=spacing, margin=rconf.grid_margin)
             if not isinstance(tri, PatchProblem):
                 grid, t = tri
@@ -938,9 +946,7 @@ def _detach_and_seal(state, index, plane_index, plane, up, offset, delta, rconf)
     state.vertices, state.faces, state.face_object = v, f, fo
     # closed: every edge of the object used by exactly two faces, consistently oriented
     of = f[fo == index]
-    he = half_edges(of)
-    key = np.minimum(he[:, 0], he[:, 1]) * np.int64(len(v)) + np.maximum(he[:, 0], he[:, 1])
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    fwd = np.bincount(inv, weights=(he[:, 0] < he[:, 1]).astype(float))
-    closed = bool(np.all(cnt == 2) and np.all(fwd == 1))
+    t = build_topology(len(v), of)
+    _, wrong = _orientation_conflicts(of, t.face_edges.ravel(), t.edge_face_count, len(t.edges))
+    closed = bool(np.all(t.edge_face_count == 2) and not wrong.any())
     return SupportObject(index, int(plane.id), up.copy(), float(offset), footprint, len(caps), unsealed, closed)

@@ -1,0 +1,15 @@
+"""Errors of gsplane_train; all derive from planemesh's base so one ``except`` catches both packages."""
+
+from __future__ import annotations
+
+from planemesh.errors import MissingDependencyError, PlaneMeshError
+
+__all__ = ["DatasetError", "PriorsError", "MissingDependencyError"]
+
+
+class DatasetError(PlaneMeshError, ValueError):
+    """A posed-image dataset is unreadable or inconsistent (missing images, bad intrinsics, no points)."""
+
+
+class PriorsError(PlaneMeshError, ValueError):
+    """Planar priors cannot be computed from the given inputs (shape mismatch, bad mask file)."""

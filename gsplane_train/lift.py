@@ -1,0 +1,399 @@
+"""Lifting per-view plane instances to 3D planes over the scene's points (Sec. 3.1, Appendix A).
+
+1. **Projection**: every point is projected into every view; the points falling in a plane
+   instance are its members.  Occluded points are dropped: with a depth map by a depth test
+   (``|z - D(u, v)| < occlusion_tol + occlusion_rel z``); without one by the paper's K-means(2) on the
+   members' depths, keeping the near cluster — only when a real gap separates the two clusters,
+   so that a floor seen at a grazing angle (depths spread continuously) keeps its far half.
+2. **Co-occurrence graph** without n² memory: candidate edges are a spatial kNN graph plus, per
+   view and instance, a few random pairs of its members (a sparse sample of the paper's clique of
+   the instance, so that a large plane is one well-connected community rather than a lattice that
+   modularity would cut into tiles).  An edge's weight is the number of views in which both ends
+   fall in the same instance, counted exactly over all views; an edge whose ends fall in
+   different instances in more views than in the same one is dropped.
+3. **Leiden** communities (igraph ``community_leiden``, modularity), then a RANSAC plane per
+   community (a second and third one when the rest is large), near-duplicates merged (normals
+   within ``merge_angle_deg`` and each one's points on the other within the RANSAC threshold:
+   the parts of a wall that an occluder splits in every view are one plane), tiny planes dropped
+   by area and point count.
+
+Output: a :class:`planemesh.PlaneSet` (normal, offset, basis points, member points, label,
+supportive) oriented towards the cameras that saw each plane, and per-point plane labels.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+
+from planemesh.fitting import fit_plane_lstsq, fit_plane_ransac
+from planemesh.planes import Plane, PlaneSet, spread_basis
+
+from .errors import DatasetError, MissingDependencyError
+from .priors import PlaneMasks, kmeans2
+
+__all__ = [
+    "LiftConfig",
+    "LiftResult",
+    "instance_labels",
+    "cooccurrence_graph",
+    "lift_planes",
+    "lift_from_labels",
+    "estimate_up",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LiftConfig:
+    """Options of the lifting.
+
+    Attributes:
+        knn: spatial neighbours per point in the candidate graph.
+        pairs_per_view: random same-instance partners per point and view in the candidate graph.
+        occlusion_tol: metres a point may lie off the view's depth map and still count as seen.
+        occlusion_rel: plus this fraction of its depth.
+        kmeans_gap: without depth, K-means(2) on depths drops the far cluster only when the gap
+            between the clusters exceeds this fraction of the near cluster's median depth.
+        resolution: Leiden modularity resolution.
+        ransac_threshold: inlier distance (metres) of the per-community RANSAC; 0 = 1% of the
+            median camera-to-point distance, at least 1 cm.
+        merge_angle_deg: planes closer than this in normal are merge candidates.
+        min_points: smallest plane kept, in member points.
+        min_area: smallest plane kept, in square metres of its members' convex hull.
+        seed: random seed (pair sampling, RANSAC, Leiden).
+    """
+
+    knn: int = 10
+    pairs_per_view: int = 2
+    occlusion_tol: float = 0.03
+    occlusion_rel: float = 0.02
+    kmeans_gap: float = 0.1
+    resolution: float = 1.0
+    ransac_threshold: float = 0.0
+    merge_angle_deg: float = 3.0
+    min_points: int = 30
+    min_area: float = 0.05
+    seed: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class LiftResult:
+    """Planes and per-point labels.
+
+    Attributes:
+        planes: the 3D planes, ids 0..K-1.
+        point_labels: ``[N]`` int64 plane id per point, -1 = not on a plane.
+        communities: ``[N]`` int64 Leiden community per point, -1 = in no instance.
+        n_edges: edges of the co-occurrence graph.
+        up: estimated gravity-up direction (from the cameras), or None.
+    """
+
+    planes: PlaneSet
+    point_labels: np.ndarray
+    communities: np.ndarray
+    n_edges: int
+    up: np.ndarray | None
+
+
+def instance_labels(
+    points: np.ndarray, views, masks: list[PlaneMasks], *, depths=None, config: LiftConfig | None = None
+) -> np.ndarray:
+    """``[N, V]`` int32: the instance of view v each point falls in (after occlusion filtering), -1 none."""
+    cfg = config or LiftConfig()
+    pts = np.asarray(points, dtype=np.float64)
+    labels = np.full((len(pts), len(views)), -1, dtype=np.int32)
+    for v, (view, pm) in enumerate(zip(views, masks)):
+        h, w = pm.instance.shape
+        uv, z = view.project(pts)
+        inside = (z > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        idx = np.flatnonzero(inside)
+        if not len(idx):
+            continue
+        ui = uv[idx, 0].astype(np.int64)
+        vi = uv[idx, 1].astype(np.int64)
+        inst = pm.instance[vi, ui]
+        depth = None if depths is None else depths[v]
+        if depth is not None:
+            d = depth[vi, ui]
+            seen = (d <= 0) | (np.abs(z[idx] - d) < cfg.occlusion_tol + cfg.occlusion_rel * z[idx])
+            inst = np.where(seen, inst, -1)
+        else:
+            for k in np.unique(inst[inst >= 0]):
+                sel = np.flatnonzero(inst == k)
+                if len(sel) < 4:
+                    continue
+                zz = z[idx[sel]]
+                lab = kmeans2(zz[:, None])
+                near = 0 if zz[lab == 0].mean() <= zz[lab == 1].mean() else 1
+                zn, zf = zz[lab == near], zz[lab != near]
+                if len(zf) and zf.min() - zn.max() > cfg.kmeans_gap * np.median(zn):
+                    inst[sel[lab != near]] = -1
+        labels[idx, v] = inst
+    return labels
+
+
+def _pair_weights(labels: np.ndarray, edges: np.ndarray, chunk: int = 200_000) -> tuple[np.ndarray, np.ndarray]:
+    agree = np.zeros(len(edges), dtype=np.int32)
+    disagree = np.zeros(len(edges), dtype=np.int32)
+    for s in range(0, len(edges), chunk):
+        a = labels[edges[s : s + chunk, 0]]
+        b = labels[edges[s : s + chunk, 1]]
+        both = (a >= 0) & (b >= 0)
+        same = both & (a == b)
+        agree[s : s + chunk] = same.sum(axis=1)
+        disagree[s : s + chunk] = (both & ~same).sum(axis=1)
+    return agree, disagree
+
+
+def cooccurrence_graph(
+    points: np.ndarray, labels: np.ndarray, *, config: LiftConfig | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sparse co-occurrence graph: ``edges [E, 2]`` (i < j) and ``weights [E]`` (views in the same instance)."""
+    cfg = config or LiftConfig()
+    rng = np.random.default_rng(cfg.seed)
+    n = len(points)
+    active = np.flatnonzero((labels >= 0).any(axis=1))
+    cand = []
+    if len(active) > 1:
+        k = min(cfg.knn + 1, len(active))
+        _, nb = cKDTree(points[active]).query(points[active], k=k)
+        nb = active[np.asarray(nb).reshape(len(active), -1)]
+        cand.append(np.stack([np.repeat(active, nb.shape[1]), nb.ravel()], axis=1))
+    for v in range(labels.shape[1]):
+        col = labels[:, v]
+        ids = np.flatnonzero(col >= 0)
+        if len(ids) < 2:
+            continue
+        order = ids[np.argsort(col[ids], kind="stable")]
+        inst = col[order]
+        starts = np.flatnonzero(np.r_[True, inst[1:] != inst[:-1]])
+        ends = np.r_[starts[1:], len(order)]
+        for _ in range(cfg.pairs_per_view):
+            # shuffle inside each instance, pair each member with the next one (a ring)
+            key = inst + rng.random(len(order))
+            perm = order[np.argsort(key, kind="stable")]
+            nxt = np.arange(1, len(order) + 1)
+            nxt[ends - 1] = starts  # wrap around inside the instance
+            cand.append(np.stack([perm, perm[nxt]], axis=1))
+    if not cand:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int32)
+    e = np.vstack(cand).astype(np.int64)
+    e = np.sort(e, axis=1)
+    e = e[e[:, 0] != e[:, 1]]
+    e = np.unique(e[:, 0] * n + e[:, 1])
+    e = np.stack([e // n, e % n], axis=1)
+    agree, disagree = _pair_weights(labels, e)
+    keep = (agree > 0) & (agree >= disagree)
+    return e[keep], agree[keep]
+
+
+def _leiden(n: int, edges: np.ndarray, weights: np.ndarray, resolution: float, seed: int) -> np.ndarray:
+    try:
+        import igraph
+    except ImportError:
+        raise MissingDependencyError('lifting needs python-igraph: pip install "gsplane[train]"') from None
+    import random
+
+    igraph.set_random_number_generator(random.Random(seed))
+    g = igraph.Graph(n=n, edges=edges.tolist() if len(edges) < 1000 else edges, directed=False)
+    part = g.community_leiden(
+        objective_function="modularity",
+        weights=weights.astype(np.float64).tolist(),
+        resolution=resolution,
+        n_iterations=-1,
+    )
+    return np.asarray(part.membership, dtype=np.int64)
+
+
+def estimate_up(views) -> np.ndarray | None:
+    """Gravity up as the mean of the cameras' -y axes (photos are taken upright); None if they disagree."""
+    if not views:
+        return None
+    ys = np.array([-v.R[1] for v in views])
+    m = ys.mean(axis=0)
+    if np.linalg.norm(m) < 0.5:
+        return None
+    return m / np.linalg.norm(m)
+
+
+def _hull_area(p: np.ndarray, normal: np.ndarray) -> float:
+    a = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(normal, a)
+    q = np.stack([p @ a, p @ b], axis=1)
+    if len(q) < 3:
+        return 0.0
+    try:
+        return float(ConvexHull(q).volume)
+    except Exception:  # noqa: BLE001 - qhull: degenerate (collinear) sets have no area
+        return 0.0
+
+
+def lift_planes(
+    points: np.ndarray,
+    views,
+    masks: list[PlaneMasks],
+    *,
+    depths=None,
+    config: LiftConfig | None = None,
+    voxel_size: float | None = None,
+) -> LiftResult:
+    """Lift per-view plane instances to 3D planes.
+
+    Args:
+        points: ``[N, 3]`` scene points (SfM points or back-projected depth).
+        views: the posed views (``gsplane_train.data.View``), one per mask.
+        masks: per-view plane instances (``priors.planar_masks``).
+        depths: optional per-view depth maps (``[H, W]`` metres or None) for the occlusion test.
+        config: options.
+        voxel_size: δ written into the planes document, when known.
+
+    Returns:
+        Planes and per-point labels.
+    """
+    cfg = config or LiftConfig()
+    pts = _check_points(points)
+    if len(views) != len(masks):
+        raise DatasetError(f"masks: {len(masks)} plane-mask maps for {len(views)} views")
+    labels = instance_labels(pts, views, masks, depths=depths, config=cfg)
+    return lift_from_labels(pts, views, labels, config=cfg, voxel_size=voxel_size)
+
+
+def _check_points(points) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise DatasetError(f"points: expected an [N, 3] array, got shape {pts.shape}")
+    if len(pts) == 0:
+        raise DatasetError("points: empty point cloud, nothing to lift")
+    return pts
+
+
+def lift_from_labels(
+    points: np.ndarray, views, labels: np.ndarray, *, config: LiftConfig | None = None, voxel_size: float | None = None
+) -> LiftResult:
+    """Steps 2-3 of the lifting from the ``[N, V]`` point-instance labels of :func:`instance_labels`."""
+    cfg = config or LiftConfig()
+    pts = _check_points(points)
+    if labels.shape != (len(pts), len(views)):
+        raise DatasetError(f"labels: expected shape {(len(pts), len(views))}, got {labels.shape}")
+    n = len(pts)
+    edges, weights = cooccurrence_graph(pts, labels, config=cfg)
+    in_any = (labels >= 0).any(axis=1)
+    comm = np.full(n, -1, dtype=np.int64)
+    if len(edges):
+        member = _leiden(n, edges, weights, cfg.resolution, cfg.seed)
+        comm[in_any] = member[in_any]
+    # RANSAC threshold from the scene scale
+    thr = cfg.ransac_threshold
+    if thr <= 0:
+        centres = np.array([v.centre for v in views])
+        dist = np.median(
+            np.min(np.linalg.norm(pts[:, None, :] - centres[None, :: max(1, len(views) // 20)], axis=2), axis=1)
+        )
+        thr = max(0.01, 0.01 * float(dist))
+    rng_seed = cfg.seed
+    cand = []  # (equation, member point ids)
+    ids_all, counts = np.unique(comm[comm >= 0], return_counts=True)
+    for c in ids_all[counts >= cfg.min_points]:
+        rest = np.flatnonzero(comm == c)
+        size = len(rest)
+        for _ in range(3):
+            if len(rest) < max(cfg.min_points, 0.2 * size):
+                break
+            eq, inl = fit_plane_ransac(pts[rest], thr, seed=rng_seed)
+            rng_seed += 1
+            if inl.sum() < max(cfg.min_points, 0.2 * size):
+                break
+            cand.append([eq, rest[inl]])
+            rest = rest[~inl]
+    planes = _merge_planes(cand, pts, thr, cfg)
+    # keep planes big enough; orient each towards the cameras that saw it
+    kept = []
+    centres = np.array([v.centre for v in views])
+    for eq, mem in planes:
+        if len(mem) < cfg.min_points or _hull_area(pts[mem], eq[:3]) < cfg.min_area:
+            continue
+        seen = (labels[mem] >= 0).sum(axis=0)
+        w = seen / max(seen.sum(), 1)
+        side = float(w @ (centres @ eq[:3] + eq[3]))
+        if side < 0:
+            eq = -eq
+        kept.append((eq, mem))
+    kept.sort(key=lambda pm: -len(pm[1]))
+    up = estimate_up(views)
+    point_labels = np.full(n, -1, dtype=np.int64)
+    plane_list = []
+    for k, (eq, mem) in enumerate(kept):
+        point_labels[mem] = k
+        proj = pts[mem] - np.outer(pts[mem] @ eq[:3] + eq[3], eq[:3])
+        label, supportive = _label(eq, kept, up)
+        plane_list.append(
+            Plane(
+                id=k,
+                normal=eq[:3],
+                offset=float(eq[3]),
+                basis=spread_basis(proj),
+                points=pts[mem],
+                label=label,
+                supportive=supportive,
+            )
+        )
+    log.info("lift: %d points, %d edges, %d communities, %d planes", n, len(edges), len(ids_all), len(plane_list))
+    return LiftResult(PlaneSet(plane_list, voxel_size=voxel_size), point_labels, comm, len(edges), up)
+
+
+def _merge_planes(cand, pts, thr, cfg):
+    """Union of near-duplicate planes: normals within ``merge_angle_deg``, each one's points on the other."""
+    k = len(cand)
+    if k < 2:
+        return [(eq, mem) for eq, mem in cand]
+    parent = list(range(k))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    cos_m = math.cos(math.radians(cfg.merge_angle_deg))
+    for i in range(k):
+        for j in range(i + 1, k):
+            ei, ej = cand[i][0], cand[j][0]
+            if abs(ei[:3] @ ej[:3]) < cos_m:
+                continue
+            pi, pj = pts[cand[i][1]], pts[cand[j][1]]
+            if np.median(np.abs(pj @ ei[:3] + ei[3])) > thr or np.median(np.abs(pi @ ej[:3] + ej[3])) > thr:
+                continue
+            parent[find(j)] = find(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(k):
+        groups.setdefault(find(i), []).append(i)
+    out = []
+    for g in groups.values():
+        mem = np.unique(np.concatenate([cand[i][1] for i in g]))
+        eq = cand[g[0]][0] if len(g) == 1 else fit_plane_lstsq(pts[mem])
+        if len(g) > 1:
+            mem = mem[np.abs(pts[mem] @ eq[:3] + eq[3]) < thr]
+        out.append((eq, mem))
+    return out
+
+
+def _label(eq, planes, up) -> tuple[str, bool]:
+    if up is None:
+        return "plane", False
+    c = float(eq[:3] @ up)
+    cos_h = math.cos(math.radians(20.0))
+    if c >= cos_h:
+        heights = [-e[3] for e, _m in planes if float(e[:3] @ up) >= cos_h]
+        return ("floor" if -eq[3] <= min(heights) + 1e-9 else "horizontal"), True
+    if c <= -cos_h:
+        return "ceiling", False
+    if abs(c) <= math.sin(math.radians(20.0)):
+        return "wall", False
+    return "plane", False

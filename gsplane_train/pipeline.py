@@ -1,0 +1,223 @@
+"""From a posed-image dataset to planes.json: per-view planar priors, then lifting (Sec. 3.1).
+
+Only this module knows the order of the stages.  Per view it takes the normals (a user's normal
+maps, the dataset's ``normals/``, or normals computed from its depth), the mask proposals (a
+user's files or the classical default), runs Algorithm 1, writes the view's PNGs and keeps only
+the points' instance labels, so memory does not grow with the number of views times pixels.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from planemesh._progress import progress_bar
+from planemesh.planes import write_planes
+
+from .data import Dataset, read_image
+from .errors import DatasetError
+from .lift import LiftConfig, LiftResult, instance_labels, lift_from_labels
+from .priors import (
+    PlaneMasks,
+    PriorsConfig,
+    classical_proposals,
+    load_mask_proposals,
+    normals_from_depth,
+    overlay,
+    planar_masks,
+)
+
+__all__ = ["PriorsResult", "compute_priors", "write_priors"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(eq=False)
+class PriorsResult:
+    """What :func:`compute_priors` found.
+
+    Attributes:
+        lift: 3D planes and per-point labels.
+        view_stats: per view: name, planes found, planar pixel fraction, normal and mask sources.
+        seconds: wall time of the priors and of the lifting.
+        masks: every view's plane instances, kept only when asked (``keep_masks``).
+    """
+
+    lift: LiftResult
+    view_stats: list[dict]
+    seconds: dict
+    masks: list[PlaneMasks] = field(default_factory=list)
+
+
+def _by_stem(folder: Path, name: str, exts) -> Path | None:
+    stem = Path(name).with_suffix("")
+    for cand in (folder / f"{stem}", folder / stem.name):
+        for ext in exts:
+            p = cand.with_name(cand.name + ext)
+            if p.exists():
+                return p
+    return None
+
+
+def _view_normals(ds: Dataset, k: int, depth, normals_dir: Path | None, cfg: PriorsConfig):
+    view = ds.views[k]
+    if normals_dir == "depth":
+        if depth is None:
+            raise DatasetError(f"{ds.root}: view {view.name} has no depth map to compute normals from")
+        return normals_from_depth(depth, view.rays(), window=cfg.normal_window), "depth"
+    if normals_dir is not None:
+        p = _by_stem(normals_dir, view.name, (".npy", ".png"))
+        if p is None:
+            raise DatasetError(f"{normals_dir}: no normal map for image {view.name} (.npy or .png by its stem)")
+        from .data import orient_normals
+
+        if p.suffix == ".npy":
+            n = np.load(p).astype(np.float64)
+        else:
+            raw = read_image(p)
+            n = raw[..., :3].astype(np.float64) * (2.0 / (65535.0 if raw.dtype == np.uint16 else 255.0)) - 1.0
+        if n.shape != (view.camera.height, view.camera.width, 3):
+            raise DatasetError(
+                f"{p}: normal map is {n.shape}, image {view.name} is {view.camera.height}x{view.camera.width}"
+            )
+        return orient_normals(n, view.rays()), "file"
+    n = ds.normals(k)
+    if n is not None:
+        return n, "dataset"
+    if depth is not None:
+        return normals_from_depth(depth, view.rays(), window=cfg.normal_window), "depth"
+    raise DatasetError(
+        f"{ds.root}: view {view.name} has neither a normal map nor a depth map; pass --normals DIR "
+        "(e.g. Metric3D outputs) or add depths/"
+    )
+
+
+def compute_priors(
+    ds: Dataset,
+    *,
+    normals_dir: str | Path | None = None,
+    masks_dir: str | Path | None = None,
+    priors: PriorsConfig | None = None,
+    lift: LiftConfig | None = None,
+    progress: bool = False,
+    stage_dir: str | Path | None = None,
+    keep_masks: bool = False,
+) -> PriorsResult:
+    """Planar priors of every view, lifted to 3D planes.
+
+    Args:
+        ds: the dataset (``data.load_dataset``).
+        normals_dir: normal maps by image stem (``.npy`` or PNG), camera frame; ``"depth"``: always
+            computed from the depth maps; default: the dataset's ``normals/``, else from its depth maps.
+        masks_dir: mask proposals by image stem (``.npz``/``.npy``/PNG, see ``load_mask_proposals``);
+            default: the classical proposals.
+        priors: Algorithm 1 options.
+        lift: lifting options.
+        progress: show a progress bar.
+        stage_dir: when given, per-view ``plane_masks/`` and ``overlays/`` PNGs are written there.
+        keep_masks: keep every view's :class:`PlaneMasks` in the result (tests, small datasets).
+    """
+    pcfg = priors or PriorsConfig()
+    lcfg = lift or LiftConfig()
+    normals_dir = "depth" if normals_dir == "depth" else (Path(normals_dir) if normals_dir else None)
+    masks_dir = Path(masks_dir) if masks_dir else None
+    for d, what in ((normals_dir, "--normals"), (masks_dir, "--masks")):
+        if isinstance(d, Path) and not d.is_dir():
+            raise DatasetError(f"{d}: {what} folder does not exist")
+    t0 = time.perf_counter()
+    labels = np.full((len(ds.points), len(ds)), -1, dtype=np.int32)
+    stats, kept = [], []
+    bar = progress_bar(enabled=progress, total=len(ds), desc="planar priors", unit="view")
+    try:
+        for k, view in enumerate(ds.views):
+            rgb = ds.image(k)
+            depth = ds.depth(k)
+            normals, nsrc = _view_normals(ds, k, depth, normals_dir, pcfg)
+            if masks_dir is not None:
+                mp = _by_stem(masks_dir, view.name, (".npz", ".npy", ".png"))
+                if mp is None:
+                    raise DatasetError(f"{masks_dir}: no mask proposals for image {view.name}")
+                props, msrc = load_mask_proposals(mp, rgb.shape[:2]), "file"
+            else:
+                props, msrc = classical_proposals(rgb, normals, config=pcfg), "classical"
+            rays = view.rays()
+            pm = planar_masks(normals, props, depth=depth, rays=rays if depth is not None else None, config=pcfg)
+            labels[:, k] = instance_labels(ds.points, [view], [pm], depths=[depth], config=lcfg)[:, 0]
+            if stage_dir is not None:
+                _write_view_pngs(Path(stage_dir), view.name, rgb, pm)
+            if keep_masks:
+                kept.append(pm)
+            stats.append(
+                {
+                    "view": view.name,
+                    "planes": pm.n_planes,
+                    "proposals": pm.n_proposals,
+                    "planar_fraction": round(float((pm.instance >= 0).mean()), 4),
+                    "normals": nsrc,
+                    "masks": msrc,
+                }
+            )
+            bar.update()
+    finally:
+        bar.close()
+    t1 = time.perf_counter()
+    res = lift_from_labels(ds.points, ds.views, labels, config=lcfg)
+    t2 = time.perf_counter()
+    return PriorsResult(res, stats, {"priors": t1 - t0, "lift": t2 - t1}, kept)
+
+
+def _write_view_pngs(stage: Path, name: str, rgb: np.ndarray, pm: PlaneMasks) -> None:
+    from planemesh.render import write_png
+
+    stem = str(Path(name).with_suffix(""))
+    inst = np.clip(pm.instance.astype(np.int64) + 1, 0, 65535).astype(np.uint16)
+    write_png(stage / "plane_masks" / f"{stem}.png", inst)
+    write_png(stage / "overlays" / f"{stem}.png", np.concatenate([rgb, overlay(rgb, pm.instance)], axis=1))
+
+
+def write_priors(result: PriorsResult, ds: Dataset, out: str | Path, *, stage_dir: str | Path | None = None) -> Path:
+    """Write ``planes.json`` (+ points npz), ``point_labels.npy``, ``points.npy``, ``priors.json`` into ``out``.
+
+    Everything is written into ``stage_dir`` (a temporary folder beside ``out`` by default, holding
+    the per-view PNGs when :func:`compute_priors` staged them there) and moved into ``out`` at the end,
+    so an interrupted run leaves no partial outputs.
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(stage_dir) if stage_dir else Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    lift = result.lift
+    write_planes(lift.planes, stage / "planes.json")
+    np.save(stage / "point_labels.npy", lift.point_labels)
+    np.save(stage / "points.npy", ds.points)
+    report = {
+        "dataset": str(ds.root),
+        "source": ds.source,
+        "notes": ds.notes,
+        "views": len(ds),
+        "points": int(len(ds.points)),
+        "planes": len(lift.planes),
+        "labelled_points": int((lift.point_labels >= 0).sum()),
+        "graph_edges": int(lift.n_edges),
+        "up": None if lift.up is None else [round(float(x), 6) for x in lift.up],
+        "seconds": {k: round(v, 3) for k, v in result.seconds.items()},
+        "per_view": result.view_stats,
+        "point_labels": "point_labels.npy: plane id per point of points.npy (the dataset's points, in order), -1 none",
+        "plane_masks": "plane_masks/<image>.png: 16-bit, 0 = not planar, k = the view's instance k-1",
+    }
+    (stage / "priors.json").write_text(json.dumps(report, indent=1) + "\n")
+    out.mkdir(parents=True, exist_ok=True)
+    for item in sorted(stage.iterdir()):
+        dest = out / item.name
+        if dest.is_dir() and item.is_dir():
+            shutil.rmtree(dest)
+        os.replace(item, dest)
+    shutil.rmtree(stage, ignore_errors=True)
+    return out

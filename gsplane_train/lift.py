@@ -70,7 +70,7 @@ class LiftConfig:
     """
 
     knn: int = 10
-    pairs_per_view: int = 2
+    pairs_per_view: int = 1
     occlusion_tol: float = 0.03
     occlusion_rel: float = 0.02
     kmeans_gap: float = 0.1
@@ -201,12 +201,12 @@ def _leiden(n: int, edges: np.ndarray, weights: np.ndarray, resolution: float, s
     import random
 
     igraph.set_random_number_generator(random.Random(seed))
-    g = igraph.Graph(n=n, edges=edges.tolist() if len(edges) < 1000 else edges, directed=False)
+    g = igraph.Graph(n=n, edges=edges, directed=False)
     part = g.community_leiden(
         objective_function="modularity",
         weights=weights.astype(np.float64).tolist(),
         resolution=resolution,
-        n_iterations=-1,
+        n_iterations=2,
     )
     return np.asarray(part.membership, dtype=np.int64)
 

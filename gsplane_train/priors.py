@@ -139,9 +139,21 @@ def normals_from_depth(depth: np.ndarray, rays: np.ndarray, *, window: int = 0) 
         for j in range(i, 3):
             c = box(p[..., i] * p[..., j] * valid) / np.maximum(s0, 1e-12) - mean[..., i] * mean[..., j]
             cov[..., i, j] = cov[..., j, i] = c
-    lam, vec = np.linalg.eigh(cov.reshape(-1, 3, 3))
-    n = vec[:, :, 0].reshape(h, w, 3)
-    resid = np.sqrt(np.maximum(lam[:, 0], 0.0)).reshape(h, w)
+    # smallest eigenvector of each window's covariance: start from the cross product of the mean
+    # surface's image gradients, then power iterations on (trace I - C), whose top eigenvector it is
+    # (a batched eigh costs several times more)
+    du = np.gradient(mean, axis=1)
+    dv = np.gradient(mean, axis=0)
+    n = np.cross(du, dv)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+    shifted = -cov
+    tr = np.trace(cov, axis1=2, axis2=3)
+    for i in range(3):
+        shifted[..., i, i] += tr
+    for _ in range(4):
+        n = np.einsum("hwij,hwj->hwi", shifted, n)
+        n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+    resid = np.sqrt(np.maximum(np.einsum("hwi,hwij,hwj->hw", n, cov, n), 0.0))
     ok = (depth > 0) & (s0 > 0.5) & (resid < 0.005 * depth + 0.002)
     n[~ok] = 0.0
     flip = np.einsum("hwc,hwc->hw", n, rays) > 0
@@ -198,13 +210,21 @@ def classical_proposals(
         ) from None
     cfg = config or PriorsConfig()
     h, w = rgb.shape[:2]
+    # images over 200 px are segmented at half resolution (4x faster; proposals need no fine detail)
+    f = 2 if max(h, w) > 200 else 1
+
+    def segment(img, scale):
+        small = img[: h - h % f, : w - w % f].reshape(h // f, f, w // f, f, -1).mean(axis=(1, 3))
+        lab = felzenszwalb(small, scale=scale, sigma=0.8, min_size=max(20, h * w // (2000 * f * f)))
+        full = np.repeat(np.repeat(lab, f, axis=0), f, axis=1)
+        return np.pad(full, ((0, h - full.shape[0]), (0, w - full.shape[1])), mode="edge") + 1
+
     min_size = max(20, h * w // 2000)
-    out = _from_labels(felzenszwalb(rgb, scale=cfg.felzenszwalb_scale, sigma=0.8, min_size=min_size) + 1, min_size)
+    out = _from_labels(segment(np.asarray(rgb, dtype=np.float64) / 255.0, cfg.felzenszwalb_scale), min_size)
     if normals is not None:
-        img = (np.asarray(normals, dtype=np.float64) + 1.0) * 127.5
-        lab = felzenszwalb(img, scale=cfg.normal_scale, sigma=0.8, min_size=min_size)
-        lab = np.where(np.any(normals != 0, axis=-1), lab, -1)
-        out += _from_labels(lab + 1, min_size)
+        lab = segment((np.asarray(normals, dtype=np.float64) + 1.0) * 127.5, cfg.normal_scale)
+        lab = np.where(np.any(normals != 0, axis=-1), lab, 0)
+        out += _from_labels(lab, min_size)
     return out
 
 
@@ -432,6 +452,26 @@ def _agree(a: _Cand, b: _Cand, cfg: PriorsConfig, use_depth: bool) -> bool:
 def _merge(cands: list[_Cand], cfg: PriorsConfig, use_depth: bool, gap: int) -> list[_Cand]:
     """Alg. 1 lines 12-24: merge overlapping (with depth: also within ``gap`` pixels) proposals whose planes agree."""
     cands = sorted(cands, key=lambda c: -c.count)
+    g = gap if use_depth else 0
+    grown: dict[int, np.ndarray] = {}  # id(c) -> c's mask padded by g and dilated g times
+
+    def reach(c):
+        if id(c) not in grown:
+            m = np.pad(c.mask, g)
+            grown[id(c)] = ndimage.binary_dilation(m, iterations=g) if g else m
+        return grown[id(c)]
+
+    def touches(k, c):
+        ky0, kx0, ky1, kx1 = k.box
+        y0, x0, y1, x1 = c.box
+        y0, x0, y1, x1 = y0 - g, x0 - g, y1 + g, x1 + g
+        iy0, ix0, iy1, ix1 = max(y0, ky0), max(x0, kx0), min(y1, ky1), min(x1, kx1)
+        if iy0 >= iy1 or ix0 >= ix1:
+            return False
+        a = k.mask[iy0 - ky0 : iy1 - ky0, ix0 - kx0 : ix1 - kx0]
+        b = reach(c)[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
+        return bool((a & b).any())
+
     out = []
     while cands:
         k = cands.pop(0)
@@ -440,31 +480,22 @@ def _merge(cands: list[_Cand], cfg: PriorsConfig, use_depth: bool, gap: int) -> 
             changed = False
             rest = []
             for c in cands:
+                if not (_agree(k, c, cfg, use_depth) and touches(k, c)):
+                    rest.append(c)
+                    continue
                 ky0, kx0, ky1, kx1 = k.box
                 y0, x0, y1, x1 = c.box
-                hit = False
-                if y0 <= ky1 and ky0 <= y1 and x0 <= kx1 and kx0 <= x1 and _agree(k, c, cfg, use_depth):
-                    # overlap (or 1-pixel contact with depth) inside the union of the boxes
-                    uy0, ux0, uy1, ux1 = min(y0, ky0), min(x0, kx0), max(y1, ky1), max(x1, kx1)
-                    a = np.zeros((uy1 - uy0, ux1 - ux0), dtype=bool)
-                    b = np.zeros_like(a)
-                    a[ky0 - uy0 : ky1 - uy0, kx0 - ux0 : kx1 - ux0] = k.mask
-                    b[y0 - uy0 : y1 - uy0, x0 - ux0 : x1 - ux0] = c.mask
-                    bb = ndimage.binary_dilation(b, iterations=gap) if use_depth else b
-                    if (a & bb).any():
-                        hit = True
-                        u = a | b
-                        wk, wc = k.count, c.count
-                        normal = _unit(wk * k.normal + wc * c.normal)
-                        off = (wk * k.offset + wc * c.offset) / (wk + wc) if use_depth else np.nan
-                        dep = (wk * k.depth + wc * c.depth) / (wk + wc) if use_depth else np.nan
-                        cen = (wk * k.centroid + wc * c.centroid) / (wk + wc)
-                        if use_depth:
-                            off = -float(normal @ cen)
-                        k = _Cand(uy0, ux0, u, normal, off, dep, cen)
-                        changed = True
-                if not hit:
-                    rest.append(c)
+                uy0, ux0, uy1, ux1 = min(y0, ky0), min(x0, kx0), max(y1, ky1), max(x1, kx1)
+                u = np.zeros((uy1 - uy0, ux1 - ux0), dtype=bool)
+                u[ky0 - uy0 : ky1 - uy0, kx0 - ux0 : kx1 - ux0] = k.mask
+                u[y0 - uy0 : y1 - uy0, x0 - ux0 : x1 - ux0] |= c.mask
+                wk, wc = k.count, c.count
+                normal = _unit(wk * k.normal + wc * c.normal)
+                dep = (wk * k.depth + wc * c.depth) / (wk + wc) if use_depth else np.nan
+                cen = (wk * k.centroid + wc * c.centroid) / (wk + wc)
+                off = -float(normal @ cen) if use_depth else np.nan
+                k = _Cand(uy0, ux0, u, normal, off, dep, cen)
+                changed = True
             cands = rest
         out.append(k)
     return out

@@ -64,6 +64,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-overlays", action="store_true", help="do not write the per-view PNGs")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     p.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
+
+    f = sub.add_parser(
+        "fit",
+        help="train planar-constrained Gaussian splatting and extract a refined mesh",
+        description="Priors (unless --priors DIR is given), training with the structured planar representation and "
+        "the Dynamic Gaussian Re-classifier, TSDF mesh extraction, export and planemesh refine. Writes OUT/mesh.ply, "
+        "OUT/planes.json, OUT/gaussians.ply, OUT/mesh_refined.ply, OUT/fit.json and a resumable OUT/checkpoint.pt.",
+    )
+    f.add_argument("data", help="dataset: COLMAP folder, transforms.json, or a synthetic scene")
+    f.add_argument("-o", "--output", required=True, help="output folder")
+    f.add_argument(
+        "--preset",
+        choices=["cpu-small", "paper", "smoke"],
+        default="cpu-small",
+        help="cpu-small: this machine, minutes; paper: GPU, 30k iterations; smoke: a few iterations",
+    )
+    f.add_argument("--priors", metavar="DIR", help="use planes.json + point_labels.npy from gsplane-train priors")
+    f.add_argument("--iterations", type=_count, help="override the preset's iteration count (schedule scaled)")
+    f.add_argument("--backend", choices=["torch", "gsplat"], help="renderer (default: the preset's)")
+    f.add_argument("--device", help="torch device (default: the preset's; cuda needs a GPU)")
+    f.add_argument("--no-planar", action="store_true", help="ablation: every Gaussian free, no DGR")
+    f.add_argument("--no-dgr", action="store_true", help="planar representation without the re-classifier")
+    f.add_argument("--depth-weight", type=float, help="weight of the depth loss where depth maps exist (0 = off)")
+    f.add_argument("--depth-scale", type=_positive, help="PNG depth units per metre (default: scene.json, else 1000)")
+    f.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    f.add_argument("--no-refine", action="store_true", help="stop after the mesh, planes and Gaussians")
+    f.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    f.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
     return parser
 
 
@@ -110,7 +138,65 @@ def _cmd_priors(args) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"priors": _cmd_priors}
+def _cmd_fit(args) -> int:
+    from dataclasses import replace
+
+    from gsplane_train.data import load_dataset
+    from gsplane_train.fit import fit
+    from gsplane_train.strategy import Schedule
+    from gsplane_train.train import PRESETS
+
+    data, out = Path(args.data), Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise _BadInput(f"{out}: exists and is not a folder")
+    cfg = PRESETS[args.preset]
+    if args.iterations:
+        s = cfg.schedule.scaled(args.iterations) if args.iterations != cfg.iterations else cfg.schedule
+        s = Schedule(**{**s.__dict__}) if isinstance(s, Schedule) else s
+        cfg = replace(
+            cfg, iterations=s.iterations, densify_from=s.densify_from, densify_until=s.densify_until,
+            densify_every=s.densify_every, reset_every=s.reset_every, dgr_window=s.dgr_window,
+            dgr_late_at=s.dgr_late_at, dgr_late_window=s.dgr_late_window,
+        )  # fmt: skip
+    over = {"backend": args.backend, "device": args.device, "depth_weight": args.depth_weight}
+    cfg = replace(cfg, **{k: v for k, v in over.items() if v is not None})
+    if args.no_planar:
+        cfg = replace(cfg, planar=False, dgr=False)
+    if args.no_dgr:
+        cfg = replace(cfg, dgr=False)
+    if cfg.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise _BadInput(
+                f"--preset {args.preset}: device {cfg.device} needs a CUDA GPU; use --device cpu --backend torch"
+            )
+    if cfg.backend == "gsplat":
+        from gsplane_train.render import available_backends
+
+        if "gsplat" not in available_backends():
+            raise _BadInput("--backend gsplat: gsplat with CUDA is not available (pip install gsplat on a GPU machine)")
+    ds = load_dataset(data, depth_scale=args.depth_scale)
+    rep = fit(
+        ds,
+        out,
+        config=cfg,
+        priors_dir=args.priors,
+        resume=args.resume,
+        refine=not args.no_refine,
+        progress=not args.quiet,
+    )
+    if not args.quiet:
+        t = rep["test"]
+        print(
+            f"{data}: {rep['gaussians']:,} Gaussians ({rep['planar_gaussians']:,} planar, {rep['dgr_converted']} turned "
+            f"free by DGR), held-out PSNR {t['psnr']:.2f} dB SSIM {t['ssim']:.3f} on {t['views']} views; "
+            f"mesh {rep['mesh']['vertices']:,} vertices; wrote {out}"
+        )
+    return EXIT_OK
+
+
+_COMMANDS = {"priors": _cmd_priors, "fit": _cmd_fit}
 
 
 def main(argv: list[str] | None = None) -> int:

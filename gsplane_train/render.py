@@ -1,0 +1,306 @@
+"""Gaussian splatting renderers behind one interface: a pure-PyTorch rasterizer (CPU default, the
+reference in tests) and gsplat (optional, CUDA).
+
+``render(gaussians, camera, backend=...)`` returns RGB, alpha, expected depth and normals.  The
+torch backend follows 3DGS (Kerbl et al. 2023): EWA splatting (Zwicker et al. 2001) of each
+Gaussian's covariance through the local affine approximation of the projection, a 0.3 px
+low-pass, alpha = opacity * exp(-d^T conic d / 2) clipped at 0.99 and dropped below 1/255, and
+front-to-back compositing in depth order with early termination before the Gaussian that would
+take the transmittance below 1e-4.  Instead of 16x16 tiles it enumerates the (pixel, Gaussian) pairs inside each
+Gaussian's 3-sigma box, sorts them by (pixel, depth) and composites every pixel at once with a
+segmented cumulative sum in float64, so autograd gives exact gradients of the same function.
+Cost grows with the number of pairs: the footprint radius is capped at ``max_radius`` pixels and
+the pair count at ``max_pairs`` (lowest-opacity pairs are dropped first beyond it).
+
+Extra channels: expected depth (camera z, ``sum w_i z_i``) and normals (each Gaussian's shortest
+axis in world coordinates, turned towards the camera) are composited with the same weights.
+``depth`` and ``normal`` are returned unnormalised; divide by ``alpha`` for per-pixel values.
+
+Colours are per-Gaussian RGB (spherical harmonics of degree 0, stored as the DC coefficient as
+3DGS files do); view-dependent colour is left out of this CPU-first implementation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+__all__ = ["RenderCamera", "RenderOutput", "render", "quat_to_rotmat", "SH_C0", "available_backends"]
+
+SH_C0 = 0.28209479177387814
+
+
+@dataclass(frozen=True)
+class RenderCamera:
+    """World-to-camera ``R [3, 3]``, ``t [3]`` (OpenCV axes) and pinhole intrinsics of an image size."""
+
+    R: torch.Tensor
+    t: torch.Tensor
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @staticmethod
+    def from_view(view, *, scale: float = 1.0, dtype=torch.float32) -> RenderCamera:
+        """From a ``gsplane_train.data.View``, optionally downscaled (``scale`` < 1)."""
+        c = view.camera
+        w, h = max(1, round(c.width * scale)), max(1, round(c.height * scale))
+        sx, sy = w / c.width, h / c.height
+        return RenderCamera(
+            torch.as_tensor(view.R, dtype=dtype),
+            torch.as_tensor(view.t, dtype=dtype),
+            c.fx * sx,
+            c.fy * sy,
+            c.cx * sx,
+            c.cy * sy,
+            w,
+            h,
+        )
+
+    @property
+    def centre(self) -> torch.Tensor:
+        return -self.R.T @ self.t
+
+
+@dataclass
+class RenderOutput:
+    """``rgb [H, W, 3]``, ``alpha [H, W]``, ``depth [H, W]`` and ``normal [H, W, 3]`` (both weighted
+    sums: divide by alpha), ``means2d [N, 2]`` (pixel positions, gradients kept for densification),
+    ``radii [N]`` (pixels, 0 = not drawn) and ``n_pairs``."""
+
+    rgb: torch.Tensor
+    alpha: torch.Tensor
+    depth: torch.Tensor
+    normal: torch.Tensor
+    means2d: torch.Tensor
+    radii: torch.Tensor
+    n_pairs: int
+
+
+def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``[N, 3, 3]`` of quaternions ``[N, 4]`` (w, x, y, z; normalised here)."""
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(-1, 3, 3)  # fmt: skip
+
+
+def available_backends() -> list[str]:
+    out = ["torch"]
+    try:
+        import gsplat  # noqa: F401
+
+        if torch.cuda.is_available():
+            out.append("gsplat")
+    except ImportError:
+        pass
+    return out
+
+
+def render(
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    scales: torch.Tensor,
+    opacities: torch.Tensor,
+    colors: torch.Tensor,
+    camera: RenderCamera,
+    *,
+    background: torch.Tensor | None = None,
+    backend: str = "torch",
+    near: float = 0.01,
+    max_radius: int = 0,
+    max_pairs: int = 8_000_000,
+) -> RenderOutput:
+    """Render Gaussians.
+
+    Args:
+        means: ``[N, 3]`` centres (world).
+        quats: ``[N, 4]`` rotations (w, x, y, z), not necessarily normalised.
+        scales: ``[N, 3]`` standard deviations along the rotated axes (positive).
+        opacities: ``[N]`` in (0, 1).
+        colors: ``[N, 3]`` RGB.
+        camera: the view.
+        background: ``[3]`` colour behind the Gaussians (default black).
+        backend: ``"torch"`` (any device) or ``"gsplat"`` (CUDA, ``pip install gsplat``).
+        near: Gaussians closer than this (camera z) are not drawn.
+        max_radius: footprint cap in pixels; 0 = a quarter of the larger image side.
+        max_pairs: cap on (pixel, Gaussian) pairs.
+    """
+    if backend == "gsplat":
+        return _render_gsplat(means, quats, scales, opacities, colors, camera, background, near)
+    if backend != "torch":
+        raise ValueError(f"backend: expected 'torch' or 'gsplat', got {backend!r}")
+    return _render_torch(means, quats, scales, opacities, colors, camera, background, near, max_radius, max_pairs)
+
+
+def _project(means, quats, scales, camera, near):
+    R, t = camera.R.to(means), camera.t.to(means)
+    pc = means @ R.T + t
+    x, y, z = pc.unbind(-1)
+    valid = z > near
+    zs = torch.where(valid, z, torch.ones_like(z))
+    rot = quat_to_rotmat(quats)
+    m = rot * scales[:, None, :]
+    cov = m @ m.transpose(1, 2)
+    cov_c = R @ cov @ R.T
+    # clamp the tangent point to 1.3x the field of view, as 3DGS does, so edge Gaussians stay sane
+    w_, h_ = camera.width, camera.height
+    tx = (x / zs).clamp((-0.15 * w_ - camera.cx) / camera.fx, (1.15 * w_ - camera.cx) / camera.fx) * zs
+    ty = (y / zs).clamp((-0.15 * h_ - camera.cy) / camera.fy, (1.15 * h_ - camera.cy) / camera.fy) * zs
+    zeros = torch.zeros_like(zs)
+    J = torch.stack(
+        [camera.fx / zs, zeros, -camera.fx * tx / zs**2, zeros, camera.fy / zs, -camera.fy * ty / zs**2], dim=-1
+    ).reshape(-1, 2, 3)
+    cov2 = J @ cov_c @ J.transpose(1, 2)
+    a = cov2[:, 0, 0] + 0.3
+    b = cov2[:, 0, 1]
+    c = cov2[:, 1, 1] + 0.3
+    det = (a * c - b * b).clamp_min(1e-12)
+    conic = torch.stack([c / det, -b / det, a / det], dim=-1)
+    mean2d = torch.stack([camera.fx * x / zs + camera.cx, camera.fy * y / zs + camera.cy], dim=-1)
+    mid = 0.5 * (a + c)
+    lam = mid + torch.sqrt((mid * mid - det).clamp_min(0.1))
+    radius = torch.ceil(3.0 * torch.sqrt(lam)).detach()
+    extent = torch.sqrt(torch.stack([a, c], dim=-1)).detach()  # per-axis standard deviations (pixels)
+    # world-frame normal: the shortest axis, facing the camera
+    axis = torch.gather(rot, 2, scales.argmin(dim=1)[:, None, None].expand(-1, 3, 1)).squeeze(2)
+    view_dir = means - camera.centre.to(means)
+    axis = torch.where(((axis * view_dir).sum(-1) > 0)[:, None], -axis, axis)
+    return mean2d, conic, z, radius, extent, valid, axis
+
+
+def _render_torch(means, quats, scales, opacities, colors, camera, background, near, max_radius, max_pairs):
+    dev, dt = means.device, means.dtype
+    H, W = camera.height, camera.width
+    mean2d, conic, z, radius, extent, valid, normal = _project(means, quats, scales, camera, near)
+    cap = max_radius or max(4, max(H, W) // 4)
+    r = radius.clamp(max=cap)
+    # the box where alpha can reach 1/255: Mahalanobis distance sqrt(2 ln(255 o)) along each axis
+    k = torch.sqrt((2.0 * torch.log(255.0 * opacities.detach().clamp_min(1e-6))).clamp_min(0.0))
+    ex = (k[:, None] * extent).clamp(max=cap)
+    mx, my = mean2d[:, 0].detach(), mean2d[:, 1].detach()
+    x0 = torch.floor(mx - ex[:, 0]).clamp(0, W).long()
+    x1 = torch.ceil(mx + ex[:, 0]).clamp(0, W).long()
+    y0 = torch.floor(my - ex[:, 1]).clamp(0, H).long()
+    y1 = torch.ceil(my + ex[:, 1]).clamp(0, H).long()
+    bw, bh = (x1 - x0).clamp_min(0), (y1 - y0).clamp_min(0)
+    drawn = valid & (bw > 0) & (bh > 0)
+    counts = torch.where(drawn, bw * bh, torch.zeros_like(bw))
+    radii = torch.where(drawn, r, torch.zeros_like(r))
+    total = int(counts.sum())
+    bg = torch.zeros(3, device=dev, dtype=dt) if background is None else background.to(dev, dt)
+    if total == 0:
+        zero = torch.zeros(H, W, device=dev, dtype=dt)
+        rgb = bg.expand(H, W, 3) + 0.0 * colors.sum()
+        return RenderOutput(rgb, zero, zero, zero[..., None].expand(H, W, 3), mean2d, radii, 0)
+    with torch.no_grad():  # which pairs, in which order: no gradients needed
+        gid = torch.repeat_interleave(torch.arange(len(means), device=dev), counts)
+        start = torch.cumsum(counts, 0) - counts
+        local = torch.arange(total, device=dev) - start[gid]
+        px = x0[gid] + local % bw[gid]
+        py = y0[gid] + torch.div(local, bw[gid], rounding_mode="floor")
+        alpha = _pair_alpha(px, py, mean2d.detach()[gid], conic.detach()[gid], opacities.detach()[gid])
+        keep = alpha >= 1.0 / 255.0
+        if int(keep.sum()) > max_pairs:
+            keep &= alpha >= torch.topk(alpha[keep], max_pairs).values[-1]
+        gid, pix, alpha = gid[keep], (py * W + px)[keep], alpha[keep]
+        # sort by (pixel, depth)
+        zrank = torch.empty(len(means), dtype=torch.long, device=dev)
+        zrank[torch.argsort(z.detach())] = torch.arange(len(means), device=dev)
+        order = torch.argsort(pix * len(means) + zrank[gid])
+        gid, pix, alpha = gid[order], pix[order], alpha[order]
+        # early termination as 3DGS: a pixel stops before the Gaussian that would take its
+        # transmittance below 1e-4 (T only falls, so the survivors are a prefix of each pixel)
+        alive = _transmittance(alpha, pix) * (1.0 - alpha) >= 1e-4
+        gid, pix = gid[alive], pix[alive]
+        pxc = (pix % W).to(dt) + 0.5
+        pyc = torch.div(pix, W, rounding_mode="floor").to(dt) + 0.5
+    # the differentiable part: one gather of everything per Gaussian, one scatter of everything per pixel
+    ones = torch.ones_like(z)[:, None]
+    per_g = torch.cat([mean2d, conic, opacities[:, None], colors, z[:, None], normal, ones], dim=1)[gid]
+    alpha = _pair_alpha(pxc, pyc, per_g[:, 0:2], per_g[:, 2:5], per_g[:, 5], centred=True)
+    T = _transmittance(alpha, pix)
+    w = T * alpha
+    out = torch.zeros(H * W, 8, device=dev, dtype=dt).index_add(0, pix, w[:, None] * per_g[:, 6:14])
+    acc = out[:, 7]
+    rgb = out[:, :3] + (1.0 - acc)[:, None] * bg
+    return RenderOutput(
+        rgb.reshape(H, W, 3),
+        acc.reshape(H, W),
+        out[:, 3].reshape(H, W),
+        out[:, 4:7].reshape(H, W, 3),
+        mean2d,
+        radii,
+        int(len(gid)),
+    )
+
+
+def _pair_alpha(px, py, m2, cg, op, centred=False):
+    """alpha = min(0.99, o exp(-d^T conic d / 2)) of pixel centres (px, py) (+0.5 unless ``centred``)."""
+    off = 0.0 if centred else 0.5
+    dx = px.to(m2.dtype) + off - m2[:, 0]
+    dy = py.to(m2.dtype) + off - m2[:, 1]
+    power = -0.5 * (cg[:, 0] * dx * dx + 2 * cg[:, 1] * dx * dy + cg[:, 2] * dy * dy)
+    return (op * torch.exp(power.clamp(max=0.0))).clamp(max=0.99)
+
+
+def _transmittance(alpha: torch.Tensor, pix: torch.Tensor) -> torch.Tensor:
+    """Per pair, the product of (1 - alpha) of the pairs before it in its pixel (sorted by pixel)."""
+    la = torch.log1p(-alpha.to(torch.float64))
+    cs = torch.cumsum(la, 0) - la  # exclusive prefix sum over the whole array
+    first = torch.ones_like(pix, dtype=torch.bool)
+    first[1:] = pix[1:] != pix[:-1]
+    seg = torch.cumsum(first.long(), 0) - 1
+    base = cs[first][seg]
+    return torch.exp(cs - base).to(alpha.dtype)
+
+
+def _render_gsplat(means, quats, scales, opacities, colors, camera, background, near):  # pragma: no cover - CUDA only
+    try:
+        from gsplat import rasterization
+    except ImportError:
+        from .errors import MissingDependencyError
+
+        raise MissingDependencyError(
+            'the gsplat backend needs gsplat and CUDA: pip install "gsplane[gsplat]"'
+        ) from None
+    dev = means.device
+    viewmat = torch.eye(4, device=dev, dtype=means.dtype)
+    viewmat[:3, :3] = camera.R.to(means)
+    viewmat[:3, 3] = camera.t.to(means)
+    K = torch.tensor([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]], device=dev, dtype=means.dtype)
+    rot = quat_to_rotmat(quats)
+    axis = torch.gather(rot, 2, scales.argmin(dim=1)[:, None, None].expand(-1, 3, 1)).squeeze(2)
+    view_dir = means - camera.centre.to(means)
+    axis = torch.where(((axis * view_dir).sum(-1) > 0)[:, None], -axis, axis)
+    feats = torch.cat([colors, axis], dim=1)
+    img, alpha, meta = rasterization(
+        means, quats, scales, opacities, feats, viewmat[None], K[None], camera.width, camera.height,
+        near_plane=near, render_mode="RGB+ED", packed=False, absgrad=False,
+    )  # fmt: skip
+    img, alpha = img[0], alpha[0, ..., 0]
+    bg = torch.zeros(3, device=dev) if background is None else background.to(dev)
+    rgb = img[..., :3] + (1 - alpha)[..., None] * bg
+    depth = img[..., 6] * alpha  # RGB+ED gives the expected depth normalised by alpha
+    means2d = meta["means2d"][0]
+    if means2d.requires_grad:
+        means2d.retain_grad()
+    return RenderOutput(
+        rgb,
+        alpha,
+        depth,
+        img[..., 3:6],
+        means2d,
+        meta["radii"][0].float().amax(-1) if meta["radii"].dim() == 3 else meta["radii"][0].float(),
+        -1,
+    )

@@ -1,0 +1,402 @@
+"""Training of planar-constrained Gaussian splatting: loss, optimiser, schedule, evaluation, checkpoints.
+
+Loss: (1 - λ) L1 + λ D-SSIM (λ = 0.2, as 3DGS), plus ``depth_weight`` × L1 of the expected
+depth where the dataset has depth maps (0 turns it off).  Held-out views: every ``test_every``-th
+view (the usual 1-in-8 split), never trained on, scored by PSNR and SSIM.
+
+Presets: ``cpu-small`` (this machine, minutes: images downscaled to at most 160 px wide, 1500
+iterations, at most 25k Gaussians) and ``paper`` (a GPU: 30k iterations, densification from 500
+to 15k every 100, DGR 50 iterations before each densification and 100 at 20k).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import random
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from planemesh._progress import progress_bar
+
+from .data import Dataset
+from .model import GaussianModel
+from .render import RenderCamera, render
+from .strategy import Schedule, Strategy
+
+__all__ = ["TrainConfig", "PRESETS", "Trainer", "ssim", "psnr", "init_model"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training options.
+
+    Attributes:
+        iterations: optimisation steps.
+        max_width: images are downscaled to at most this width (0 = full resolution).
+        lr_xyz: initial learning rate of free centres, times the scene extent (decays to 1% at the end).
+        lr_basis: basis points' learning rate relative to the centres' (the paper: lower).
+        lr_scale, lr_quat, lr_opacity, lr_color: as 3DGS.
+        lambda_dssim: weight of D-SSIM.
+        depth_weight: weight of the depth L1 when depth maps exist (0 = photometric only).
+        planar: use the structured planar representation (False: every Gaussian free; the ablation).
+        dgr: run the Dynamic Gaussian Re-classifier.
+        densify_from, densify_until, densify_every, reset_every: densification schedule.
+        dgr_window, dgr_late_at, dgr_late_window: DGR schedule.
+        grad_threshold: densification gradient threshold.
+        max_gaussians: densification cap.
+        test_every: every n-th view is held out (0 = train on all).
+        checkpoint_every: save a checkpoint every n iterations (0 = only at the end).
+        backend: renderer, ``"torch"`` or ``"gsplat"``.
+        device: torch device.
+        seed: random seed.
+    """
+
+    iterations: int = 1500
+    max_width: int = 160
+    lr_xyz: float = 1.6e-4
+    lr_basis: float = 0.1
+    lr_scale: float = 5e-3
+    lr_quat: float = 1e-3
+    lr_opacity: float = 5e-2
+    lr_color: float = 2.5e-3
+    lambda_dssim: float = 0.2
+    depth_weight: float = 0.1
+    planar: bool = True
+    dgr: bool = True
+    densify_from: int = 100
+    densify_until: int = 1000
+    densify_every: int = 50
+    reset_every: int = 600
+    dgr_window: int = 25
+    dgr_late_at: int = 1100
+    dgr_late_window: int = 50
+    grad_threshold: float = 0.0002
+    max_gaussians: int = 25_000
+    test_every: int = 8
+    checkpoint_every: int = 500
+    backend: str = "torch"
+    device: str = "cpu"
+    seed: int = 0
+
+    @property
+    def schedule(self) -> Schedule:
+        return Schedule(
+            self.iterations, self.densify_from, self.densify_until, self.densify_every, self.reset_every,
+            self.dgr_window, self.dgr_late_at, self.dgr_late_window,
+        )  # fmt: skip
+
+
+PRESETS = {
+    "cpu-small": TrainConfig(),
+    "paper": TrainConfig(
+        iterations=30_000,
+        max_width=0,
+        densify_from=500,
+        densify_until=15_000,
+        densify_every=100,
+        reset_every=3_000,
+        dgr_window=50,
+        dgr_late_at=20_000,
+        dgr_late_window=100,
+        max_gaussians=6_000_000,
+        checkpoint_every=5_000,
+        backend="gsplat",
+        device="cuda",
+        depth_weight=0.0,
+    ),
+    "smoke": TrainConfig(
+        iterations=12,
+        max_width=64,
+        densify_from=4,
+        densify_until=8,
+        densify_every=4,
+        reset_every=12,
+        dgr_window=2,
+        dgr_late_at=9,
+        dgr_late_window=2,
+        checkpoint_every=6,
+        max_gaussians=20_000,
+    ),  # fmt: skip
+}
+
+
+def _gauss_window(size=11, sigma=1.5, channels=3, dtype=torch.float32):
+    g = torch.exp(-((torch.arange(size, dtype=dtype) - size // 2) ** 2) / (2 * sigma**2))
+    g = g / g.sum()
+    w = (g[:, None] * g[None, :])[None, None]
+    return w.expand(channels, 1, size, size).contiguous()
+
+
+def ssim(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """SSIM (Wang et al. 2004; 11x11 Gaussian window, σ = 1.5) of ``[H, W, 3]`` images in [0, 1]."""
+    x, y = a.permute(2, 0, 1)[None], b.permute(2, 0, 1)[None]
+    w = _gauss_window(channels=x.shape[1], dtype=x.dtype).to(x.device)
+    pad = w.shape[-1] // 2
+
+    def blur(t):
+        return F.conv2d(t, w, padding=pad, groups=x.shape[1])
+
+    mx, my = blur(x), blur(y)
+    sxx = blur(x * x) - mx * mx
+    syy = blur(y * y) - my * my
+    sxy = blur(x * y) - mx * my
+    c1, c2 = 0.01**2, 0.03**2
+    s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
+    return s.mean()
+
+
+def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
+    mse = float(((a - b) ** 2).mean())
+    return 10 * math.log10(1.0 / max(mse, 1e-12))
+
+
+def init_model(
+    ds: Dataset, point_labels: np.ndarray | None, planes, *, planar: bool = True, seed: int = 0
+) -> GaussianModel:
+    """Gaussians on the dataset's points; points labelled with a plane become planar (projected onto it)."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(ds.points, dtype=np.float64)
+    k = min(4, len(pts))
+    d, _ = cKDTree(pts).query(pts, k=k)
+    scale = (
+        np.sqrt(np.mean(np.asarray(d).reshape(len(pts), -1)[:, 1:] ** 2, axis=1)) if k > 1 else np.full(len(pts), 0.01)
+    )
+    scale = np.clip(scale, 1e-3, np.percentile(scale, 95) if len(scale) > 20 else 1.0)
+    pid = np.full(len(pts), -1, dtype=np.int64)
+    basis = np.zeros((0, 3, 3))
+    normals = np.zeros((0, 3))
+    if planar and point_labels is not None and planes is not None and len(planes):
+        ids = [p.id for p in planes]
+        pos = {pl: i for i, pl in enumerate(ids)}
+        lab = np.asarray(point_labels)
+        pid = np.array([pos.get(int(v), -1) for v in lab], dtype=np.int64)
+        basis = np.stack([_basis_of(p) for p in planes])
+        normals = np.stack([p.normal for p in planes])
+        on = pid >= 0
+        n = normals[pid[on]]
+        d_off = np.array([p.offset for p in planes])[pid[on]]
+        pts = pts.copy()
+        pts[on] -= ((pts[on] * n).sum(1) + d_off)[:, None] * n  # project onto the plane (the paper)
+    colors = np.asarray(ds.colors, dtype=np.float64) / 255.0
+    torch.manual_seed(seed)
+    return GaussianModel(
+        pts, colors, pid, basis if len(basis) else np.zeros((1, 3, 3)), scale, normals=normals if len(normals) else None
+    )
+
+
+def _basis_of(plane) -> np.ndarray:
+    if plane.basis is not None:
+        return np.asarray(plane.basis, dtype=np.float64)
+    n = np.asarray(plane.normal)
+    a = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    o = -plane.offset * n
+    return np.stack([o, o + a, o + b])
+
+
+@dataclass
+class _ViewData:
+    camera: RenderCamera
+    image: torch.Tensor  # [H, W, 3]
+    depth: torch.Tensor | None  # [H, W], 0 = unknown
+
+
+class Trainer:
+    """Owns the model, optimiser, strategy and data of one training run."""
+
+    def __init__(self, ds: Dataset, model: GaussianModel, config: TrainConfig):
+        self.cfg = config
+        self.ds = ds
+        self.device = torch.device(config.device)
+        random.seed(config.seed)
+        torch.manual_seed(config.seed)
+        self.model = model.to(self.device)
+        n = len(ds)
+        test = set(range(0, n, config.test_every)) if config.test_every and n >= 4 else set()
+        self.test_ids = sorted(test)
+        self.train_ids = [k for k in range(n) if k not in test]
+        self.views = [self._load(k) for k in range(n)]
+        centres = np.array([v.centre for v in ds.views])
+        self.extent = float(1.1 * max(np.linalg.norm(centres - centres.mean(0), axis=1).max(), 1e-2))
+        if len(ds.views) == 1:
+            self.extent = float(np.linalg.norm(ds.points - ds.points.mean(0), axis=1).max())
+        self.strategy = Strategy(
+            schedule=config.schedule, grad_threshold=config.grad_threshold, max_gaussians=config.max_gaussians,
+            dgr=config.dgr and config.planar, extent=self.extent,
+        )  # fmt: skip
+        self.optimizer = self._optimizer()
+        self.step = 0
+        self.history: list[dict] = []
+
+    def _load(self, k: int) -> _ViewData:
+        v = self.ds.views[k]
+        scale = 1.0
+        if self.cfg.max_width and v.camera.width > self.cfg.max_width:
+            scale = self.cfg.max_width / v.camera.width
+        cam = RenderCamera.from_view(v, scale=scale)
+        img = torch.as_tensor(self.ds.image(k), dtype=torch.float32) / 255.0
+        depth = self.ds.depth(k)
+        if scale != 1.0:
+            img = F.interpolate(img.permute(2, 0, 1)[None], size=(cam.height, cam.width), mode="area")[0].permute(
+                1, 2, 0
+            )
+            if depth is not None:
+                d = torch.as_tensor(depth, dtype=torch.float32)[None, None]
+                depth = F.interpolate(d, size=(cam.height, cam.width), mode="nearest")[0, 0].numpy()
+        d = None if depth is None else torch.as_tensor(depth, dtype=torch.float32)
+        cam = RenderCamera(
+            cam.R.to(self.device), cam.t.to(self.device), cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height
+        )
+        return _ViewData(cam, img.to(self.device), None if d is None else d.to(self.device))
+
+    def _optimizer(self) -> torch.optim.Adam:
+        m, c = self.model, self.cfg
+        lr_pos = c.lr_xyz * self.extent
+        span = 1.0
+        if len(m.basis):
+            F_ = m.basis.detach()
+            span = float(torch.stack([(F_[:, 0] - F_[:, 2]).norm(dim=1), (F_[:, 1] - F_[:, 2]).norm(dim=1)]).mean())
+        groups = [
+            {"params": [m.xyz], "lr": lr_pos, "name": "xyz"},
+            {"params": [m.w], "lr": lr_pos / max(span, 1e-6), "name": "w"},
+            {"params": [m.basis], "lr": lr_pos * c.lr_basis, "name": "basis"},
+            {"params": [m.log_scales], "lr": c.lr_scale, "name": "log_scales"},
+            {"params": [m.quats], "lr": c.lr_quat, "name": "quats"},
+            {"params": [m.opacity_logits], "lr": c.lr_opacity, "name": "opacity_logits"},
+            {"params": [m.f_dc], "lr": c.lr_color, "name": "f_dc"},
+        ]
+        opt = torch.optim.Adam(groups, lr=0.0, eps=1e-15)
+        for g in opt.param_groups:
+            g["initial_lr"] = g["lr"]
+        return opt
+
+    def _lr_decay(self) -> None:
+        t = min(1.0, self.step / max(1, self.cfg.iterations))
+        f = math.exp(t * math.log(0.01))  # exponential decay to 1% (3DGS: 1.6e-4 -> 1.6e-6)
+        for g in self.optimizer.param_groups:
+            if g["name"] in ("xyz", "w", "basis"):
+                g["lr"] = g["initial_lr"] * f
+
+    def render_view(self, k: int):
+        m = self.model
+        v = self.views[k]
+        means = m.means()
+        out = render(means, m.quats, m.scales(), m.opacities(), m.colors(), v.camera, backend=self.cfg.backend)
+        return out, means
+
+    def loss(self, k: int):
+        out, means = self.render_view(k)
+        v = self.views[k]
+        if out.means2d.requires_grad:
+            out.means2d.retain_grad()
+        if means.requires_grad:
+            means.retain_grad()
+        l1 = (out.rgb - v.image).abs().mean()
+        loss = (1 - self.cfg.lambda_dssim) * l1 + self.cfg.lambda_dssim * (1 - ssim(out.rgb, v.image))
+        if self.cfg.depth_weight > 0 and v.depth is not None:
+            ok = (v.depth > 0) & (out.alpha > 0.5)
+            if ok.any():
+                d = out.depth[ok] / out.alpha[ok]
+                loss = loss + self.cfg.depth_weight * (d - v.depth[ok]).abs().mean()
+        return loss, out, means
+
+    def train(self, *, progress: bool = False, checkpoint: Path | None = None) -> None:
+        """Run until ``config.iterations`` (from the current step: resumable)."""
+        bar = progress_bar(enabled=progress, total=self.cfg.iterations - self.step, desc="training", unit="it")
+        order: list[int] = []
+        rng = random.Random(self.cfg.seed + self.step)
+        try:
+            while self.step < self.cfg.iterations:
+                if not order:
+                    order = list(self.train_ids)
+                    rng.shuffle(order)
+                k = order.pop()
+                self._lr_decay()
+                loss, out, means = self.loss(k)
+                loss.backward()
+                self.strategy.after_backward(self.model, self.optimizer, self.step, out, means, self.views[k].camera)
+                self.optimizer.step()
+                self.optimizer.zero_grad(set_to_none=True)
+                self._normalise_quats()
+                self.step += 1
+                if self.step % 50 == 0 or self.step == self.cfg.iterations:
+                    self.history.append(
+                        {
+                            "step": self.step,
+                            "loss": float(loss.detach()),
+                            "gaussians": len(self.model),
+                            "planar": self.model.n_planar,
+                        }
+                    )
+                if checkpoint and self.cfg.checkpoint_every and self.step % self.cfg.checkpoint_every == 0:
+                    self.save(checkpoint)
+                bar.update()
+        finally:
+            bar.close()
+        if checkpoint:
+            self.save(checkpoint)
+
+    def _normalise_quats(self) -> None:
+        with torch.no_grad():
+            q = self.model.quats
+            q.data = q.data / q.data.norm(dim=1, keepdim=True).clamp_min(1e-12)
+
+    @torch.no_grad()
+    def evaluate(self, ids=None) -> dict:
+        """Mean PSNR and SSIM over ``ids`` (default: the held-out views; the training views if none)."""
+        ids = list(ids if ids is not None else (self.test_ids or self.train_ids))
+        ps, ss = [], []
+        for k in ids:
+            out, _ = self.render_view(k)
+            rgb = out.rgb.clamp(0, 1)
+            ps.append(psnr(rgb, self.views[k].image))
+            ss.append(float(ssim(rgb, self.views[k].image)))
+        return {
+            "views": len(ids),
+            "psnr": float(np.mean(ps)) if ps else float("nan"),
+            "ssim": float(np.mean(ss)) if ss else float("nan"),
+        }
+
+    # ------------------------------------------------------------------ checkpoints
+    def save(self, path: Path) -> None:
+        from planemesh.io import atomic_write
+
+        state = {
+            "step": self.step,
+            "config": asdict(self.cfg),
+            "model": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "strategy_stats": {k: v for k, v in self.strategy.stats.items() if not torch.is_tensor(v)},
+            "history": self.history,
+        }
+        atomic_write(path, lambda fh: torch.save(state, fh))
+
+    def load(self, path: Path) -> None:
+        """Resume from a checkpoint written by :meth:`save` (model shape, optimiser moments, step)."""
+        state = torch.load(path, map_location=self.device, weights_only=False)
+        sd = state["model"]
+        m = self.model
+        with torch.no_grad():
+            for name in ("xyz", "w", "log_scales", "quats", "opacity_logits", "f_dc", "basis"):
+                setattr(m, name, torch.nn.Parameter(sd[name].to(self.device)))
+            m.plane_id = sd["plane_id"].to(self.device)
+        self.optimizer = self._optimizer()
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.step = int(state["step"])
+        self.history = list(state.get("history", []))
+        self.strategy.stats = dict(state.get("strategy_stats", {}))
+        self.strategy.reset_stats(len(m), self.device)
+
+
+def with_overrides(cfg: TrainConfig, **kw) -> TrainConfig:
+    """A copy of the config with the given fields replaced (None values ignored)."""
+    return replace(cfg, **{k: v for k, v in kw.items() if v is not None})

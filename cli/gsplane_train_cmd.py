@@ -143,16 +143,14 @@ def _cmd_fit(args) -> int:
 
     from gsplane_train.data import load_dataset
     from gsplane_train.fit import fit
-    from gsplane_train.strategy import Schedule
     from gsplane_train.train import PRESETS
 
     data, out = Path(args.data), Path(args.output)
     if out.exists() and not out.is_dir():
         raise _BadInput(f"{out}: exists and is not a folder")
     cfg = PRESETS[args.preset]
-    if args.iterations:
-        s = cfg.schedule.scaled(args.iterations) if args.iterations != cfg.iterations else cfg.schedule
-        s = Schedule(**{**s.__dict__}) if isinstance(s, Schedule) else s
+    if args.iterations and args.iterations != cfg.iterations:
+        s = cfg.schedule.scaled(args.iterations)
         cfg = replace(
             cfg, iterations=s.iterations, densify_from=s.densify_from, densify_until=s.densify_until,
             densify_every=s.densify_every, reset_every=s.reset_every, dgr_window=s.dgr_window,

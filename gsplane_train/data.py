@@ -31,7 +31,16 @@ import numpy as np
 
 from .errors import DatasetError
 
-__all__ = ["Camera", "View", "Dataset", "load_dataset", "read_colmap", "read_transforms", "read_image"]
+__all__ = [
+    "Camera",
+    "View",
+    "Dataset",
+    "load_dataset",
+    "read_colmap",
+    "read_transforms",
+    "read_image",
+    "read_normal_map",
+]
 
 log = logging.getLogger(__name__)
 
@@ -170,16 +179,23 @@ class Dataset:
         v = self.views[k]
         if v.normal_path is None:
             return None
-        if v.normal_path.suffix == ".npy":
-            n = np.load(v.normal_path).astype(np.float64)
-        else:
-            raw = read_image(v.normal_path)
-            top = 65535.0 if raw.dtype == np.uint16 else 255.0
-            n = raw[..., :3].astype(np.float64) * (2.0 / top) - 1.0
-        if n.ndim != 3 or n.shape[2] != 3:
-            raise DatasetError(f"{v.normal_path}: expected a [H, W, 3] normal map, got shape {n.shape}")
+        n = read_normal_map(v.normal_path)
         _check_size(v, n.shape, v.normal_path)
         return orient_normals(n, v.rays())
+
+
+def read_normal_map(path: str | Path) -> np.ndarray:
+    """A normal map ``[H, W, 3]`` float64 as stored: ``.npy``, or an 8/16-bit RGB PNG encoding ``2 v / v_max - 1``."""
+    path = Path(path)
+    if path.suffix == ".npy":
+        n = np.load(path).astype(np.float64)
+    else:
+        raw = read_image(path)
+        top = 65535.0 if raw.dtype == np.uint16 else 255.0
+        n = raw[..., :3].astype(np.float64) * (2.0 / top) - 1.0
+    if n.ndim != 3 or n.shape[2] != 3:
+        raise DatasetError(f"{path}: expected a [H, W, 3] normal map, got shape {n.shape}")
+    return n
 
 
 def orient_normals(normals: np.ndarray, rays: np.ndarray) -> np.ndarray:

@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 def _open3d():
     try:
         import open3d as o3d
-    except ImportError:
+    except (ImportError, OSError):  # OSError: libusb-1.0 missing
         raise MissingDependencyError(
             'mesh extraction needs open3d (and the system library libusb-1.0-0): pip install "gsplane[train]"'
         ) from None

@@ -47,7 +47,7 @@ def fit(
     times = {}
     t0 = time.perf_counter()
     planes, labels = None, None
-    if config.planar:
+    if config.planar or refine:  # the ablation refines with the priors' planes
         pdir = Path(priors_dir) if priors_dir else out / "priors"
         if not (pdir / "planes.json").exists():
             if priors_dir:
@@ -90,8 +90,9 @@ def fit(
 
         t3 = time.perf_counter()
         mesh = planemesh.load_mesh(out / "mesh.ply")
-        use = opt_planes if opt_planes is not None and len(opt_planes) else None
-        if use is None:
+        # GSPlane: the optimised planes; the ablation (no planar representation): the priors' planes
+        use = opt_planes if opt_planes is not None and len(opt_planes) else planes
+        if use is None or not len(use):
             use = planemesh.detect_planes(mesh).planes
         result = planemesh.refine(mesh, use, config=planemesh.RefineConfig(progress=progress))
         save_mesh(out / "mesh_refined.ply", result.vertices, result.faces)

@@ -22,7 +22,7 @@ import numpy as np
 from planemesh._progress import progress_bar
 from planemesh.planes import write_planes
 
-from .data import Dataset, read_image
+from .data import Dataset
 from .errors import DatasetError
 from .lift import LiftConfig, LiftResult, instance_labels, lift_from_labels
 from .priors import (
@@ -77,13 +77,9 @@ def _view_normals(ds: Dataset, k: int, depth, normals_dir: Path | None, cfg: Pri
         p = _by_stem(normals_dir, view.name, (".npy", ".png"))
         if p is None:
             raise DatasetError(f"{normals_dir}: no normal map for image {view.name} (.npy or .png by its stem)")
-        from .data import orient_normals
+        from .data import orient_normals, read_normal_map
 
-        if p.suffix == ".npy":
-            n = np.load(p).astype(np.float64)
-        else:
-            raw = read_image(p)
-            n = raw[..., :3].astype(np.float64) * (2.0 / (65535.0 if raw.dtype == np.uint16 else 255.0)) - 1.0
+        n = read_normal_map(p)
         if n.shape != (view.camera.height, view.camera.width, 3):
             raise DatasetError(
                 f"{p}: normal map is {n.shape}, image {view.name} is {view.camera.height}x{view.camera.width}"

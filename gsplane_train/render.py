@@ -12,8 +12,12 @@ segmented cumulative sum in float64, so autograd gives exact gradients of the sa
 Cost grows with the number of pairs: the footprint radius is capped at ``max_radius`` pixels and
 the pair count at ``max_pairs`` (lowest-opacity pairs are dropped first beyond it).
 
-Extra channels: expected depth (camera z, ``sum w_i z_i``) and normals (each Gaussian's shortest
-axis in world coordinates, turned towards the camera) are composited with the same weights.
+Extra channels: expected depth and normals are composited with the same weights.  A pair's depth
+is where the pixel's ray meets the Gaussian's own plane (through its centre, normal to its
+shortest axis; its centre's camera z where the ray grazes that plane): the centre z of 3DGS biases
+the expected depth of an oblique surface towards the camera, by about a centimetre on our rooms,
+because the nearer splats are composited first.  Normals are each Gaussian's shortest axis in world
+coordinates, turned towards the camera.
 ``depth`` and ``normal`` are returned unnormalised; divide by ``alpha`` for per-pixel values.
 
 Colours are per-Gaussian RGB (spherical harmonics of degree 0, stored as the DC coefficient as
@@ -227,11 +231,21 @@ def _render_torch(means, quats, scales, opacities, colors, camera, background, n
         pyc = torch.div(pix, W, rounding_mode="floor").to(dt) + 0.5
     # the differentiable part: one gather of everything per Gaussian, one scatter of everything per pixel
     ones = torch.ones_like(z)[:, None]
-    per_g = torch.cat([mean2d, conic, opacities[:, None], colors, z[:, None], normal, ones], dim=1)[gid]
+    # per-pixel depth of a pair: where the pixel's ray meets the Gaussian's own plane (through its
+    # centre, normal to its shortest axis), not its centre's z, which biases the expected depth of an
+    # oblique surface towards the camera (front splats weigh more); centre z where the ray grazes it
+    n_cam = normal @ camera.R.to(means).T
+    num = (n_cam * (means @ camera.R.to(means).T + camera.t.to(means))).sum(-1, keepdim=True)
+    per_g = torch.cat([mean2d, conic, opacities[:, None], colors, z[:, None], normal, ones, n_cam, num], dim=1)[gid]
     alpha = _pair_alpha(pxc, pyc, per_g[:, 0:2], per_g[:, 2:5], per_g[:, 5], centred=True)
     T = _transmittance(alpha, pix)
     w = T * alpha
-    out = torch.zeros(H * W, 8, device=dev, dtype=dt).index_add(0, pix, w[:, None] * per_g[:, 6:14])
+    ray = torch.stack([(pxc - camera.cx) / camera.fx, (pyc - camera.cy) / camera.fy, torch.ones_like(pxc)], dim=1)
+    den = (per_g[:, 14:17] * ray).sum(-1)
+    grazing = den.abs() < 0.2 * ray.norm(dim=1)
+    zp = torch.where(grazing, per_g[:, 9], per_g[:, 17] / torch.where(grazing, torch.ones_like(den), den))
+    feats = torch.cat([per_g[:, 6:9], zp[:, None], per_g[:, 10:14]], dim=1)
+    out = torch.zeros(H * W, 8, device=dev, dtype=dt).index_add(0, pix, w[:, None] * feats)
     acc = out[:, 7]
     rgb = out[:, :3] + (1.0 - acc)[:, None] * bg
     return RenderOutput(

@@ -65,9 +65,15 @@ def _dense_reference(means, quats, scales, opac, cols, cam, bg):
                     continue
                 if T * (1 - alpha) < 1e-4:
                     break
+                # depth: the ray meets the Gaussian's plane (normal = shortest axis)
+                n = rot[i][:, int(torch.argmin(scales[i]))]
+                n_c = R @ n
+                ray = torch.tensor([(xx + 0.5 - cam.cx) / cam.fx, (yy + 0.5 - cam.cy) / cam.fy, 1.0], dtype=means.dtype)
+                den = float(n_c @ ray)
+                zp = float(z) if abs(den) < 0.2 * float(ray.norm()) else float(n_c @ pc[i]) / den
                 c = c + T * alpha * cols[i]
                 a_sum += T * alpha
-                d_sum += T * alpha * float(z)
+                d_sum += T * alpha * zp
                 T *= 1 - alpha
             img[yy, xx] = c + (1 - a_sum) * bg
             acc[yy, xx] = a_sum

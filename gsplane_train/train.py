@@ -4,7 +4,7 @@ Loss: (1 - λ) L1 + λ D-SSIM (λ = 0.2, as 3DGS), plus ``depth_weight`` × L1 o
 depth where the dataset has depth maps (0 turns it off).  Held-out views: every ``test_every``-th
 view (the usual 1-in-8 split), never trained on, scored by PSNR and SSIM.
 
-Presets: ``cpu-small`` (this machine, minutes: images downscaled to at most 160 px wide, 1500
+Presets: ``cpu-small`` (this machine, minutes: images downscaled to at most 160 px wide, 1300
 iterations, at most 25k Gaussians) and ``paper`` (a GPU: 30k iterations, densification from 500
 to 15k every 100, DGR 50 iterations before each densification and 100 at 20k).
 """
@@ -58,7 +58,7 @@ class TrainConfig:
         seed: random seed.
     """
 
-    iterations: int = 1500
+    iterations: int = 1300
     max_width: int = 160
     lr_xyz: float = 1.6e-4
     lr_basis: float = 0.1
@@ -71,11 +71,11 @@ class TrainConfig:
     planar: bool = True
     dgr: bool = True
     densify_from: int = 100
-    densify_until: int = 1000
+    densify_until: int = 850
     densify_every: int = 50
-    reset_every: int = 600
+    reset_every: int = 500
     dgr_window: int = 25
-    dgr_late_at: int = 1100
+    dgr_late_at: int = 950
     dgr_late_window: int = 50
     grad_threshold: float = 0.0002
     max_gaussians: int = 25_000

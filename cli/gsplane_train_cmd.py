@@ -148,6 +148,8 @@ def _cmd_fit(args) -> int:
     data, out = Path(args.data), Path(args.output)
     if out.exists() and not out.is_dir():
         raise _BadInput(f"{out}: exists and is not a folder")
+    if data.exists() and out.resolve() == (data if data.is_dir() else data.parent).resolve():
+        raise _BadInput(f"{out}: refusing to write into the dataset folder itself")
     cfg = PRESETS[args.preset]
     if args.iterations and args.iterations != cfg.iterations:
         s = cfg.schedule.scaled(args.iterations)

@@ -2,6 +2,7 @@
 
     python data/make_scenes.py                                  # the shipped scene, data/scenes/tiny_0
     python data/make_scenes.py --size medium --seed 3 --out /tmp/scenes   # a larger one, on demand
+    python data/make_scenes.py --views 64 --name tiny64_0 --out /tmp/bs   # the training benchmark's scene
 
 Sizes (room extent, TSDF voxel, views; reconstruction vertices roughly): tiny (2.6-3.2 m, 3 cm, 24; ~90k),
 small (3-4 m, 2 cm, 40; ~300k), medium (4-5.5 m, 1.2 cm, 80; ~1M), large (5-7 m, 8 mm, 140; ~2M),
@@ -23,11 +24,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=str(Path(__file__).parent / "scenes"), help="parent folder")
     parser.add_argument("--width", type=int, default=None, help="image width (default 160 for tiny, else 320)")
+    parser.add_argument("--views", type=int, default=None, help="number of views (default: the size's)")
+    parser.add_argument("--name", default=None, help="folder name under --out (default: <size>_<seed>)")
     parser.add_argument("--no-images", action="store_true", help="skip RGB/depth/normal images")
     args = parser.parse_args()
     _, voxel, views = SCENE_SIZES[args.size]
+    views = args.views or views
     width = args.width or (160 if args.size == "tiny" else 320)
-    out = Path(args.out) / f"{args.size}_{args.seed}"
+    out = Path(args.out) / (args.name or f"{args.size}_{args.seed}")
     t0 = time.perf_counter()
     built = build_scene(
         random_room(args.seed, args.size),

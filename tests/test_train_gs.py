@@ -376,6 +376,8 @@ def test_fit_bad_input(tmp_path, capsys):
 
     assert main(["fit", str(tmp_path / "none"), "-o", str(tmp_path / "o"), "--preset", "smoke", "-q"]) == 2
     assert "no such file" in capsys.readouterr().err
+    assert main(["fit", str(TINY), "-o", str(TINY), "--preset", "smoke", "-q"]) == 2
+    assert "refusing to write into the dataset folder" in capsys.readouterr().err
     if not torch.cuda.is_available():
         assert main(["fit", str(TINY), "-o", str(tmp_path / "o"), "--preset", "paper", "-q"]) == 2
         assert "needs a CUDA GPU" in capsys.readouterr().err

@@ -10,7 +10,7 @@ take the transmittance below 1e-4.  Instead of 16x16 tiles it enumerates the (pi
 Gaussian's 3-sigma box, sorts them by (pixel, depth) and composites every pixel at once with a
 segmented cumulative sum in float64, so autograd gives exact gradients of the same function.
 Cost grows with the number of pairs: the footprint radius is capped at ``max_radius`` pixels and
-the pair count at ``max_pairs`` (lowest-opacity pairs are dropped first beyond it).
+the pair count at ``max_pairs`` (the lowest-alpha pairs are dropped first beyond it).
 
 Extra channels: expected depth and normals are composited with the same weights.  A pair's depth
 is where the pixel's ray meets the Gaussian's own plane (through its centre, normal to its

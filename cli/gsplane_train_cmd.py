@@ -7,11 +7,10 @@ field; no partial output), 1 unexpected failure.
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from pathlib import Path
 
-from cli.planemesh_cmd import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, _BadInput, _positive
+from cli.planemesh_cmd import EXIT_BAD_INPUT, EXIT_OK, _BadInput, _common, _positive, run_command
 
 __all__ = ["main", "build_parser"]
 
@@ -62,8 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth-scale", type=_positive, help="PNG depth units per metre (default: scene.json, else 1000)")
     p.add_argument("--min-area", type=_positive, default=0.05, help="smallest plane kept, m² (default 0.05)")
     p.add_argument("--no-overlays", action="store_true", help="do not write the per-view PNGs")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
-    p.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
+    _common(p)
 
     f = sub.add_parser(
         "fit",
@@ -90,8 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--depth-scale", type=_positive, help="PNG depth units per metre (default: scene.json, else 1000)")
     f.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     f.add_argument("--no-refine", action="store_true", help="stop after the mesh, planes and Gaussians")
-    f.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
-    f.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
+    _common(f)
     return parser
 
 
@@ -205,44 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
-    level = logging.INFO if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("gsplane-train: %(levelname)s: %(message)s"))
-    loggers = [logging.getLogger(n) for n in ("gsplane_train", "planemesh")]
-    saved = [(lg.handlers[:], lg.level, lg.propagate) for lg in loggers]
-    for lg in loggers:
-        lg.handlers[:] = [handler]
-        lg.setLevel(level)
-        lg.propagate = False
-    try:
-        return _run(args)
-    finally:
-        for lg, (h, lv, pr) in zip(loggers, saved):
-            lg.handlers[:], lg.level, lg.propagate = h, lv, pr
-
-
-def _run(args) -> int:
-    from planemesh.errors import PlaneMeshError
-
-    try:
-        return _COMMANDS[args.command](args)
-    except (_BadInput, PlaneMeshError) as exc:
-        if args.verbose:
-            raise
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"gsplane-train {args.command}: error: {msg}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("gsplane-train: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # unexpected: short message unless -v
-        if args.verbose:
-            raise
-        print(
-            f"gsplane-train {args.command}: internal error: {type(exc).__name__}: {exc} (run with -v for details)",
-            file=sys.stderr,
-        )
-        return EXIT_FAILURE
+    return run_command("gsplane-train", args, _COMMANDS, ("gsplane_train", "planemesh"))
 
 
 if __name__ == "__main__":

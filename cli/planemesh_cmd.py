@@ -474,45 +474,49 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
-    if args.verbose:
-        level = logging.INFO
-    else:
-        level = logging.ERROR if args.quiet else logging.WARNING
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("planemesh: %(levelname)s: %(message)s"))
-    lib_log = logging.getLogger("planemesh")
-    saved = (lib_log.handlers[:], lib_log.level, lib_log.propagate)
-    lib_log.handlers[:] = [handler]
-    lib_log.setLevel(level)
-    lib_log.propagate = False
-    try:
-        return _run(args)
-    finally:  # leave the process's logging as it was (main() is also called in-process)
-        lib_log.handlers[:], lib_log.level, lib_log.propagate = saved
+    return run_command("planemesh", args, _COMMANDS, ("planemesh",))
 
 
-def _run(args) -> int:
+def run_command(prog: str, args, commands: dict, loggers: tuple) -> int:
+    """Run ``commands[args.command](args)`` with the libraries' logging on stderr and the exit-code rules.
+
+    Bad input (``_BadInput``, any ``PlaneMeshError``) gives one stderr line and exit 2; anything
+    unexpected a short message and exit 1; ``-v`` re-raises.  The loggers are restored afterwards
+    (``main()`` is also called in-process).
+    """
     from planemesh.errors import PlaneMeshError
 
+    level = logging.INFO if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"{prog}: %(levelname)s: %(message)s"))
+    logs = [logging.getLogger(name) for name in loggers]
+    saved = [(lg.handlers[:], lg.level, lg.propagate) for lg in logs]
+    for lg in logs:
+        lg.handlers[:] = [handler]
+        lg.setLevel(level)
+        lg.propagate = False
     try:
-        return _COMMANDS[args.command](args)
+        return commands[args.command](args)
     except (_BadInput, PlaneMeshError) as exc:
         if args.verbose:
             raise
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"planemesh {args.command}: error: {msg}", file=sys.stderr)
+        print(f"{prog} {args.command}: error: {msg}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("planemesh: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # unexpected: short message unless -v
         if args.verbose:
             raise
         print(
-            f"planemesh {args.command}: internal error: {type(exc).__name__}: {exc} (run with -v for details)",
+            f"{prog} {args.command}: internal error: {type(exc).__name__}: {exc} (run with -v for details)",
             file=sys.stderr,
         )
         return EXIT_FAILURE
+    finally:
+        for lg, (h, lv, pr) in zip(logs, saved):
+            lg.handlers[:], lg.level, lg.propagate = h, lv, pr
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import json
 import logging
 import math
 import struct
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -601,8 +601,3 @@ def load_dataset(path: str | Path, *, depth_scale: float | None = None) -> Datas
     if path.is_file() and path.suffix == ".json" or (path.is_dir() and list(path.glob("transforms*.json"))):
         return read_transforms(path, depth_scale=depth_scale)
     return read_colmap(path, depth_scale=depth_scale)
-
-
-def with_views(ds: Dataset, keep) -> Dataset:
-    """A copy of the dataset holding only the views with indices in ``keep``."""
-    return replace(ds, views=[ds.views[k] for k in keep], notes=list(ds.notes))

@@ -16,6 +16,7 @@ scale_0..2 as logs, rot_0..3 as w x y z) that 3DGS viewers read (SH degree 0).
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -143,7 +144,7 @@ def write_gaussians_ply(model, path) -> None:
 
 def read_gaussians_ply(path) -> dict:
     """Read a file written by :func:`write_gaussians_ply` into ``{field: [N] float32}``."""
-    raw = open(path, "rb").read()
+    raw = Path(path).read_bytes()
     end = raw.index(b"end_header\n") + len(b"end_header\n")
     head = raw[:end].decode("ascii").splitlines()
     n = int(next(ln.split()[2] for ln in head if ln.startswith("element vertex")))

@@ -134,7 +134,7 @@ class GaussianModel(nn.Module):
         Returns the index map used to carry optimiser state: ``[N_new_total]`` with the old index
         of each kept Gaussian and -1 for appended ones.
         """
-        idx = torch.flatnonzero(keep) if hasattr(torch, "flatnonzero") else torch.nonzero(keep).flatten()
+        idx = torch.nonzero(keep).flatten()
         src = torch.cat([idx, torch.full((0 if new is None else len(new["xyz"]),), -1, dtype=torch.long)])
         with torch.no_grad():
             for name in PARAMS:

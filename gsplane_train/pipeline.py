@@ -22,7 +22,7 @@ import numpy as np
 from planemesh._progress import progress_bar
 from planemesh.planes import write_planes
 
-from .data import Dataset
+from .data import Dataset, _find_map
 from .errors import DatasetError
 from .lift import LiftConfig, LiftResult, instance_labels, lift_from_labels
 from .priors import (
@@ -58,13 +58,9 @@ class PriorsResult:
 
 
 def _by_stem(folder: Path, name: str, exts) -> Path | None:
+    """The file for image ``name`` in ``folder``: by its stem with sub-folders, else by the bare stem."""
     stem = Path(name).with_suffix("")
-    for cand in (folder / f"{stem}", folder / stem.name):
-        for ext in exts:
-            p = cand.with_name(cand.name + ext)
-            if p.exists():
-                return p
-    return None
+    return _find_map(folder, str(stem), exts) or _find_map(folder, stem.name, exts)
 
 
 def _view_normals(ds: Dataset, k: int, depth, normals_dir: Path | None, cfg: PriorsConfig):

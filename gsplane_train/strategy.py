@@ -243,8 +243,8 @@ class Strategy:
             pos = means[idx]
             log_s = model.log_scales.data[idx]
             if copies == 2:  # split: sample inside the parent, shrink by 1.6
-                rot = model.covariances().detach()[idx]
-                pos = pos + (torch.linalg.cholesky(rot + 1e-10 * torch.eye(3)) @ torch.randn(len(idx), 3, 1))[..., 0]
+                cov = model.covariances().detach()[idx]
+                pos = pos + (torch.linalg.cholesky(cov + 1e-10 * torch.eye(3)) @ torch.randn(len(idx), 3, 1))[..., 0]
                 log_s = log_s - math.log(1.6)
             pid = model.plane_id[idx]
             w = model.w.data[idx].clone()

@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import random
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -395,8 +395,3 @@ class Trainer:
         self.history = list(state.get("history", []))
         self.strategy.stats = dict(state.get("strategy_stats", {}))
         self.strategy.reset_stats(len(m), self.device)
-
-
-def with_overrides(cfg: TrainConfig, **kw) -> TrainConfig:
-    """A copy of the config with the given fields replaced (None values ignored)."""
-    return replace(cfg, **{k: v for k, v in kw.items() if v is not None})

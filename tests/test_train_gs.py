@@ -241,11 +241,7 @@ def test_carry_optimizer_state_keeps_rows():
 def test_dgr_converts_mislabelled_gaussians_and_leaves_true_planar_ones():
     g = torch.Generator().manual_seed(0)
     n_planar, n_free = 400, 400
-    planar = (
-        torch.r_[torch.ones(n_planar, dtype=torch.bool), torch.zeros(n_free, dtype=torch.bool)]
-        if hasattr(torch, "r_")
-        else torch.cat([torch.ones(n_planar, dtype=torch.bool), torch.zeros(n_free, dtype=torch.bool)])
-    )
+    planar = torch.cat([torch.ones(n_planar, dtype=torch.bool), torch.zeros(n_free, dtype=torch.bool)])
     avg = torch.cat([0.01 * torch.rand(n_planar, generator=g), 0.05 * torch.rand(n_free, generator=g)])
     wrong = torch.arange(0, 10)  # ten "planar" Gaussians that really belong to an object: large gradients
     avg[wrong] = 1.0

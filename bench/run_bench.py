@@ -68,6 +68,7 @@ def timed(*args, runs: int = 3) -> dict:
         "seconds": statistics.median(r["seconds"] for r in rs),
         "peak_mb": max(r["peak_mb"] for r in rs),
         "vertices": rs[-1]["vertices"],
+        "workers": rs[-1].get("workers", 1),
         "faces": rs[-1]["faces"],
         "all_seconds": [r["seconds"] for r in rs],
     }
@@ -134,7 +135,11 @@ def bench_input(name, mesh_path, work, gt=None, log=print):
     tm = timed("planemesh", mesh_path, out_pm, "--planes", planes_path)
     log(f"  planemesh: {tm['vertices']:,} vertices, {tm['seconds']:.2f} s")
     pm = load_mesh(out_pm)
-    rows.append(quality_row("planemesh refine", (pm.vertices, pm.faces), refs, gt_mesh, tm))
+    rows.append(quality_row(f"planemesh refine ({tm['workers']} processes)", (pm.vertices, pm.faces), refs, gt_mesh, tm))
+    if tm["workers"] > 1:  # the same result from one process: only its time and memory differ
+        t1 = timed("planemesh", mesh_path, work / f"{name}.planemesh1.ply", "--planes", planes_path, "--workers", 1)
+        log(f"  planemesh, 1 process: {t1['seconds']:.2f} s")
+        rows.append({**rows[-1], "tool": "planemesh refine (1 process)", "seconds": t1["seconds"], "peak_mb": t1["peak_mb"]})
     target = tm["vertices"]
     for tool, label in (("fast_simplification", "fast_simplification"), ("pymeshlab", "pymeshlab quadric (planar)")):
         out = work / f"{name}.{tool}.ply"
@@ -309,7 +314,13 @@ def main() -> None:
             f"Time grew x{a1['seconds'] / a0['seconds']:.2f} for x{a1['vertices'] / a0['vertices']:.2f} "
             f"vertices (n log n would be x{nlogn:.2f}).",
         ]
-    Path(a.out).write_text("\n".join(lines) + "\n")
+    out = Path(a.out)
+    tail = ""
+    if out.exists():  # keep the sections other benchmarks wrote (gsplane-train ...)
+        old = out.read_text()
+        at = old.find("\n## gsplane-train")
+        tail = old[at:] if at >= 0 else ""
+    out.write_text("\n".join(lines) + "\n" + tail)
     (cache / "results.json").write_text(json.dumps({"results": results, "scaling": scaling}, indent=1))
     print(f"wrote {a.out}")
 

@@ -1,10 +1,12 @@
 """One timed run of one tool, in its own process (for honest peak memory).
 
-    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json
+    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json [--workers N]
     python bench/worker.py fast_simplification IN.ply OUT.ply --faces F
     python bench/worker.py pymeshlab IN.ply OUT.ply --faces F
 
 Prints one JSON line: compute seconds (loading and saving excluded), peak RSS in MB, output counts.
+With worker processes (planemesh on large meshes), the peak is this process's plus the largest
+child's: an upper bound, since the forked children share the parent's pages.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import time
 
 import numpy as np
 
-from planemesh import load_mesh, read_planes, refine, save_mesh
+from planemesh import RefineConfig, load_mesh, read_planes, refine, save_mesh
 
 
 def _peak_mb() -> float:
@@ -37,12 +39,17 @@ def main() -> None:
     ap.add_argument("out")
     ap.add_argument("--planes")
     ap.add_argument("--faces", type=int)
+    ap.add_argument("--workers", type=int, help="planemesh: worker processes (default: RefineConfig's auto)")
     a = ap.parse_args()
     mesh = load_mesh(a.mesh)
     planes = read_planes(a.planes) if a.planes else None
+    workers = 1
     t0 = time.perf_counter()
     if a.tool == "planemesh":
-        res = refine(mesh, planes)
+        from planemesh.pipeline import _default_workers
+
+        workers = a.workers or _default_workers(len(mesh.faces))
+        res = refine(mesh, planes, config=RefineConfig(workers=a.workers))
         v, f = res.vertices, res.faces
     elif a.tool == "fast_simplification":
         import fast_simplification
@@ -58,8 +65,9 @@ def main() -> None:
         v, f = m.vertex_matrix(), m.face_matrix()
     seconds = time.perf_counter() - t0
     save_mesh(a.out, np.asarray(v, np.float64), np.asarray(f, np.int64))
-    peak = _peak_mb()
-    print(json.dumps({"seconds": seconds, "peak_mb": peak, "vertices": int(len(np.unique(f))), "faces": int(len(f))}))
+    peak = _peak_mb() + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    counts = {"vertices": int(len(np.unique(f))), "faces": int(len(f))}
+    print(json.dumps({"seconds": seconds, "peak_mb": peak, "workers": workers, **counts}))
 
 
 if __name__ == "__main__":

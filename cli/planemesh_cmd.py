@@ -41,6 +41,16 @@ def _non_negative(text: str) -> float:
     return _number(text, lo=0.0, strict=False)
 
 
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     p.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
@@ -81,10 +91,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="interior grid spacing; 0 = no interior points (default: per patch max(10δ, sqrt(area)/8))",
     )
     r.add_argument(
+        "--open-boundary-tolerance",
+        type=_non_negative,
+        metavar="F",
+        default=0.5,
+        help="straighten open (hole, border) boundaries of planes within F x δ; 0 keeps every boundary vertex "
+        "(default: %(default)s)",
+    )
+    r.add_argument(
         "--max-distance",
         type=_positive,
         metavar="T",
         help="largest vertex-to-plane distance for assignment (default: from the noise)",
+    )
+    r.add_argument(
+        "--workers",
+        type=_count,
+        metavar="N",
+        help="processes for the patches (default: one per core, at most 8, for meshes of 1M faces or more)",
     )
     r.add_argument("--report", metavar="JSON", help="write a per-patch report")
     r.add_argument("--png", metavar="PNG", help="write a before/after picture (planes coloured, wireframe)")
@@ -260,6 +284,8 @@ def _cmd_refine(args) -> int:
         voxel_size=args.voxel,
         grid_spacing=args.grid_spacing,
         max_distance=args.max_distance,
+        open_boundary_tolerance_factor=args.open_boundary_tolerance,
+        workers=args.workers,
         strict=args.strict,
         progress=not args.quiet,
     )

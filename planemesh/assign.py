@@ -113,6 +113,23 @@ def _seed_from_points(vertices, planes: PlaneSet, delta: float, config: RefineCo
     return np.where(seeded, best_plane, -1), blocked
 
 
+def _plane_distances(vertices, eq, budget: int = 20_000_000):
+    """``(k, signed distances to plane k)`` plane after plane, in float32 about the centroid
+    (memory-bound: half the traffic of float64, and exact to well under a micron at room scale),
+    for blocks of planes at once (one matrix product per block, at most ``budget`` floats)."""
+    n = max(len(vertices), 1)
+    centre = vertices.mean(axis=0) if len(vertices) else np.zeros(3)
+    vt = np.ascontiguousarray((vertices - centre).T, dtype=np.float32)
+    block = max(1, min(len(eq), budget // n))
+    for s in range(0, len(eq), block):
+        e = eq[s : s + block]
+        off = (e[:, 3] + e[:, :3] @ centre).astype(np.float32)
+        dist = e[:, :3].astype(np.float32) @ vt
+        dist += off[:, None]
+        for j in range(len(e)):
+            yield s + j, dist[j]
+
+
 def assign_vertices_to_planes(
     vertices: np.ndarray,
     topology: MeshTopology,
@@ -153,17 +170,18 @@ def assign_vertices_to_planes(
     seed_mask = np.zeros(n, dtype=bool)
     tolerance = np.zeros(k_planes)
     has_faces = topology.vertex_face_count > 0
-    for k, plane in enumerate(planes):
-        dist = vertices @ eq[k, :3] + eq[k, 3]
-        agree = np.abs(normals @ eq[k, :3]) >= cos_min
+    for k, dist in _plane_distances(vertices, eq):
+        plane = planes.planes[k]
         if plane.points is not None and len(plane.points):
             seeds = seed_label == k
-            tol = _robust_tolerance(dist[seeds], delta, config)
+            tol = _robust_tolerance(dist[seeds].astype(np.float64), delta, config)
             seeds &= np.abs(dist) <= tol
         else:
-            band = (np.abs(dist) <= max(config.max_distance_factor, 1.5) * delta) & agree & has_faces
-            tol = _robust_tolerance(dist[band], delta, config)
-            seeds = (np.abs(dist) <= tol) & agree & has_faces & ~blocked
+            band = (np.abs(dist) <= max(config.max_distance_factor, 1.5) * delta) & has_faces
+            idx = np.flatnonzero(band)
+            band[idx[np.abs(normals[idx] @ eq[k, :3]) < cos_min]] = False
+            tol = _robust_tolerance(dist[band].astype(np.float64), delta, config)
+            seeds = (np.abs(dist) <= tol) & band & ~blocked
         tolerance[k] = tol
         seed_mask |= seeds
         free = seeds & (label < 0)
@@ -172,11 +190,10 @@ def assign_vertices_to_planes(
     if config.grow:
         best = np.full(n, np.inf)
         grown = np.full(n, -1, dtype=np.int64)
-        for k in range(k_planes):
+        open_label = (label < 0) & ~blocked
+        for k, dist in _plane_distances(vertices, eq):
             # recomputed rather than kept: K planes x N vertices would not fit for large meshes
-            dist = vertices @ eq[k, :3] + eq[k, 3]
-            region = np.abs(dist) <= tolerance[k]
-            region &= (label < 0) & ~blocked
+            region = (np.abs(dist) <= tolerance[k]) & open_label
             idx = np.flatnonzero(region)
             region[idx[np.abs(normals[idx] @ eq[k, :3]) < cos_min]] = False
             region |= label == k

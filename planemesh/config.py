@@ -59,12 +59,24 @@ class RefineConfig:
     grid_margin : float
         Grid points closer than ``grid_margin * spacing`` to the patch boundary are
         dropped (avoids slivers).
+    open_boundary_tolerance_factor : float
+        Boundary vertices of a patch that lie on an open boundary of the mesh (holes,
+        the scan's border) and belong to no other face are dropped where the
+        straightened boundary stays within ``open_boundary_tolerance_factor * δ`` of
+        them (Douglas-Peucker, in the plane).  Vertices shared with other faces always
+        stay.  0: keep every boundary vertex (the paper's behaviour).
+    fill_hole_area_factor : float
+        Holes inside a patch, bounded by vertices of no other face, with an area of at most
+        ``fill_hole_area_factor * δ²`` are closed (pinholes of a reconstruction).  0: none.
     tile_size : float or None
         A patch of at least ``min_tile_faces`` faces that cannot be refined as a whole
         (pinch, fold) is cut into square tiles of this side on its plane and each tile is
         retried: a defect then costs one tile.  None: ``tile_size_factor * δ``; 0: no tiles.
     tile_size_factor : float
     min_tile_faces : int
+    min_subtile_faces : int
+        A patch of at least this many faces whose repairs ran out is quartered (tiles of half
+        its extent) and each quarter is retried, instead of being kept as it is.
     min_patch_faces : int
         Patches with fewer faces are not re-triangulated (their vertices are still
         moved onto the plane by ``snap_leftovers``).
@@ -84,6 +96,10 @@ class RefineConfig:
         first of each group of duplicates.  None (default): only when at least 1% of
         the vertices are duplicates, so a few stray coincident vertices of a surface
         mesh are not welded into a non-manifold edge.
+    workers : int or None
+        Processes that work the queue of patches (forked; Linux and other systems with
+        ``fork``).  None: one per core, at most 8, for meshes of 1M faces or more, else 1.
+        The result does not depend on it.
     strict : bool
         Raise :class:`planemesh.errors.PatchError` instead of skipping a patch.
     progress : bool
@@ -104,21 +120,28 @@ class RefineConfig:
     grid_spacing_factor: float = 10.0
     grid_cells: float = 8.0
     grid_margin: float = 0.5
+    open_boundary_tolerance_factor: float = 0.5
+    fill_hole_area_factor: float = 4.0
     tile_size: float | None = None
     tile_size_factor: float = 150.0
     min_tile_faces: int = 20_000
+    min_subtile_faces: int = 200
     min_patch_faces: int = 4
     repair_iterations: int = 6
     flip_repair_rounds: int = 8
     snap_leftovers: bool = True
     weld_duplicates: bool | None = None
+    workers: int | None = None
     strict: bool = False
     progress: bool = False
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("voxel_size", "max_distance"):
+            if f.name == "workers":
+                if value is not None and not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                    raise ValueError(f"RefineConfig.workers: expected an integer >= 1 or None, got {value!r}")
+            elif f.name in ("voxel_size", "max_distance"):
                 if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                     raise ValueError(f"RefineConfig.{f.name}: expected a positive number or None, got {value!r}")
             elif f.name == "grid_spacing":

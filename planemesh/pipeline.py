@@ -16,6 +16,8 @@ Example
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -289,7 +291,8 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     bar = progress_bar(enabled=config.progress, total=len(queue), desc="refine patches")
     results: list[tuple[PatchTopology, PatchTriangulation, int, str]] = []
     reports: list[PatchReport] = []
-    runner = _PatchRunner(vertices, topology, planes, config, delta)
+    workers = config.workers if config.workers is not None else _default_workers(len(faces))
+    runner = _PatchRunner(vertices, topology, planes, config, delta, workers=max(int(workers), 1))
     try:
         runner.drain(queue, results, reports, bar)
         # moving boundary vertices onto their plane must not flip or collapse the faces around them, and
@@ -324,6 +327,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
             results = keep
             runner.drain(queue, results, reports, bar)
     finally:
+        runner.close()
         bar.close()
 
     pairs = [(p, t) for p, t, _, _ in results]
@@ -370,14 +374,15 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     )
 
 
-def _tiles(vertices, topology, face_ids, plane, config, delta) -> list[np.ndarray]:
+def _tiles(vertices, topology, face_ids, plane, config, delta, size=None) -> list[np.ndarray]:
     """Split a large patch that has a defect into square tiles on its plane (cut along mesh edges).
 
     Tiles share their seam vertices, which every tile moves onto the same plane, so
     they stitch without cracks; a defect (pinch, fold) then costs one tile, not a whole
     floor, and each constrained triangulation stays small.
     """
-    size = config.tile_size if config.tile_size is not None else config.tile_size_factor * delta
+    if size is None:
+        size = config.tile_size if config.tile_size is not None else config.tile_size_factor * delta
     if size <= 0:
         return [face_ids]
     origin, u, v = plane.frame()
@@ -395,12 +400,45 @@ def _tiles(vertices, topology, face_ids, plane, config, delta) -> list[np.ndarra
     return out
 
 
-class _PatchRunner:
-    """Runs the queue of patches: topology -> triangulation, shrinking and retrying on problems."""
+_WORKER_RUNNER = None  # the runner a forked worker inherits
 
-    def __init__(self, vertices, topology, planes, config, delta):
+
+def _work(item):
+    return _WORKER_RUNNER.step(item)
+
+
+def _default_workers(n_faces: int) -> int:
+    """Processes for the patch queue: one per core (at most 8) on meshes of 1M faces or more, where
+    fork exists (below that, forking costs more than it saves; measured in BENCHMARKS.md)."""
+    if n_faces < 1_000_000 or "fork" not in multiprocessing.get_all_start_methods():
+        return 1
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 8))
+
+
+class _PatchRunner:
+    """Runs the queue of patches: topology -> triangulation, shrinking and retrying on problems.
+
+    The queue is worked in rounds: every item of a round is processed independently
+    (:meth:`step`, a pure function of the read-only mesh), in forked worker processes
+    when there are several, and the outcomes are merged in queue order, so the result
+    does not depend on the number of workers.
+    """
+
+    def __init__(self, vertices, topology, planes, config, delta, workers: int = 1):
         self.vertices, self.topology, self.planes = vertices, topology, planes
         self.config, self.delta = config, delta
+        self.workers = workers
+        self._pool = None
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
 
     def skip(self, reports, k, face_ids, reason, repairs):
         if self.config.strict:
@@ -418,59 +456,95 @@ class _PatchRunner:
             )
         )
 
+    def _map(self, items):
+        if self.workers <= 1 or len(items) < 2:
+            return [self.step(it) for it in items]
+        if self._pool is None:
+            global _WORKER_RUNNER
+            _WORKER_RUNNER = self
+            try:
+                self._pool = multiprocessing.get_context("fork").Pool(self.workers)
+            finally:
+                _WORKER_RUNNER = None
+        # largest first, so one big patch does not finish alone at the end of a round
+        order = sorted(range(len(items)), key=lambda i: -items[i][1].size)
+        out = [None] * len(items)
+        for i, res in zip(order, self._pool.imap(_work, [items[i] for i in order], chunksize=1)):
+            out[i] = res
+        return out
+
     def drain(self, queue, results, reports, bar):
-        cfg = self.config
         while queue:
-            k, face_ids, repairs, why = queue.popleft()
-            bar.update(1)
-            if face_ids.size < max(cfg.min_patch_faces, 1):
-                reports.append(
-                    PatchReport(
-                        plane_index=k,
-                        plane_id=int(self.planes.planes[k].id),
-                        status="small",
-                        n_faces_before=int(face_ids.size),
-                        n_faces_after=int(face_ids.size),
-                        repairs=repairs,
-                    )
-                )
-                continue
-            facing = face_normals(self.vertices, self.topology.faces[face_ids]) @ self.planes.planes[k].normal
-            out = patch_topology(self.topology, k, face_ids, facing=facing)
+            items = list(queue)
+            queue.clear()
+            for item, (kind, payload, follow) in zip(items, self._map(items)):
+                bar.update(1)
+                if kind == "small":
+                    reports.append(payload)
+                elif kind == "ok":
+                    results.append(payload)
+                elif kind == "skip":
+                    self.skip(reports, *payload)
+                queue.extend(follow)
+                bar.total += len(follow)
+
+    def step(self, item):
+        """One queue item -> ("small", report, []), ("ok", (patch, tri, repairs, why), []),
+        ("skip", (k, face_ids, reason, repairs), follow-ups) or ("retry", None, follow-ups)."""
+        cfg = self.config
+        k, face_ids, repairs, why = item
+        if face_ids.size < max(cfg.min_patch_faces, 1):
+            report = PatchReport(
+                plane_index=k,
+                plane_id=int(self.planes.planes[k].id),
+                status="small",
+                n_faces_before=int(face_ids.size),
+                n_faces_after=int(face_ids.size),
+                repairs=repairs,
+            )
+            return "small", report, []
+        facing = face_normals(self.vertices, self.topology.faces[face_ids]) @ self.planes.planes[k].normal
+        out = patch_topology(self.topology, k, face_ids, facing=facing)
+        if not isinstance(out, PatchProblem):
+            patch = out
+            out = retriangulate_patch(
+                self.vertices,
+                patch,
+                self.planes.planes[k],
+                spacing=cfg.grid_spacing,
+                spacing_factor=cfg.grid_spacing_factor,
+                grid_cells=cfg.grid_cells,
+                margin=cfg.grid_margin,
+                voxel_size=self.delta,
+                simplify_tolerance=cfg.open_boundary_tolerance_factor * self.delta,
+                fill_hole_area=cfg.fill_hole_area_factor * self.delta**2,
+            )
             if not isinstance(out, PatchProblem):
-                patch = out
-                out = retriangulate_patch(
-                    self.vertices,
-                    patch,
-                    self.planes.planes[k],
-                    spacing=cfg.grid_spacing,
-                    spacing_factor=cfg.grid_spacing_factor,
-                    grid_cells=cfg.grid_cells,
-                    margin=cfg.grid_margin,
-                    voxel_size=self.delta,
-                )
-                if not isinstance(out, PatchProblem):
-                    results.append((patch, out, repairs, why))
-                    continue
-            if face_ids.size >= cfg.min_tile_faces and not why.startswith("tile"):
-                # a large patch with a defect: retry it in tiles, so a defect costs one tile
-                tiles = _tiles(self.vertices, self.topology, face_ids, self.planes.planes[k], cfg, self.delta)
-                if len(tiles) > 1:
-                    for t in tiles:
-                        queue.append((k, t, 0, f"tile of a patch with: {out.reason}"))
-                    bar.total += len(tiles)
-                    continue
-            if out.bad_vertex_ids.size and repairs < cfg.repair_iterations:
-                rings = 1 + repairs // 2  # widen slowly: shrinking by many rings opens new defects
-                remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=rings)
-                comps = split_patches(self.topology, remaining)
-                if not comps:
-                    self.skip(reports, k, face_ids, f"nothing left after repair: {out.reason}", repairs)
-                for comp in comps:
-                    queue.append((k, comp, repairs + 1, why if why.startswith("tile") else out.reason))
-                bar.total += len(comps)
-                continue
-            self.skip(reports, k, face_ids, out.reason, repairs)
+                return "ok", (patch, out, repairs, why), []
+        if face_ids.size >= cfg.min_tile_faces and not why.startswith("tile"):
+            # a large patch with a defect: retry it in tiles, so a defect costs one tile
+            tiles = _tiles(self.vertices, self.topology, face_ids, self.planes.planes[k], cfg, self.delta)
+            if len(tiles) > 1:
+                return "retry", None, [(k, t, 0, f"tile of a patch with: {out.reason}") for t in tiles]
+        if out.bad_vertex_ids.size and repairs < cfg.repair_iterations:
+            rings = 1 + repairs // 2  # widen slowly: shrinking by many rings opens new defects
+            remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=rings)
+            comps = split_patches(self.topology, remaining)
+            follow = [(k, comp, repairs + 1, why if why.startswith("tile") else out.reason) for comp in comps]
+            if not comps:
+                return "skip", (k, face_ids, f"nothing left after repair: {out.reason}", repairs), []
+            return "retry", None, follow
+        if face_ids.size >= cfg.min_subtile_faces and (cfg.tile_size is None or cfg.tile_size > 0):
+            # repairs did not converge (defects everywhere, as on noisy scans): quarter the patch and
+            # start again on each quarter, so the defect costs a quarter, then a sixteenth, ...
+            plane = self.planes.planes[k]
+            origin, u, v = plane.frame()
+            xy = (self.vertices[np.unique(self.topology.faces[face_ids])] - origin) @ np.stack([u, v], axis=1)
+            half = 0.5 * float(np.ptp(xy, axis=0).max())
+            quarters = _tiles(self.vertices, self.topology, face_ids, plane, cfg, self.delta, size=half)
+            if len(quarters) > 1 and half > 0:
+                return "retry", None, [(k, t, 0, f"tile of a patch with: {out.reason}") for t in quarters]
+        return "skip", (k, face_ids, out.reason, repairs), []
 
 
 def _spoiled(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -596,7 +670,7 @@ def _attribute_source(vertices, stitched, results) -> np.ndarray:
     donors = []
     for patch, tri, *_ in results:  # grid vertices are appended in the order of `results`
         if len(tri.grid_points):
-            ids = np.unique(patch.faces.ravel())
+            ids = np.r_[patch.boundary_vertex_ids, patch.interior_vertex_ids]
             _, j = cKDTree(vertices[ids]).query(tri.grid_points, k=1)
             donors.append(ids[j])
     if donors:

@@ -57,6 +57,10 @@ class PatchTopology:
         Concatenation of ``loops``.
     interior_vertex_ids : (I,) int64
         Patch vertices whose faces all lie in the patch; they are dropped.
+    free_boundary : (B,) bool or None
+        Boundary vertices whose faces all lie in the patch: they sit on an open
+        boundary of the mesh (a hole, the scan's border), so the patch may drop them
+        without touching any other face.
     """
 
     plane_index: int
@@ -65,6 +69,7 @@ class PatchTopology:
     loops: list
     boundary_vertex_ids: np.ndarray
     interior_vertex_ids: np.ndarray
+    free_boundary: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,10 +207,12 @@ def patch_topology(
     boundary = np.concatenate(loops)
     verts, in_patch = np.unique(faces.ravel(), return_counts=True)
     is_bnd = np.isin(verts, boundary)
-    pinned = ~is_bnd & (in_patch != topology.vertex_face_count[verts])
+    alone = in_patch == topology.vertex_face_count[verts]
+    pinned = ~is_bnd & ~alone
     if np.any(pinned):
         return PatchProblem("interior vertex shared with faces outside the patch", verts[pinned])
-    return PatchTopology(plane_index, face_ids, faces, loops, boundary, verts[~is_bnd])
+    free = alone[np.searchsorted(verts, boundary)]
+    return PatchTopology(plane_index, face_ids, faces, loops, boundary, verts[~is_bnd], free)
 
 
 def shrink_patch(

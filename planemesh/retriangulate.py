@@ -30,7 +30,14 @@ from .planes import Plane
 from .regions import PatchProblem, PatchTopology
 from .topology import face_normals
 
-__all__ = ["PatchTriangulation", "retriangulate_patch", "patch_frame", "grid_in_rectangle", "triangulate_polygon"]
+__all__ = [
+    "PatchTriangulation",
+    "retriangulate_patch",
+    "simplify_open_boundary",
+    "patch_frame",
+    "grid_in_rectangle",
+    "triangulate_polygon",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,14 +117,89 @@ def _crossing_vertices(xy: np.ndarray, seg: np.ndarray) -> np.ndarray:
     keep = i < j
     i, j = i[keep], j[keep]
     share = (seg[i, 0] == seg[j, 0]) | (seg[i, 0] == seg[j, 1]) | (seg[i, 1] == seg[j, 0]) | (seg[i, 1] == seg[j, 1])
-    # adjacent segments touch at their shared vertex; they are bad only if they overlap
+    # adjacent segments touch at their shared vertex; they are bad only if they overlap: collinear,
+    # pointing away from each other's far end (seen from the shared vertex, the same direction)
     if np.any(share):
         si, sj = i[share], j[share]
-        overlap = shapely.length(shapely.intersection(lines[si], lines[sj])) > 0
+        a0, a1, b0, b1 = seg[si, 0], seg[si, 1], seg[sj, 0], seg[sj, 1]
+        common = np.where((a0 == b0) | (a0 == b1), a0, a1)
+        fa = np.where(a0 == common, a1, a0)
+        fb = np.where(b0 == common, b1, b0)
+        da, db = xy[fa] - xy[common], xy[fb] - xy[common]
+        cross = da[:, 0] * db[:, 1] - da[:, 1] * db[:, 0]
+        dot = np.einsum("ij,ij->i", da, db)
+        scale = np.linalg.norm(da, axis=1) * np.linalg.norm(db, axis=1)
+        overlap = (np.abs(cross) <= 1e-12 * scale) & (dot > 0)
         bad_pairs = np.r_[np.flatnonzero(~share), np.flatnonzero(share)[overlap]]
     else:
         bad_pairs = np.flatnonzero(~share)
     return np.unique(np.r_[seg[i[bad_pairs]].ravel(), seg[j[bad_pairs]].ravel()])
+
+
+def simplify_open_boundary(xy: np.ndarray, sizes: np.ndarray, free: np.ndarray, tolerance: float) -> np.ndarray:
+    """Which loop vertices to keep when runs of free vertices are straightened (Douglas-Peucker).
+
+    Parameters
+    ----------
+    xy : (B, 2) float64
+        Loop vertices, loop after loop.
+    sizes : (L,) int
+        Vertices per loop.
+    free : (B,) bool
+        Vertices that may go (on an open boundary of the mesh); the others stay.
+    tolerance : float
+        Largest distance of a dropped vertex to the chord that replaces it.
+
+    Returns
+    -------
+    (B,) bool
+        Every loop keeps at least 3 vertices; a loop of only free vertices is anchored
+        at its first vertex and the vertex farthest from it.
+    """
+    keep = ~np.asarray(free, dtype=bool)
+    starts = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+    for s0, n in zip(starts.tolist(), np.asarray(sizes).tolist()):
+        if n <= 3 or keep[s0 : s0 + n].all():
+            keep[s0 : s0 + n] = True
+            continue
+        pts = xy[s0 : s0 + n]
+        k = keep[s0 : s0 + n].copy()
+        if not k.any():
+            k[0] = True
+            k[int(np.argmax(np.linalg.norm(pts - pts[0], axis=1)))] = True
+        anchors = np.flatnonzero(k)
+        for a, b in zip(anchors, np.r_[anchors[1:], anchors[0] + n]):
+            stack = [(int(a), int(b))]
+            while stack:
+                i, j = stack.pop()
+                if j - i < 2:
+                    continue
+                idx = np.arange(i + 1, j) % n
+                p, q = pts[i % n], pts[j % n]
+                d = q - p
+                L2 = float(d @ d)
+                rel = pts[idx] - p
+                if L2 > 0:
+                    t = np.clip(rel @ d / L2, 0.0, 1.0)
+                    dist = np.linalg.norm(rel - t[:, None] * d, axis=1)
+                else:
+                    dist = np.linalg.norm(rel, axis=1)
+                m = int(np.argmax(dist))
+                if dist[m] > tolerance:
+                    split = i + 1 + m
+                    k[split % n] = True
+                    stack.append((i, split))
+                    stack.append((split, j))
+        if k.sum() < 3:
+            # a sliver within the tolerance of its chord: keep its farthest point too
+            a, b = np.flatnonzero(k)[[0, -1]]
+            d = pts[b] - pts[a]
+            rel = pts - pts[a]
+            off = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0])
+            off[k] = -1
+            k[int(np.argmax(off))] = True
+        keep[s0 : s0 + n] = k
+    return keep
 
 
 def retriangulate_patch(
@@ -130,6 +212,8 @@ def retriangulate_patch(
     grid_cells: float = 8.0,
     margin: float = 0.5,
     voxel_size: float,
+    simplify_tolerance: float = 0.0,
+    fill_hole_area: float = 0.0,
 ) -> PatchTriangulation | PatchProblem:
     """Constrained Delaunay re-triangulation of one patch on its plane.
 
@@ -146,9 +230,16 @@ def retriangulate_patch(
         Grid points closer than ``margin * spacing`` to the boundary are dropped.
     voxel_size : float
         δ, used for the automatic spacing.
+    simplify_tolerance : float
+        > 0: boundary vertices on an open boundary of the mesh (``patch.free_boundary``)
+        are dropped where the straightened loop stays within this distance of them
+        (:func:`simplify_open_boundary`).  Vertices shared with other faces always stay,
+        so no crack can open.  When the straightened loops fail a check, the patch is
+        triangulated with all its boundary vertices instead.
+    fill_hole_area : float
+        > 0: holes of the patch no larger than this whose vertices all lie on an open boundary
+        of the mesh (pinholes of a reconstruction) are closed.
     """
-    import shapely
-
     fn = face_normals(vertices, patch.faces)
     area_before = 0.5 * float(np.linalg.norm(fn, axis=1).sum())
     orientation = float(np.sign(fn.sum(axis=0) @ plane.normal)) or 1.0
@@ -159,7 +250,62 @@ def retriangulate_patch(
     rel = proj - origin
     xy = np.stack([rel @ u, rel @ v], axis=1)
     sizes = np.array([len(lp) for lp in patch.loops])
-    starts = np.r_[0, np.cumsum(sizes)[:-1]]
+    n_frame = np.cross(u, v)
+    area_proj = 0.5 * float(fn.sum(axis=0) @ n_frame)
+
+    options = dict(spacing=spacing, spacing_factor=spacing_factor, grid_cells=grid_cells, margin=margin)
+    free = patch.free_boundary
+    if fill_hole_area > 0 and free is not None and len(sizes) > 1:
+        # pinholes: holes (clockwise loops) of only free vertices, smaller than fill_hole_area, are closed
+        starts = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+        areas = np.array([_signed_area(xy[s : s + n]) for s, n in zip(starts, sizes)])
+        all_free = np.logical_and.reduceat(free, starts)
+        drop = (areas < 0) & (-areas <= fill_hole_area) & all_free
+        if drop.any() and not drop.all():
+            take = np.repeat(~drop, sizes)
+            bids, proj, xy, free, sizes = bids[take], proj[take], xy[take], free[take], sizes[~drop]
+    if simplify_tolerance > 0 and free is not None and free.any():
+        keep = simplify_open_boundary(xy, sizes, free, simplify_tolerance)
+        starts = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+        loop_of = np.repeat(np.arange(len(sizes)), sizes)
+        for _attempt in range(4):
+            if keep.all():
+                break
+            kept_sizes = np.add.reduceat(keep.astype(np.int64), starts)
+            filled = _fill_loops(xy[keep], kept_sizes, bids[keep], voxel_size, **options)
+            if not isinstance(filled, PatchProblem):
+                grid, tris, used = filled
+                grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
+                area_after = 0.5 * float(np.linalg.norm(face_normals(np.vstack([proj[keep], grid3]), tris), axis=1).sum())
+                return PatchTriangulation(
+                    bids[keep], proj[keep], grid3, tris, area_before, area_after, area_proj, float(used)
+                )
+            # straightening made a problem there: restore the runs on both sides of the vertices at fault
+            at = np.flatnonzero(np.isin(bids, filled.bad_vertex_ids) & keep)
+            if at.size == 0:
+                break
+            for p in at.tolist():
+                lo, n = int(starts[loop_of[p]]), int(sizes[loop_of[p]])
+                ring = np.flatnonzero(keep[lo : lo + n])
+                j = int(np.searchsorted(ring, p - lo))
+                a, b = int(ring[j - 1]), int(ring[(j + 1) % ring.size])
+                idx = np.arange(a, b + (n if b <= a else 0) + 1) % n
+                keep[lo + idx] = True
+    filled = _fill_loops(xy, sizes, bids, voxel_size, **options)
+    if isinstance(filled, PatchProblem):
+        return filled
+    grid, tris, used = filled
+    grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
+    area_after = 0.5 * float(np.linalg.norm(face_normals(np.vstack([proj, grid3]), tris), axis=1).sum())
+    return PatchTriangulation(bids, proj, grid3, tris, area_before, area_after, area_proj, float(used))
+
+
+def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_cells, margin):
+    """Check the projected loops and triangulate them with a grid: ``(grid (G, 2), triangles, spacing)``,
+    or a PatchProblem naming original vertex ids."""
+    import shapely
+
+    starts = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
     local = np.arange(bids.size)
     nxt = local + 1
     nxt[starts + sizes - 1] = starts
@@ -172,7 +318,7 @@ def retriangulate_patch(
         bad = np.zeros(0, dtype=np.int64)
         if outer.size > 1:
             main = outer[np.argmax(areas[outer])]
-            bad = np.concatenate([patch.loops[k] for k in outer if k != main])
+            bad = np.concatenate([bids[starts[k] : starts[k] + sizes[k]] for k in outer if k != main])
         return PatchProblem(f"projected boundary has {outer.size} counter-clockwise loops (expected 1 outer loop)", bad)
 
     # exact duplicates after projection make the polygon degenerate
@@ -203,13 +349,7 @@ def retriangulate_patch(
     if isinstance(filled, PatchProblem):
         return PatchProblem(filled.reason, bids[filled.bad_vertex_ids])
     grid, tris = filled
-
-    grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
-    new3 = np.vstack([proj, grid3])
-    area_after = 0.5 * float(np.linalg.norm(face_normals(new3, tris), axis=1).sum())
-    n_frame = np.cross(u, v)
-    area_proj = 0.5 * float(fn.sum(axis=0) @ n_frame)
-    return PatchTriangulation(bids, proj, grid3, tris, area_before, area_after, area_proj, float(spacing))
+    return grid, tris, spacing
 
 
 def triangulate_polygon(

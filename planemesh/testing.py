@@ -86,16 +86,42 @@ def open_edges_by_source(vertex_source: np.ndarray, faces: np.ndarray) -> set:
     return {(int(min(a, b)), int(max(a, b))) for a, b in src}
 
 
+def _shortcuts_open_chain(edge, before: set, removed: set, adjacency: dict) -> bool:
+    """Whether ``edge`` (a, c) replaces a chain a - r1 - ... - c of input open edges whose inner
+    vertices were all removed: an open boundary straightened, not a crack."""
+    a, c = edge
+    seen, stack = {a}, [a]
+    while stack:
+        x = stack.pop()
+        for y in adjacency.get(x, ()):
+            if y == c and x != a:
+                return True
+            if y in removed and y not in seen:
+                seen.add(y)
+                stack.append(y)
+    return False
+
+
 def assert_no_new_cracks(vertices_in: np.ndarray, faces_in: np.ndarray, result) -> None:
     """No cracks: every open edge of a refinement result was an open edge of its input
-    (by vertex identity, so a moved boundary vertex still counts as itself), no new
-    vertex lies on an open edge, and no edge became non-manifold."""
+    (by vertex identity, so a moved boundary vertex still counts as itself) or straightens
+    a chain of input open edges whose inner vertices were dropped, no new vertex lies on
+    an open edge, and no edge became non-manifold."""
     before = open_edges_by_source(np.arange(len(vertices_in)), faces_in)
     after = open_edges_by_source(result.vertex_source, result.faces)
     if -1 in {a for a, _ in after}:
         raise AssertionError("a new grid vertex lies on an open edge")
-    if not after <= before:
-        raise AssertionError(f"{len(after - before)} new open boundary edges")
+    new = after - before
+    if new:
+        kept = set(int(x) for x in np.asarray(result.vertex_source) if x >= 0)
+        adjacency: dict = {}
+        for a, b in before:
+            adjacency.setdefault(a, []).append(b)
+            adjacency.setdefault(b, []).append(a)
+        removed = set(adjacency) - kept
+        cracks = [e for e in new if not _shortcuts_open_chain(e, before, removed, adjacency)]
+        if cracks:
+            raise AssertionError(f"{len(cracks)} new open boundary edges")
     nb = edge_stats(len(vertices_in), faces_in)["non_manifold"]
     na = edge_stats(len(result.vertices), result.faces)["non_manifold"]
     if na > nb:

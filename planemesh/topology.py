@@ -64,24 +64,46 @@ def half_edges(faces: np.ndarray) -> np.ndarray:
     return np.asarray(faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
 
 
+def edge_keys(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(3M,) undirected edge key ``min * N + max`` of each half-edge, in :func:`half_edges` order."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    n = np.int64(max(n_vertices, 1))
+    key = np.empty((len(faces), 3), dtype=np.int64)
+    for j, (x, y) in enumerate(((0, 1), (1, 2), (2, 0))):
+        a, b = faces[:, x], faces[:, y]
+        col = key[:, j]
+        np.minimum(a, b, out=col)
+        col *= n
+        col += np.maximum(a, b)
+    return key.ravel()
+
+
 def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
     """Build :class:`MeshTopology` for ``faces`` over ``n_vertices`` vertices."""
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    he = half_edges(faces)
-    lo = np.minimum(he[:, 0], he[:, 1])
-    hi = np.maximum(he[:, 0], he[:, 1])
-    key = lo * np.int64(max(n_vertices, 1)) + hi
-    uniq, inverse = np.unique(key, return_inverse=True)
-    edges = np.stack([uniq // max(n_vertices, 1), uniq % max(n_vertices, 1)], axis=1)
-    face_edges = inverse.reshape(-1, 3).astype(np.int64)
+    n = max(n_vertices, 1)
+    key = edge_keys(faces, n_vertices)
+    # np.unique(return_inverse) without its extra passes: one argsort, one scatter
+    order = np.argsort(key)
+    ks = key[order]
+    first = np.empty(ks.size, dtype=bool)
+    if ks.size:
+        first[0] = True
+        np.not_equal(ks[1:], ks[:-1], out=first[1:])
+    uniq = ks[first]
+    inverse = np.empty(ks.size, dtype=np.int64)
+    inverse[order] = np.cumsum(first) - 1
+    edges = np.stack([uniq // n, uniq % n], axis=1)
+    face_edges = inverse.reshape(-1, 3)
     edge_face_count = np.bincount(inverse, minlength=len(uniq)).astype(np.int64)
     vertex_face_count = np.bincount(faces.ravel(), minlength=n_vertices).astype(np.int64)
-    real = edges[:, 0] != edges[:, 1]
-    e = edges[real]
-    adj = sp.coo_matrix(
-        (np.ones(2 * len(e), dtype=bool), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-        shape=(n_vertices, n_vertices),
-    ).tocsr()
+    e = edges[edges[:, 0] != edges[:, 1]]
+    # symmetric vertex adjacency straight into CSR (rows sorted by a stable counting order)
+    rows = np.r_[e[:, 0], e[:, 1]]
+    cols = np.r_[e[:, 1], e[:, 0]]
+    by_row = np.argsort(rows, kind="stable")
+    indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n_vertices))].astype(np.int64)
+    adj = sp.csr_matrix((np.ones(rows.size, dtype=bool), cols[by_row], indptr), shape=(n_vertices, n_vertices))
     return MeshTopology(n_vertices, faces, edges, face_edges, edge_face_count, vertex_face_count, adj)
 
 
@@ -179,10 +201,19 @@ def exact_duplicate_map(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray |
     (N,) int64 or None
         None when no referenced vertex is duplicated.
     """
-    used = np.unique(np.asarray(faces).ravel())
+    mask = np.zeros(len(vertices), dtype=bool)
+    mask[np.asarray(faces).ravel()] = True
+    used = np.flatnonzero(mask)
     if used.size < 2:
         return None
-    p = vertices[used]
+    p = np.ascontiguousarray(vertices[used], dtype=np.float64)
+    # cheap pre-check: a hash of the coordinate bits, sorted; only equal hashes can be duplicates
+    bits = p.view(np.uint64).reshape(-1, 3)
+    with np.errstate(over="ignore"):
+        h = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15) ^ bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F) ^ bits[:, 2]
+    hs = np.sort(h)
+    if not np.any(hs[1:] == hs[:-1]):
+        return None
     order = np.lexsort((p[:, 2], p[:, 1], p[:, 0]))
     ps = p[order]
     same = np.all(ps[1:] == ps[:-1], axis=1)

@@ -31,7 +31,8 @@ def test_room_invariants(room, with_points):
     assert res.n_patches_skipped == 0
     assert res.n_planar_vertices <= 0.05 * res.n_planar_vertices_before
     assert res.n_vertices < 0.35 * len(room.vertices)
-    assert m["open_after"] == m["open_before"]
+    # open boundaries (the room has no ceiling) are straightened, never opened
+    assert 0 < m["open_after"] <= m["open_before"]
 
 
 def test_new_faces_face_the_room(room):
@@ -212,13 +213,14 @@ def test_nan_mesh_is_rejected():
 def test_strict_mode_raises_on_a_patch_that_cannot_be_refined():
     v, f = grid_plane(4, 4)
     v = v.copy()
-    v[1, :2] = [0.0, 2.5]  # a fold on the border: skipped (with repairs off)
+    v[1, :2] = [0.0, 2.5]  # a fold on the border: skipped (with repairs and border straightening off)
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
-    res = refine((v, f), planes, config=RefineConfig(repair_iterations=0, max_distance=0.5))
+    keep_border = dict(open_boundary_tolerance_factor=0)
+    res = refine((v, f), planes, config=RefineConfig(repair_iterations=0, max_distance=0.5, **keep_border))
     assert res.n_patches_skipped == 1 and "fold" in res.patches[0].reason
     assert np.array_equal(res.faces, f)
     with pytest.raises(PatchError, match="fold"):
-        refine((v, f), planes, config=RefineConfig(repair_iterations=0, strict=True, max_distance=0.5))
+        refine((v, f), planes, config=RefineConfig(repair_iterations=0, strict=True, max_distance=0.5, **keep_border))
 
 
 def test_repair_recovers_a_folded_border():
@@ -226,10 +228,16 @@ def test_repair_recovers_a_folded_border():
     v = v.copy()
     v[1, :2] = [0.0, 2.5]
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
-    res = refine((v, f), planes, config=RefineConfig(max_distance=0.5))
+    res = refine((v, f), planes, config=RefineConfig(max_distance=0.5, open_boundary_tolerance_factor=0))
     refined = [p for p in res.patches if p.status == "refined"]
     assert refined and refined[0].repairs >= 1
     check_refinement(v, f, planes, res)
+    # with the open border straightened (default), the folded border vertex, which lies on the
+    # straight border, simply goes: no repair needed, and the sheet keeps its full area
+    res = refine((v, f), planes, config=RefineConfig(max_distance=0.5))
+    check_refinement(v, f, planes, res)
+    (p,) = res.patches
+    assert p.status == "refined" and p.repairs == 0 and abs(p.area_after - 64.0) < 1e-9
 
 
 def test_triangle_soup_is_welded(small_scene):
@@ -269,7 +277,8 @@ def test_chord_that_already_exists_outside_is_not_duplicated():
     a, b, c, d, e, x = range(6)
     f = np.array([[a, b, e], [b, c, e], [c, d, e], [d, a, e], [a, c, x]])
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
-    res = refine((v, f), planes, config=RefineConfig(grid_spacing=0, max_distance=0.5))
+    config = RefineConfig(grid_spacing=0, max_distance=0.5, open_boundary_tolerance_factor=0)
+    res = refine((v, f), planes, config=config)
     assert edge_stats(res.n_vertices, res.faces)["non_manifold"] == 0
     check_refinement(v, f, planes, res)
     assert res.patches and all(p.status == "skipped" for p in res.patches)

@@ -1,0 +1,116 @@
+"""Open boundaries of planar patches: straightened within a tolerance, pinholes closed, never a crack."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from checks import check_refinement
+
+from planemesh import Plane, PlaneSet, RefineConfig, refine
+from planemesh.retriangulate import simplify_open_boundary
+from planemesh.synthetic import grid_plane, scene_planes
+from planemesh.testing import edge_stats, hausdorff_distance, surface_area
+
+FLOOR = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)])
+
+
+def test_douglas_peucker_keeps_fixed_and_far_vertices():
+    # one loop: a square of side 4 with points every 0.5 along its sides, one bump of 0.3 on the bottom side
+    side = np.arange(0, 4, 0.5)
+    xy = np.concatenate(
+        [
+            np.stack([side, np.zeros_like(side)], 1),
+            np.stack([np.full_like(side, 4), side], 1),
+            np.stack([4 - side, np.full_like(side, 4)], 1),
+            np.stack([np.zeros_like(side), 4 - side], 1),
+        ]
+    )
+    xy[2, 1] = -0.3  # (1, -0.3)
+    free = np.ones(len(xy), dtype=bool)
+    free[12] = False  # (4, 2): fixed although collinear
+    keep = simplify_open_boundary(xy, np.array([len(xy)]), free, 0.1)
+    kept = {tuple(np.round(p, 6)) for p in xy[keep]}
+    assert {(0, 0), (4, 0), (4, 4), (0, 4)} <= kept  # corners
+    assert (1.0, -0.3) in kept  # beyond the tolerance
+    assert (4.0, 2.0) in kept  # not free
+    assert len(kept) <= 8
+    # within a larger tolerance the bump goes; a fixed vertex never does
+    keep = simplify_open_boundary(xy, np.array([len(xy)]), free, 0.5)
+    assert keep[12] and not keep[2]
+
+
+def test_a_loop_keeps_at_least_three_vertices():
+    t = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    xy = np.stack([np.cos(t), 0.01 * np.sin(t)], 1)  # a sliver within the tolerance of its long axis
+    keep = simplify_open_boundary(xy, np.array([12]), np.ones(12, bool), 0.1)
+    assert keep.sum() == 3
+
+
+def test_jagged_open_border_is_straightened_without_cracks(rng):
+    v, f = grid_plane(30, 20, spacing=0.02)
+    v = v.copy()
+    border = (v[:, 0] < 1e-9) | (v[:, 0] > 0.6 - 1e-9) | (v[:, 1] < 1e-9) | (v[:, 1] > 0.4 - 1e-9)
+    v[:, 2] = rng.normal(0, 0.002, len(v))  # noise across the plane
+    # jitter the border in the plane, inwards, by up to a quarter of an edge
+    inward = np.where(v[border, :2] < 0.3, 1.0, -1.0)
+    v[np.flatnonzero(border), :2] += inward * rng.uniform(0, 0.005, (border.sum(), 2))
+    res_keep = refine((v, f), FLOOR, config=RefineConfig(voxel_size=0.02, open_boundary_tolerance_factor=0))
+    res = refine((v, f), FLOOR, config=RefineConfig(voxel_size=0.02))
+    check_refinement(v, f, FLOOR, res)
+    assert res.n_vertices < 0.2 * res_keep.n_vertices
+    assert edge_stats(res.n_vertices, res.faces)["open"] < 0.2 * edge_stats(len(v), f)["open"]
+    # the border moved by at most the tolerance (0.5 δ) plus the noise it was projected off
+    h = hausdorff_distance((v, f), (res.vertices, res.faces), 0.002)
+    assert h <= 0.5 * 0.02 + 4 * 0.002 + 0.002
+    assert surface_area(res.vertices, res.faces) == pytest.approx(surface_area(res_keep.vertices, res_keep.faces), rel=0.02)
+
+
+def _without_cells(nx, ny, cells):
+    v, f = grid_plane(nx, ny)
+    n_cells = nx * ny
+    # grid_plane's faces: cell c gives faces c and n_cells + c; cell (i, j) is i * ny + j
+    drop = np.zeros(len(f), dtype=bool)
+    for i, j in cells:
+        drop[[i * ny + j, n_cells + i * ny + j]] = True
+    return v, f[~drop]
+
+
+def test_pinholes_close_and_real_holes_stay():
+    pin = [(3, 3)]  # one missing cell: area 1 = δ²
+    hole = [(i, j) for i in range(10, 14) for j in range(10, 14)]  # 4 x 4 cells: 16 δ²
+    v, f = _without_cells(20, 20, pin + hole)
+    res = refine((v, f), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5))
+    check_refinement(v, f, FLOOR, res)
+    # the border (80) and the big hole (16) stay open, straightened to their corners; the pinhole is closed
+    st = edge_stats(res.n_vertices, res.faces)
+    assert st["open"] == 8
+    assert surface_area(res.vertices, res.faces) == pytest.approx(400 - 16)
+    off = refine((v, f), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5, fill_hole_area_factor=0))
+    assert surface_area(off.vertices, off.faces) == pytest.approx(400 - 17)
+    assert edge_stats(off.n_vertices, off.faces)["open"] == 12
+
+
+def test_shared_boundary_vertices_are_never_dropped():
+    """The patch's border with other faces (a wall standing on the floor) keeps every vertex."""
+    v, f = grid_plane(10, 10)
+    # a wall strip along y = 10, sharing the floor's row of border vertices
+    top = np.flatnonzero(np.isclose(v[:, 1], 10))
+    top = top[np.argsort(v[top, 0])]
+    up = v[top] + [0, 0, 1]
+    w = np.vstack([v, up])
+    ids_up = len(v) + np.arange(len(top))
+    wall = np.concatenate(
+        [np.stack([top[:-1], top[1:], ids_up[1:]], 1), np.stack([top[:-1], ids_up[1:], ids_up[:-1]], 1)]
+    )
+    faces = np.vstack([f, wall])
+    res = refine((w, faces), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5))
+    check_refinement(w, faces, FLOOR, res)
+    assert set(top.tolist()) <= set(res.vertex_source.tolist())
+
+
+def test_workers_do_not_change_the_result(small_scene):
+    planes = scene_planes(small_scene)
+    one = refine((small_scene.vertices, small_scene.faces), planes, config=RefineConfig(workers=1))
+    two = refine((small_scene.vertices, small_scene.faces), planes, config=RefineConfig(workers=2))
+    assert np.array_equal(one.faces, two.faces) and np.array_equal(one.vertices, two.vertices)
+    assert [p.status for p in one.patches] == [p.status for p in two.patches]

@@ -259,7 +259,7 @@ def main() -> None:
     base_planes = work / f"{specs[0][0]}_{specs[0][1]}.planes.json"
     for copies in [1, 2] if a.quick else [1, 4, 8]:
         mp, pp, n = tile(base_mesh, base_planes, copies, work)
-        t = timed("planemesh", mp, work / f"tile{copies}.out.ply", "--planes", pp)
+        t = timed("planemesh", mp, work / f"tile{copies}.out.ply", "--planes", pp, "--workers", 1)
         scaling.append({"copies": copies, "vertices": n, "seconds": t["seconds"], "peak_mb": t["peak_mb"]})
         print(f"  tile x{copies}: {n:,} vertices {t['seconds']:.2f} s {t['peak_mb']:.0f} MB")
 
@@ -296,7 +296,7 @@ def main() -> None:
             "",
         ]
     lines += [
-        "## Scaling of `planemesh refine` (tiled copies of the first scene, its detected planes)",
+        "## Scaling of `planemesh refine` (tiled copies of the first scene, its detected planes, one process)",
         "",
         "| copies | vertices | median s | peak MB | s per 100k vertices |",
         "|---|---|---|---|---|",

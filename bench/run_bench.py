@@ -135,7 +135,7 @@ def bench_input(name, mesh_path, work, gt=None, log=print):
     tm = timed("planemesh", mesh_path, out_pm, "--planes", planes_path)
     log(f"  planemesh: {tm['vertices']:,} vertices, {tm['seconds']:.2f} s")
     pm = load_mesh(out_pm)
-    rows.append(quality_row(f"planemesh refine ({tm['workers']} processes)", (pm.vertices, pm.faces), refs, gt_mesh, tm))
+    rows.append(quality_row(f"planemesh refine ({tm['workers']} process{'es' if tm['workers'] > 1 else ''})", (pm.vertices, pm.faces), refs, gt_mesh, tm))
     if tm["workers"] > 1:  # the same result from one process: only its time and memory differ
         t1 = timed("planemesh", mesh_path, work / f"{name}.planemesh1.ply", "--planes", planes_path, "--workers", 1)
         log(f"  planemesh, 1 process: {t1['seconds']:.2f} s")
@@ -274,7 +274,8 @@ def main() -> None:
         "How: see the docstring of `bench/run_bench.py`. Planes are detected on each input with "
         "`planemesh detect` defaults; every tool ends at the vertex count `planemesh refine` reached; "
         "seconds are the median of 3 runs in separate processes (compute only, I/O excluded), memory "
-        "is the largest peak RSS of those processes (including the loaded mesh).",
+        "is the largest peak RSS of those processes (including the loaded mesh; with worker processes, the "
+        "parent's plus the largest child's, an upper bound since forked children share pages).",
         "",
     ]
     for r in results:

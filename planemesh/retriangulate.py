@@ -47,7 +47,8 @@ class PatchTriangulation:
     Attributes
     ----------
     boundary_vertex_ids : (B,) int64
-        Original ids of the boundary vertices (local indices 0..B-1).
+        Original ids of the boundary vertices the triangulation keeps (local indices 0..B-1): all of
+        the patch's, less open-boundary vertices dropped by straightening or with a closed pinhole.
     boundary_points : (B, 3) float64
         Their positions projected onto the plane.
     grid_points : (G, 3) float64

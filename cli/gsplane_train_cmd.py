@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from cli.planemesh_cmd import EXIT_BAD_INPUT, EXIT_OK, _BadInput, _common, _positive, run_command
+from cli.planemesh_cmd import EXIT_BAD_INPUT, EXIT_OK, _BadInput, _common, _count, _positive, run_command
 
 __all__ = ["main", "build_parser"]
 
@@ -19,16 +19,6 @@ def _fraction(text: str) -> float:
     v = _positive(text)
     if v >= 1:
         raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
     return v
 
 

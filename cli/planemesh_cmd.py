@@ -41,14 +41,22 @@ def _non_negative(text: str) -> float:
     return _number(text, lo=0.0, strict=False)
 
 
-def _count(text: str) -> int:
+def _integer(text: str, *, lo: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    if value < lo:
+        raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {text!r}")
     return value
+
+
+def _count(text: str) -> int:
+    return _integer(text, lo=0)
+
+
+def _at_least_one(text: str) -> int:
+    return _integer(text, lo=1)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -106,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--workers",
-        type=_count,
+        type=_at_least_one,
         metavar="N",
         help="processes for the patches (default: one per core, at most 8, for meshes of 1M faces or more)",
     )

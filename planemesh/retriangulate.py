@@ -85,6 +85,11 @@ def patch_frame(plane: Plane, orientation: float) -> tuple[np.ndarray, np.ndarra
     return origin, u, v
 
 
+def _loop_starts(sizes: np.ndarray) -> np.ndarray:
+    """First index of each loop in a concatenation of loops of ``sizes`` vertices."""
+    return np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+
+
 def _signed_area(xy: np.ndarray) -> float:
     x, y = xy[:, 0], xy[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
@@ -158,7 +163,7 @@ def simplify_open_boundary(xy: np.ndarray, sizes: np.ndarray, free: np.ndarray, 
         at its first vertex and the vertex farthest from it.
     """
     keep = ~np.asarray(free, dtype=bool)
-    starts = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+    starts = _loop_starts(sizes)
     for s0, n in zip(starts.tolist(), np.asarray(sizes).tolist()):
         if n <= 3 or keep[s0 : s0 + n].all():
             keep[s0 : s0 + n] = True
@@ -255,10 +260,17 @@ def retriangulate_patch(
     area_proj = 0.5 * float(fn.sum(axis=0) @ n_frame)
 
     options = dict(spacing=spacing, spacing_factor=spacing_factor, grid_cells=grid_cells, margin=margin)
+
+    def result(ids, points, filled):
+        grid, tris, used = filled
+        grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
+        area_after = 0.5 * float(np.linalg.norm(face_normals(np.vstack([points, grid3]), tris), axis=1).sum())
+        return PatchTriangulation(ids, points, grid3, tris, area_before, area_after, area_proj, float(used))
+
     free = patch.free_boundary
     if fill_hole_area > 0 and free is not None and len(sizes) > 1:
         # pinholes: holes (clockwise loops) of only free vertices, smaller than fill_hole_area, are closed
-        starts = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+        starts = _loop_starts(sizes)
         areas = np.array([_signed_area(xy[s : s + n]) for s, n in zip(starts, sizes)])
         all_free = np.logical_and.reduceat(free, starts)
         drop = (areas < 0) & (-areas <= fill_hole_area) & all_free
@@ -267,7 +279,7 @@ def retriangulate_patch(
             bids, proj, xy, free, sizes = bids[take], proj[take], xy[take], free[take], sizes[~drop]
     if simplify_tolerance > 0 and free is not None and free.any():
         keep = simplify_open_boundary(xy, sizes, free, simplify_tolerance)
-        starts = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+        starts = _loop_starts(sizes)
         loop_of = np.repeat(np.arange(len(sizes)), sizes)
         for _attempt in range(4):
             if keep.all():
@@ -275,12 +287,7 @@ def retriangulate_patch(
             kept_sizes = np.add.reduceat(keep.astype(np.int64), starts)
             filled = _fill_loops(xy[keep], kept_sizes, bids[keep], voxel_size, **options)
             if not isinstance(filled, PatchProblem):
-                grid, tris, used = filled
-                grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
-                area_after = 0.5 * float(np.linalg.norm(face_normals(np.vstack([proj[keep], grid3]), tris), axis=1).sum())
-                return PatchTriangulation(
-                    bids[keep], proj[keep], grid3, tris, area_before, area_after, area_proj, float(used)
-                )
+                return result(bids[keep], proj[keep], filled)
             # straightening made a problem there: restore the runs on both sides of the vertices at fault
             at = np.flatnonzero(np.isin(bids, filled.bad_vertex_ids) & keep)
             if at.size == 0:
@@ -293,12 +300,7 @@ def retriangulate_patch(
                 idx = np.arange(a, b + (n if b <= a else 0) + 1) % n
                 keep[lo + idx] = True
     filled = _fill_loops(xy, sizes, bids, voxel_size, **options)
-    if isinstance(filled, PatchProblem):
-        return filled
-    grid, tris, used = filled
-    grid3 = origin + grid[:, :1] * u + grid[:, 1:2] * v
-    area_after = 0.5 * float(np.linalg.norm(face_normals(np.vstack([proj, grid3]), tris), axis=1).sum())
-    return PatchTriangulation(bids, proj, grid3, tris, area_before, area_after, area_proj, float(used))
+    return filled if isinstance(filled, PatchProblem) else result(bids, proj, filled)
 
 
 def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_cells, margin):
@@ -306,7 +308,7 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
     or a PatchProblem naming original vertex ids."""
     import shapely
 
-    starts = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+    starts = _loop_starts(sizes)
     local = np.arange(bids.size)
     nxt = local + 1
     nxt[starts + sizes - 1] = starts

@@ -86,7 +86,7 @@ def open_edges_by_source(vertex_source: np.ndarray, faces: np.ndarray) -> set:
     return {(int(min(a, b)), int(max(a, b))) for a, b in src}
 
 
-def _shortcuts_open_chain(edge, before: set, removed: set, adjacency: dict) -> bool:
+def _shortcuts_open_chain(edge, removed: set, adjacency: dict) -> bool:
     """Whether ``edge`` (a, c) replaces a chain a - r1 - ... - c of input open edges whose inner
     vertices were all removed: an open boundary straightened, not a crack."""
     a, c = edge
@@ -119,7 +119,7 @@ def assert_no_new_cracks(vertices_in: np.ndarray, faces_in: np.ndarray, result) 
             adjacency.setdefault(a, []).append(b)
             adjacency.setdefault(b, []).append(a)
         removed = set(adjacency) - kept
-        cracks = [e for e in new if not _shortcuts_open_chain(e, before, removed, adjacency)]
+        cracks = [e for e in new if not _shortcuts_open_chain(e, removed, adjacency)]
         if cracks:
             raise AssertionError(f"{len(cracks)} new open boundary edges")
     nb = edge_stats(len(vertices_in), faces_in)["non_manifold"]

@@ -31,7 +31,15 @@ from .config import RefineConfig
 from .errors import PatchError, PlanesSchemaError
 from .io import as_mesh_arrays
 from .planes import PlaneSet
-from .regions import PatchProblem, PatchTopology, patch_topology, planar_face_labels, shrink_patch, split_patches
+from .regions import (
+    PatchProblem,
+    PatchTopology,
+    patch_topology,
+    planar_face_labels,
+    plane_patches,
+    shrink_patch,
+    split_patches,
+)
 from .retriangulate import PatchTriangulation, retriangulate_patch
 from .stitch import moved_positions, spliced_faces, stitch_patches
 from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
@@ -280,13 +288,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
 
     assignment = assign_vertices_to_planes(vertices, topology, planes, voxel_size=delta, config=config)
     face_plane = planar_face_labels(faces, assignment.vertex_plane)
-    queue: deque = deque()
-    order = np.argsort(face_plane, kind="stable")
-    fp_sorted = face_plane[order]
-    for k in range(len(planes)):
-        lo, hi = np.searchsorted(fp_sorted, [k, k + 1])
-        for comp in split_patches(topology, order[lo:hi]):
-            queue.append((k, comp, 0, ""))
+    queue: deque = deque((k, comp, 0, "") for k, comp in plane_patches(topology, face_plane))
 
     bar = progress_bar(enabled=config.progress, total=len(queue), desc="refine patches")
     results: list[tuple[PatchTopology, PatchTriangulation, int, str]] = []
@@ -299,8 +301,9 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         # new faces must not make an edge non-manifold: shrink the offending patches there and retry;
         # give up on a patch after flip_repair_rounds
         flip_round = 0
+        guard = _FlipGuard(vertices, faces)
         while True:
-            hit = _flipping_patches(vertices, faces, results)
+            hit = guard.hits(results)
             for i, bad in _edge_conflicts(len(vertices), faces, results).items():
                 hit[i] = np.union1d(hit.get(i, np.zeros(0, dtype=np.int64)), bad)
             if not hit:
@@ -332,7 +335,9 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
 
     pairs = [(p, t) for p, t, _, _ in results]
     snapped = (
-        _snap_leftovers(vertices, faces, pairs, assignment.vertex_plane, planes) if config.snap_leftovers else None
+        _snap_leftovers(vertices, faces, pairs, assignment.vertex_plane, planes, guard.scale2)
+        if config.snap_leftovers
+        else None
     )
     stitched = stitch_patches(vertices, faces, pairs, snapped=snapped)
     for patch, tri, repairs, why in results:
@@ -547,12 +552,12 @@ class _PatchRunner:
         return "skip", (k, face_ids, out.reason, repairs), []
 
 
-def _spoiled(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def _spoiled(before: np.ndarray, after: np.ndarray, faces: np.ndarray, scale2: float) -> np.ndarray:
     """(F,) mask of faces that flip or collapse when their vertices move from ``before`` to ``after``.
 
-    Faces already degenerate before the move are never blamed.
+    Faces already degenerate before the move are never blamed; ``scale2`` is the squared size of the
+    mesh, against which "degenerate" is measured.
     """
-    scale2 = float(np.ptp(before, axis=0).max()) ** 2
     n_old = face_normals(before, faces)
     n_new = face_normals(after, faces)
     old_ok = np.linalg.norm(n_old, axis=1) > 1e-12 * scale2
@@ -560,33 +565,59 @@ def _spoiled(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> np.nda
     return old_ok & (flipped | (np.linalg.norm(n_new, axis=1) <= 1e-12 * scale2))
 
 
-def _flipping_patches(vertices, faces, results) -> dict[int, np.ndarray]:
-    """Refined patches whose moved boundary would flip or collapse an untouched face.
+def _rows_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows of two (N, 3) arrays that differ (column by column: ``any(axis=1)`` on a
+    narrow array is several times slower)."""
+    return (a[:, 0] != b[:, 0]) | (a[:, 1] != b[:, 1]) | (a[:, 2] != b[:, 2])
 
-    Returns {index into results: offending vertex ids}.
+
+def _corners(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) how many of each face's three vertices are in ``mask``."""
+    return mask[faces[:, 0]].astype(np.int8) + mask[faces[:, 1]] + mask[faces[:, 2]]
+
+
+class _FlipGuard:
+    """Finds refined patches whose moved boundary would flip or collapse an untouched face.
+
+    It is called once per repair round, and only looks again at faces whose state can have
+    changed since the last call: faces touching a vertex whose position changed, and faces no
+    patch replaces any more.  Every other face was checked before with the same positions.
     """
-    if not results:
-        return {}
-    pos = moved_positions(vertices, [(p, t) for p, t, _, _ in results])
-    removed = np.zeros(len(faces), dtype=bool)
-    for p, *_ in results:
-        removed[p.face_ids] = True
-    moved = np.any(pos != vertices, axis=1)
-    cand = np.flatnonzero(~removed & moved[faces].any(axis=1))
-    if cand.size == 0:
-        return {}
-    f = faces[cand]
-    bad = _spoiled(vertices, pos, f)
-    if not bad.any():
-        return {}
-    bad_v = np.unique(f[bad].ravel())
-    bad_v = bad_v[moved[bad_v]]
-    hit = {}
-    for i, (_p, t, *_) in enumerate(results):
-        mine = np.intersect1d(t.boundary_vertex_ids, bad_v, assume_unique=False)
-        if mine.size:
-            hit[i] = mine
-    return hit
+
+    def __init__(self, vertices, faces):
+        self.vertices, self.faces = vertices, faces
+        self.scale2 = float(np.ptp(vertices, axis=0).max()) ** 2 if len(vertices) else 0.0
+        self.pos = np.array(vertices, dtype=np.float64, copy=True)
+        self.removed = np.zeros(len(faces), dtype=bool)
+
+    def hits(self, results) -> dict[int, np.ndarray]:
+        """{index into results: offending vertex ids}."""
+        vertices, faces = self.vertices, self.faces
+        pos = moved_positions(vertices, [(p, t) for p, t, _, _ in results])
+        removed = np.zeros(len(faces), dtype=bool)
+        for p, *_ in results:
+            removed[p.face_ids] = True
+        changed = _rows_differ(pos, self.pos)
+        returned = self.removed & ~removed
+        self.pos, self.removed = pos, removed
+        moved = _rows_differ(pos, vertices)
+        cand = np.flatnonzero(~removed & (_corners(moved, faces) > 0) & ((_corners(changed, faces) > 0) | returned))
+        if cand.size == 0:
+            return {}
+        f = faces[cand]
+        bad = _spoiled(vertices, pos, f, self.scale2)
+        if not bad.any():
+            return {}
+        bad_v = np.zeros(len(vertices), dtype=bool)
+        bad_v[f[bad].ravel()] = True
+        bad_v &= moved
+        hit = {}
+        for i, (_p, t, *_) in enumerate(results):
+            b = t.boundary_vertex_ids
+            mine = b[bad_v[b]]
+            if mine.size:
+                hit[i] = np.unique(mine)
+        return hit
 
 
 def _edge_conflicts(n_vertices, faces, results) -> dict[int, np.ndarray]:
@@ -600,33 +631,43 @@ def _edge_conflicts(n_vertices, faces, results) -> dict[int, np.ndarray]:
         return {}
     n = np.int64(n_vertices)
     removed = np.zeros(len(faces), dtype=bool)
+    on_boundary = np.zeros(int(n), dtype=bool)
     owner = []
     for i, (p, t, *_) in enumerate(results):
         removed[p.face_ids] = True
+        on_boundary[t.boundary_vertex_ids] = True
         owner.append(np.full(len(t.faces), i, dtype=np.int64))
+    # only an edge between two kept boundary vertices can gain a third face: grid vertices are new, and
+    # each patch's own triangulation is manifold; so only faces with two such vertices take part
     new_f = np.vstack(spliced_faces(results, int(n)))
-    next_id = n + sum(len(t.grid_points) for _, t, *_ in results)
     new_owner = np.concatenate(owner)
-    all_f = np.vstack([faces[~removed], new_f])
-    is_new = np.r_[np.zeros(int((~removed).sum()), bool), np.ones(len(new_f), bool)]
+    in_b = np.zeros(int(n) + sum(len(t.grid_points) for _, t, *_ in results), dtype=bool)
+    in_b[: int(n)] = on_boundary
+    take_new = _corners(in_b, new_f) >= 2
+    new_f, new_owner = new_f[take_new], new_owner[take_new]
+    old_f = faces[~removed & (_corners(on_boundary, faces) >= 2)]
+    all_f = np.vstack([old_f, new_f])
+    is_new = np.r_[np.zeros(len(old_f), bool), np.ones(len(new_f), bool)]
     he = all_f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    big = np.int64(next_id)
-    key = np.minimum(he[:, 0], he[:, 1]) * big + np.maximum(he[:, 0], he[:, 1])
+    he_ok = in_b[he[:, 0]] & in_b[he[:, 1]]
+    he, he_new = he[he_ok], np.repeat(is_new, 3)[he_ok]
+    he_row = np.repeat(np.arange(len(all_f)), 3)[he_ok]
+    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
     uniq, inv, count = np.unique(key, return_inverse=True, return_counts=True)
     from_new = np.zeros(uniq.size, dtype=bool)
-    from_new[inv[np.repeat(is_new, 3)]] = True
+    from_new[inv[he_new]] = True
     bad_edge = (count > 2) & from_new
     if not bad_edge.any():
         return {}
-    he_bad = bad_edge[inv] & np.repeat(is_new, 3)
-    rows = np.flatnonzero(he_bad) // 3 - int((~removed).sum())
+    he_bad = bad_edge[inv] & he_new
+    rows = he_row[he_bad] - len(old_f)
     hit: dict[int, list] = {}
     for r, e in zip(new_owner[rows], he[he_bad]):
         hit.setdefault(int(r), []).extend(int(x) for x in e if x < n)
     return {i: np.unique(np.asarray(v, dtype=np.int64)) for i, v in hit.items()}
 
 
-def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, rounds: int = 20):
+def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, rounds: int = 20):
     """Move assigned vertices that no refined patch took (skipped patches, faces shed by repairs)
     onto their plane, in place, where that flips or collapses none of their faces.
 
@@ -651,7 +692,7 @@ def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, rounds: int = 
     for _ in range(rounds):
         trial = pos.copy()
         trial[cand[active]] = target[active]
-        bad = _spoiled(vertices, trial, touch)
+        bad = _spoiled(vertices, trial, touch, scale2)
         if not bad.any():
             break
         offenders = np.isin(cand, touch[bad].ravel())

@@ -194,8 +194,11 @@ class Plane:
 
         ``u`` runs from F1 towards F2 when basis points are known, which makes the
         frame move with the plane under rigid motions; otherwise it is derived from
-        the normal alone.
+        the normal alone.  The arrays are read-only and computed once per plane.
         """
+        cached = self.__dict__.get("_frame")
+        if cached is not None:
+            return cached
         n = self.normal
         if self.basis is not None:
             origin = self.project(self.basis[:1])[0]
@@ -206,7 +209,11 @@ class Plane:
             u = np.cross(n, axis)
         u = u / np.linalg.norm(u)
         v = np.cross(n, u)
-        return origin, u, v / np.linalg.norm(v)
+        out = (origin, u, v / np.linalg.norm(v))
+        for a in out:
+            a.setflags(write=False)
+        object.__setattr__(self, "_frame", out)
+        return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -92,7 +92,9 @@ def _loop_starts(sizes: np.ndarray) -> np.ndarray:
 
 def _signed_area(xy: np.ndarray) -> float:
     x, y = xy[:, 0], xy[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    if len(x) < 3:
+        return 0.0
+    return 0.5 * float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1]) + x[-1] * y[0] - x[0] * y[-1])
 
 
 def grid_in_rectangle(rect: np.ndarray, spacing: float) -> np.ndarray:
@@ -113,15 +115,36 @@ def grid_in_rectangle(rect: np.ndarray, spacing: float) -> np.ndarray:
     return c + ga.reshape(-1, 1) * a + gb.reshape(-1, 1) * b
 
 
+_SMALL_SEGMENTS = 48  # up to this many segments, all pairs are tested at once instead of through a tree
+
+
+def _intersecting_pairs(xy: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``i < j`` of segments that intersect (touching and collinear overlap included)."""
+    if len(seg) > _SMALL_SEGMENTS:
+        import shapely
+
+        lines = shapely.linestrings(np.stack([xy[seg[:, 0]], xy[seg[:, 1]]], axis=1))
+        i, j = shapely.STRtree(lines).query(lines, predicate="intersects")
+        keep = i < j
+        return i[keep], j[keep]
+    i, j = np.triu_indices(len(seg), k=1)
+    p0, p1 = xy[seg[i, 0]], xy[seg[i, 1]]
+    q0, q1 = xy[seg[j, 0]], xy[seg[j, 1]]
+
+    def orient(a, b, c):
+        return np.sign((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+    o1, o2, o3, o4 = orient(p0, p1, q0), orient(p0, p1, q1), orient(q0, q1, p0), orient(q0, q1, p1)
+    boxes = (
+        (np.minimum(p0, p1) <= np.maximum(q0, q1)).all(axis=1) & (np.minimum(q0, q1) <= np.maximum(p0, p1)).all(axis=1)
+    )
+    hit = boxes & (o1 * o2 <= 0) & (o3 * o4 <= 0)
+    return i[hit], j[hit]
+
+
 def _crossing_vertices(xy: np.ndarray, seg: np.ndarray) -> np.ndarray:
     """Local ids of the endpoints of loop segments that cross non-adjacent ones."""
-    import shapely
-
-    lines = shapely.linestrings(np.stack([xy[seg[:, 0]], xy[seg[:, 1]]], axis=1))
-    tree = shapely.STRtree(lines)
-    i, j = tree.query(lines, predicate="intersects")
-    keep = i < j
-    i, j = i[keep], j[keep]
+    i, j = _intersecting_pairs(xy, seg)
     share = (seg[i, 0] == seg[j, 0]) | (seg[i, 0] == seg[j, 1]) | (seg[i, 1] == seg[j, 0]) | (seg[i, 1] == seg[j, 1])
     # adjacent segments touch at their shared vertex; they are bad only if they overlap: collinear,
     # pointing away from each other's far end (seen from the shared vertex, the same direction)
@@ -256,7 +279,7 @@ def retriangulate_patch(
     rel = proj - origin
     xy = np.stack([rel @ u, rel @ v], axis=1)
     sizes = np.array([len(lp) for lp in patch.loops])
-    n_frame = np.cross(u, v)
+    n_frame = plane.normal if orientation > 0 else -plane.normal  # u x v of the (mirrored) frame
     area_proj = 0.5 * float(fn.sum(axis=0) @ n_frame)
 
     options = dict(spacing=spacing, spacing_factor=spacing_factor, grid_cells=grid_cells, margin=margin)
@@ -387,7 +410,10 @@ def triangulate_polygon(
     area2d = float(poly.area)
     n_holes = len(poly.interiors)
     grid = np.zeros((0, 2))
-    if spacing > 0:
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    # a grid point survives only ~margin * spacing from every loop (less the sampling step below),
+    # which a polygon narrower than twice that in x or y cannot hold
+    if spacing > 0 and 0.5 * float((hi - lo).min()) >= margin * spacing * (1.0 - 1.0 / 8.0):
         mer = shapely.minimum_rotated_rectangle(shapely.MultiPoint(np.asarray(poly.exterior.coords)))
         if isinstance(mer, shapely.Polygon) and len(mer.exterior.coords) >= 5:
             try:

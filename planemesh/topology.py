@@ -110,7 +110,14 @@ def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(M, 3) area-weighted face normals (length = 2 x area), not normalised."""
     tri = vertices[faces]
-    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    a = tri[:, 1] - tri[:, 0]
+    b = tri[:, 2] - tri[:, 0]
+    # the cross product by components: np.cross costs ~50 us of set-up per call on small patches
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray, *, adjacency=None, smooth: int = 0) -> np.ndarray:

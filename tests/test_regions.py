@@ -1,7 +1,15 @@
 import numpy as np
 
 from planemesh import Plane, build_topology
-from planemesh.regions import PatchProblem, PatchTopology, patch_topology, planar_face_labels, split_patches
+from planemesh import regions, retriangulate
+from planemesh.regions import (
+    PatchProblem,
+    PatchTopology,
+    patch_topology,
+    planar_face_labels,
+    plane_patches,
+    split_patches,
+)
 from planemesh.retriangulate import grid_in_rectangle, retriangulate_patch
 from planemesh.synthetic import grid_plane
 
@@ -125,3 +133,55 @@ def test_fold_is_detected():
     patch = patch_topology(topo, 0, np.arange(len(f)))
     out = retriangulate_patch(v, patch, FLOOR, spacing=0, voxel_size=1.0)
     assert isinstance(out, PatchProblem)
+
+
+def test_plane_patches_match_split_patches_plane_by_plane(rng):
+    # two planes over a grid, in scattered blobs: the one-pass split must give each plane's
+    # components in split_patches' order
+    v, f = grid_plane(30, 30)
+    topo = build_topology(len(v), f)
+    lab = np.where(rng.random(len(f)) < 0.55, rng.integers(0, 3, len(f)), -1)
+    got = plane_patches(topo, lab)
+    want = [(k, c) for k in range(3) for c in split_patches(topo, np.flatnonzero(lab == k))]
+    assert len(got) == len(want) > 20
+    for (kg, cg), (kw, cw) in zip(got, want):
+        assert kg == kw and np.array_equal(np.sort(cg), np.sort(cw))
+
+
+def test_boundary_walk_matches_vectorised_ranking(rng):
+    # a patch with many holes, large enough for the vectorised path, against the walk
+    # isolated one-cell holes (every third cell, so no two touch), each a 4-vertex loop
+    spots = [(3 * i + 1, 3 * j + 1) for i in range(16) for j in range(16)]
+    drop = [spots[i] for i in rng.choice(len(spots), 120, replace=False)]
+    v, f = _cells(50, 50, drop=drop)
+    topo = build_topology(len(v), f)
+    faces = topo.faces
+    he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = np.sort(he, axis=1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    bnd = he[cnt[inv.ravel()] == 1]
+    assert bnd.shape[0] > regions._SMALL_LOOPS
+    walked = regions._cycles_walk(bnd[:, 0], bnd[:, 1])
+    ranked = regions._cycles(bnd[:, 0], bnd[:, 1])
+    assert len(walked) == len(ranked) > 5
+    for a, b in zip(walked, ranked):
+        assert np.array_equal(a, b)
+    # half-edges that do not close
+    assert regions._cycles_walk(np.array([0, 1, 2]), np.array([1, 2, 3])) is None
+
+
+def test_small_segment_sets_intersect_like_shapely(rng):
+    import shapely
+
+    from planemesh.retriangulate import _intersecting_pairs
+
+    for trial in range(40):
+        n = int(rng.integers(4, retriangulate._SMALL_SEGMENTS + 1))
+        # integer coordinates on a small lattice: many touching, collinear and overlapping pairs
+        xy = rng.integers(0, 6, (n, 2)).astype(float)
+        seg = np.stack([np.arange(n), (np.arange(n) + 1) % n], axis=1)
+        i, j = _intersecting_pairs(xy, seg)
+        lines = shapely.linestrings(np.stack([xy[seg[:, 0]], xy[seg[:, 1]]], axis=1))
+        a, b = shapely.STRtree(lines).query(lines, predicate="intersects")
+        keep = a < b
+        assert set(zip(i.tolist(), j.tolist())) == set(zip(a[keep].tolist(), b[keep].tolist())), trial

@@ -508,10 +508,14 @@ class _PatchRunner:
                 repairs=repairs,
             )
             return "small", report, []
-        facing = face_normals(self.vertices, self.topology.faces[face_ids]) @ self.planes.planes[k].normal
-        out = patch_topology(self.topology, k, face_ids, facing=facing)
+        faces0 = self.topology.faces[face_ids]
+        fn = face_normals(self.vertices, faces0)
+        out = patch_topology(self.topology, k, face_ids, facing=fn @ self.planes.planes[k].normal)
         if not isinstance(out, PatchProblem):
             patch = out
+            flipped = patch.faces[:, 1] != faces0[:, 1]  # rows patch_topology reversed
+            if flipped.any():
+                fn[flipped] *= -1.0
             out = retriangulate_patch(
                 self.vertices,
                 patch,
@@ -523,6 +527,7 @@ class _PatchRunner:
                 voxel_size=self.delta,
                 simplify_tolerance=cfg.open_boundary_tolerance_factor * self.delta,
                 fill_hole_area=cfg.fill_hole_area_factor * self.delta**2,
+                normals=fn,
             )
             if not isinstance(out, PatchProblem):
                 return "ok", (patch, out, repairs, why), []

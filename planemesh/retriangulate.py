@@ -90,6 +90,17 @@ def _loop_starts(sizes: np.ndarray) -> np.ndarray:
     return np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
 
 
+def _loop_areas(xy: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Signed (shoelace) area of each loop of a concatenation of loops of ``sizes`` vertices."""
+    if len(sizes) == 0:
+        return np.zeros(0)
+    starts = _loop_starts(sizes)
+    nxt = np.arange(1, len(xy) + 1)
+    nxt[starts + np.asarray(sizes) - 1] = starts
+    term = xy[:, 0] * xy[nxt, 1] - xy[nxt, 0] * xy[:, 1]
+    return 0.5 * np.add.reduceat(term, starts)
+
+
 def _signed_area(xy: np.ndarray) -> float:
     x, y = xy[:, 0], xy[:, 1]
     if len(x) < 3:
@@ -186,49 +197,76 @@ def simplify_open_boundary(xy: np.ndarray, sizes: np.ndarray, free: np.ndarray, 
         at its first vertex and the vertex farthest from it.
     """
     keep = ~np.asarray(free, dtype=bool)
+    sizes = np.asarray(sizes, dtype=np.int64)
     starts = _loop_starts(sizes)
-    for s0, n in zip(starts.tolist(), np.asarray(sizes).tolist()):
-        if n <= 3 or keep[s0 : s0 + n].all():
-            keep[s0 : s0 + n] = True
-            continue
-        pts = xy[s0 : s0 + n]
-        k = keep[s0 : s0 + n].copy()
-        if not k.any():
-            k[0] = True
-            k[int(np.argmax(np.linalg.norm(pts - pts[0], axis=1)))] = True
-        anchors = np.flatnonzero(k)
-        for a, b in zip(anchors, np.r_[anchors[1:], anchors[0] + n]):
-            stack = [(int(a), int(b))]
-            while stack:
-                i, j = stack.pop()
-                if j - i < 2:
-                    continue
-                idx = np.arange(i + 1, j) % n
-                p, q = pts[i % n], pts[j % n]
-                d = q - p
-                L2 = float(d @ d)
-                rel = pts[idx] - p
-                if L2 > 0:
-                    t = np.clip(rel @ d / L2, 0.0, 1.0)
-                    dist = np.linalg.norm(rel - t[:, None] * d, axis=1)
-                else:
-                    dist = np.linalg.norm(rel, axis=1)
-                m = int(np.argmax(dist))
-                if dist[m] > tolerance:
-                    split = i + 1 + m
-                    k[split % n] = True
-                    stack.append((i, split))
-                    stack.append((split, j))
-        if k.sum() < 3:
-            # a sliver within the tolerance of its chord: keep its farthest point too
-            a, b = np.flatnonzero(k)[[0, -1]]
-            d = pts[b] - pts[a]
-            rel = pts - pts[a]
-            off = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0])
-            off[k] = -1
-            k[int(np.argmax(off))] = True
-        keep[s0 : s0 + n] = k
+    loop_of = np.repeat(np.arange(len(sizes)), sizes)
+    n_kept = np.add.reduceat(keep.astype(np.int64), starts) if len(sizes) else np.zeros(0, dtype=np.int64)
+    whole = (sizes <= 3) | (n_kept == sizes)
+    keep |= whole[loop_of]
+    # loops of only free vertices: anchored at their first vertex and the vertex farthest from it
+    for lp in np.flatnonzero((n_kept == 0) & ~whole).tolist():
+        s0, n = int(starts[lp]), int(sizes[lp])
+        keep[s0] = True
+        keep[s0 + int(np.argmax(np.linalg.norm(xy[s0 : s0 + n] - xy[s0], axis=1)))] = True
+    work = ~whole
+    # one interval per pair of consecutive anchors of a loop, in loop positions; the last wraps
+    anchor = np.flatnonzero(keep & work[loop_of])
+    if anchor.size:
+        lp = loop_of[anchor]
+        pos = anchor - starts[lp]
+        last = np.r_[lp[1:] != lp[:-1], True]
+        nxt = np.r_[pos[1:], 0]
+        first_pos = pos[np.r_[True, lp[1:] != lp[:-1]]]
+        nxt[last] = first_pos + sizes[lp[last]]
+        _douglas_peucker(xy, keep, starts[lp], sizes[lp], pos, nxt, tolerance)
+    # a sliver within the tolerance of its chord: keep its farthest point too
+    n_kept = np.add.reduceat(keep.astype(np.int64), starts) if len(sizes) else n_kept
+    for lp in np.flatnonzero(n_kept < 3).tolist():
+        s0, n = int(starts[lp]), int(sizes[lp])
+        pts, k = xy[s0 : s0 + n], keep[s0 : s0 + n]
+        a, b = np.flatnonzero(k)[[0, -1]]
+        d = pts[b] - pts[a]
+        rel = pts - pts[a]
+        off = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0])
+        off[k] = -1
+        k[int(np.argmax(off))] = True
     return keep
+
+
+def _douglas_peucker(xy, keep, s0, n, lo, hi, tolerance):
+    """Douglas-Peucker on many runs at once, marking the vertices it keeps in ``keep``.
+
+    Run ``r`` goes from loop position ``lo[r]`` to ``hi[r]`` (``hi`` may pass the loop's end and
+    wrap) of the loop of ``n[r]`` vertices starting at ``s0[r]``; both ends are kept.  Every
+    round splits all runs whose farthest inner vertex lies beyond the tolerance at that vertex
+    (the first one, among equals), as the recursive algorithm does.
+    """
+    while lo.size:
+        inner = hi - lo - 1
+        live = inner > 0
+        lo, hi, s0, n, inner = lo[live], hi[live], s0[live], n[live], inner[live]
+        if lo.size == 0:
+            break
+        run = np.repeat(np.arange(lo.size), inner)
+        first = np.cumsum(inner) - inner
+        at = lo[run] + 1 + (np.arange(run.size) - first[run])
+        p = xy[s0 + lo % n]
+        d = xy[s0 + hi % n] - p
+        rel = xy[s0[run] + at % n[run]] - p[run]
+        L2 = np.einsum("ij,ij->i", d, d)
+        t = np.where(L2[run] > 0, np.clip(np.einsum("ij,ij->i", rel, d[run]) / np.where(L2 > 0, L2, 1.0)[run], 0, 1), 0)
+        dist = np.linalg.norm(rel - t[:, None] * d[run], axis=1)
+        peak = np.maximum.reduceat(dist, first)
+        split = peak > tolerance
+        # first position of each run's maximum
+        idx = np.flatnonzero(dist == peak[run])
+        _, first_peak = np.unique(run[idx], return_index=True)
+        m = at[idx[first_peak][split]]
+        keep[s0[split] + m % n[split]] = True
+        lo = np.r_[lo[split], m]
+        hi = np.r_[m, hi[split]]
+        s0 = np.r_[s0[split], s0[split]]
+        n = np.r_[n[split], n[split]]
 
 
 def retriangulate_patch(
@@ -243,6 +281,7 @@ def retriangulate_patch(
     voxel_size: float,
     simplify_tolerance: float = 0.0,
     fill_hole_area: float = 0.0,
+    normals: np.ndarray | None = None,
 ) -> PatchTriangulation | PatchProblem:
     """Constrained Delaunay re-triangulation of one patch on its plane.
 
@@ -268,8 +307,10 @@ def retriangulate_patch(
     fill_hole_area : float
         > 0: holes of the patch no larger than this whose vertices all lie on an open boundary
         of the mesh (pinholes of a reconstruction) are closed.
+    normals : (F, 3) float64, optional
+        ``face_normals(vertices, patch.faces)`` when the caller has it already.
     """
-    fn = face_normals(vertices, patch.faces)
+    fn = face_normals(vertices, patch.faces) if normals is None else normals
     area_before = 0.5 * float(np.linalg.norm(fn, axis=1).sum())
     orientation = float(np.sign(fn.sum(axis=0) @ plane.normal)) or 1.0
     origin, u, v = patch_frame(plane, orientation)
@@ -294,7 +335,7 @@ def retriangulate_patch(
     if fill_hole_area > 0 and free is not None and len(sizes) > 1:
         # pinholes: holes (clockwise loops) of only free vertices, smaller than fill_hole_area, are closed
         starts = _loop_starts(sizes)
-        areas = np.array([_signed_area(xy[s : s + n]) for s, n in zip(starts, sizes)])
+        areas = _loop_areas(xy, sizes)
         all_free = np.logical_and.reduceat(free, starts)
         drop = (areas < 0) & (-areas <= fill_hole_area) & all_free
         if drop.any() and not drop.all():
@@ -336,7 +377,7 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
     nxt = local + 1
     nxt[starts + sizes - 1] = starts
     seg = np.stack([local, nxt], axis=1)
-    areas = np.array([_signed_area(xy[s : s + n]) for s, n in zip(starts, sizes)])
+    areas = _loop_areas(xy, sizes)
     outer = np.flatnonzero(areas > 0)
     if outer.size != 1:
         # extra counter-clockwise loops are holes whose projection folded over (noise around a
@@ -348,18 +389,22 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
         return PatchProblem(f"projected boundary has {outer.size} counter-clockwise loops (expected 1 outer loop)", bad)
 
     # exact duplicates after projection make the polygon degenerate
-    _, first, counts = np.unique(xy, axis=0, return_index=True, return_counts=True)
-    if np.any(counts > 1):
-        dup = np.flatnonzero(~np.isin(np.arange(len(xy)), first))
-        return PatchProblem("boundary vertices coincide after projection", bids[dup])
-    crossing = _crossing_vertices(xy, seg)
-    if crossing.size:
-        return PatchProblem("projected boundary crosses itself (fold)", bids[crossing])
+    order = np.lexsort((xy[:, 1], xy[:, 0]))
+    xs = xy[order]
+    same = (xs[1:, 0] == xs[:-1, 0]) & (xs[1:, 1] == xs[:-1, 1])
+    if same.any():
+        return PatchProblem("boundary vertices coincide after projection", bids[np.unique(order[1:][same])])
     o = int(outer[0])
     shell = xy[starts[o] : starts[o] + sizes[o]]
     holes = [xy[s : s + n] for k, (s, n) in enumerate(zip(starts, sizes)) if k != o]
     poly = shapely.Polygon(shell, holes)
-    if not poly.is_valid:
+    valid = poly.is_valid
+    if not valid:
+        # GEOS's validity test is the fast accept; the pairwise test names the folded vertices
+        crossing = _crossing_vertices(xy, seg)
+        if crossing.size:
+            return PatchProblem("projected boundary crosses itself (fold)", bids[crossing])
+    if not valid:
         reason = shapely.is_valid_reason(poly)
         found = re.search(r"\[([-+0-9.eE]+)\s+([-+0-9.eE]+)", reason)
         bad = np.zeros(0, dtype=np.int64)

@@ -98,12 +98,14 @@ def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
     edge_face_count = np.bincount(inverse, minlength=len(uniq)).astype(np.int64)
     vertex_face_count = np.bincount(faces.ravel(), minlength=n_vertices).astype(np.int64)
     e = edges[edges[:, 0] != edges[:, 1]]
-    # symmetric vertex adjacency straight into CSR (rows sorted by a stable counting order)
-    rows = np.r_[e[:, 0], e[:, 1]]
-    cols = np.r_[e[:, 1], e[:, 0]]
-    by_row = np.argsort(rows, kind="stable")
-    indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n_vertices))].astype(np.int64)
-    adj = sp.csr_matrix((np.ones(rows.size, dtype=bool), cols[by_row], indptr), shape=(n_vertices, n_vertices))
+    # symmetric vertex adjacency: the edges, sorted by (min, max), are the upper triangle in CSR order
+    # already; its CSC form (a counting sort in C) is the lower triangle's CSR
+    indptr = np.zeros(n_vertices + 1, dtype=np.int64)
+    np.cumsum(np.bincount(e[:, 0], minlength=n_vertices), out=indptr[1:])
+    shape = (n_vertices, n_vertices)
+    upper = sp.csr_matrix((np.ones(len(e), dtype=bool), e[:, 1], indptr), shape=shape)
+    lower = upper.tocsc()
+    adj = (upper + sp.csr_matrix((lower.data, lower.indices, lower.indptr), shape=shape)).astype(bool)
     return MeshTopology(n_vertices, faces, edges, face_edges, edge_face_count, vertex_face_count, adj)
 
 

@@ -114,3 +114,65 @@ def test_workers_do_not_change_the_result(small_scene):
     two = refine((small_scene.vertices, small_scene.faces), planes, config=RefineConfig(workers=2))
     assert np.array_equal(one.faces, two.faces) and np.array_equal(one.vertices, two.vertices)
     assert [p.status for p in one.patches] == [p.status for p in two.patches]
+
+
+def _reference_simplify(xy, sizes, free, tol):
+    """Plain recursive Douglas-Peucker, loop by loop, as the rule is documented."""
+    keep = ~free.copy()
+    s0 = 0
+    for n in sizes:
+        pts, k = xy[s0 : s0 + n], keep[s0 : s0 + n]
+        if n <= 3 or k.all():
+            k[:] = True
+        else:
+            if not k.any():
+                k[0] = True
+                k[int(np.argmax(np.linalg.norm(pts - pts[0], axis=1)))] = True
+
+            def rec(i, j):
+                if j - i < 2:
+                    return
+                p, q = pts[i % n], pts[j % n]
+                d = q - p
+                dist = []
+                for m in range(i + 1, j):
+                    r = pts[m % n] - p
+                    t = min(max(float(r @ d) / float(d @ d), 0.0), 1.0) if float(d @ d) > 0 else 0.0
+                    dist.append(float(np.linalg.norm(r - t * d)))
+                m = int(np.argmax(dist))
+                if dist[m] > tol:
+                    k[(i + 1 + m) % n] = True
+                    rec(i, i + 1 + m)
+                    rec(i + 1 + m, j)
+
+            anchors = np.flatnonzero(k).tolist()
+            for a, b in zip(anchors, anchors[1:] + [anchors[0] + n]):
+                rec(a, b)
+            if k.sum() < 3:
+                a, b = np.flatnonzero(k)[[0, -1]]
+                d = pts[b] - pts[a]
+                rel = pts - pts[a]
+                off = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0])
+                off[k] = -1
+                k[int(np.argmax(off))] = True
+        s0 += n
+    return keep
+
+
+def test_batched_douglas_peucker_matches_the_recursive_rule(rng):
+    dropped = 0
+    for trial in range(30):
+        sizes = rng.integers(3, 40, rng.integers(1, 6))
+        parts = []
+        for n in sizes:
+            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+            r = 1.0 + 0.15 * rng.standard_normal(n)
+            parts.append(np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1) + rng.uniform(-5, 5, 2))
+        xy = np.vstack(parts)
+        free = rng.random(len(xy)) < rng.choice([0.5, 0.9, 1.0])
+        tol = float(rng.choice([0.02, 0.1, 0.3]))
+        got = simplify_open_boundary(xy, sizes, free, tol)
+        want = _reference_simplify(xy, sizes, free, tol)
+        assert np.array_equal(got, want), trial
+        dropped += int((~got).sum())
+    assert dropped > 100

@@ -80,37 +80,55 @@ def _robust_tolerance(residuals: np.ndarray, delta: float, config: RefineConfig)
     return float(np.clip(3.0 * sigma, lo, hi))
 
 
-def _seed_from_points(vertices, planes: PlaneSet, delta: float, config: RefineConfig):
-    """Step 1 for planes with member points: (best plane, best distance, blocked)."""
+def _seed_from_points(vertices, planes: PlaneSet, delta: float, config: RefineConfig, k_near: int = 8):
+    """Step 1 for planes with member points: (seed plane or -1, blocked).
+
+    The nearest member point within the seed radius names the plane; a vertex is blocked when
+    points of two or more planes lie within the exclusion radius.  One tree over all member
+    points answers both: its ``k_near`` nearest points within the exclusion radius, and, for the
+    rare vertex where all of those are within it and share one plane, a per-plane look.
+    """
     n = len(vertices)
     r_seed = config.seed_radius_factor * delta
-    r_excl = config.exclusion_radius_factor * delta
-    best_plane = np.full(n, -1, dtype=np.int64)
-    best_dist = np.full(n, np.inf)
-    n_close = np.zeros(n, dtype=np.int64)
-    # candidates per plane from its points' bounding box: a slice of the x-sorted vertices, then y, z
-    x_order = np.argsort(vertices[:, 0], kind="stable")
-    xs = vertices[x_order, 0]
-    for k, plane in enumerate(planes):
-        pts = plane.points
-        if pts is None or len(pts) == 0:
-            continue
-        lo = pts.min(axis=0) - r_seed
-        hi = pts.max(axis=0) + r_seed
-        i0, i1 = np.searchsorted(xs, [lo[0], hi[0]], side="left")[0], np.searchsorted(xs, hi[0], side="right")
-        cand = x_order[i0:i1]
-        sub = vertices[cand, 1:]
-        cand = cand[np.all((sub >= lo[1:]) & (sub <= hi[1:]), axis=1)]
-        if cand.size == 0:
-            continue
-        d, _ = cKDTree(pts).query(vertices[cand], k=1, distance_upper_bound=r_seed)
-        n_close[cand] += d <= r_excl
-        better = d < np.minimum(best_dist[cand], r_seed)
-        best_dist[cand[better]] = d[better]
-        best_plane[cand[better]] = k
-    blocked = n_close >= 2
-    seeded = (best_plane >= 0) & ~blocked
-    return np.where(seeded, best_plane, -1), blocked
+    r_excl = min(config.exclusion_radius_factor * delta, r_seed)
+    own = [(k, p.points) for k, p in enumerate(planes) if p.points is not None and len(p.points)]
+    if not own or n == 0:
+        return np.full(n, -1, dtype=np.int64), np.zeros(n, dtype=bool)
+    pts = np.vstack([p for _, p in own])
+    lab = np.concatenate([np.full(len(p), k, dtype=np.int64) for k, p in own])
+    # a point that is a member of several planes goes in once, under the lowest plane (which wins
+    # ties, as plane order does), marked as shared (it blocks on its own)
+    order = np.lexsort((lab, pts[:, 2], pts[:, 1], pts[:, 0]))
+    ps, ls = pts[order], lab[order]
+    new = np.r_[True, np.any(ps[1:] != ps[:-1], axis=1)]
+    group = np.cumsum(new) - 1
+    pts, lab = ps[new], ls[new]
+    shared = np.zeros(len(pts), dtype=bool)
+    shared[group[1:][~new[1:] & (ls[1:] != ls[:-1])]] = True
+    tree = cKDTree(pts)
+    workers = -1 if n >= 100_000 else 1
+    d1, i1 = tree.query(vertices, k=1, distance_upper_bound=r_seed, workers=workers)
+    seed = np.where(np.isfinite(d1) & (d1 < r_seed), lab[np.minimum(i1, len(pts) - 1)], -1)
+    blocked = np.zeros(n, dtype=bool)
+    near = np.flatnonzero(d1 <= r_excl)
+    if near.size:
+        k = min(k_near, len(pts))
+        dk, ik = tree.query(vertices[near], k=k, distance_upper_bound=r_excl * (1 + 1e-12), workers=workers)
+        dk, ik = dk.reshape(len(near), -1), ik.reshape(len(near), -1)
+        inside = dk <= r_excl
+        j = np.minimum(ik, len(pts) - 1)
+        other = inside & ((lab[j] != seed[near, None]) | shared[j])
+        blocked[near[other.any(axis=1)]] = True
+        # all k neighbours inside and of one plane: more points may lie inside; look plane by plane
+        unsure = near[inside.all(axis=1) & ~other.any(axis=1)] if k < len(pts) else near[:0]
+        if unsure.size:
+            count = np.zeros(unsure.size, dtype=np.int64)
+            for _k, p in own:
+                d, _ = cKDTree(p).query(vertices[unsure], k=1, distance_upper_bound=r_excl * (1 + 1e-12))
+                count += d <= r_excl
+            blocked[unsure[count >= 2]] = True
+    seed[blocked] = -1
+    return seed, blocked
 
 
 def _plane_distances(vertices, eq, budget: int = 20_000_000):

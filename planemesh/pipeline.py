@@ -38,6 +38,7 @@ from .regions import (
     planar_face_labels,
     plane_patches,
     shrink_patch,
+    split_by_label,
     split_patches,
 )
 from .retriangulate import PatchTriangulation, retriangulate_patch
@@ -397,12 +398,7 @@ def _tiles(vertices, topology, face_ids, plane, config, delta, size=None) -> lis
     if iu.max() == iu.min() and iv.max() == iv.min():
         return [face_ids]
     key = (iu - iu.min()) * (int(iv.max() - iv.min()) + 1) + (iv - iv.min())
-    order = np.argsort(key, kind="stable")
-    bounds = np.flatnonzero(np.diff(key[order])) + 1
-    out = []
-    for part in np.split(face_ids[order], bounds):
-        out.extend(split_patches(topology, part))
-    return out
+    return [part for _, part in split_by_label(topology, face_ids, key)]
 
 
 _WORKER_RUNNER = None  # the runner a forked worker inherits

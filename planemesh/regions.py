@@ -35,6 +35,7 @@ __all__ = [
     "planar_face_labels",
     "split_patches",
     "plane_patches",
+    "split_by_label",
     "patch_topology",
     "shrink_patch",
 ]
@@ -108,6 +109,44 @@ def split_patches(topology: MeshTopology, face_ids: np.ndarray) -> list[np.ndarr
     groups = np.split(face_ids[order], bounds)
     groups.sort(key=lambda g_: (-g_.size, int(g_.min())))
     return groups
+
+
+_SMALL_LOOPS = 512  # below this many half-edges a plain walk beats the vectorised ranking
+
+
+def plane_patches(topology: MeshTopology, face_plane: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """Every plane's patches at once: ``(plane index, face ids)`` by plane, then as
+    :func:`split_patches` orders them (largest first, ties by smallest face id).
+
+    Faces are joined when they share an edge and carry the same plane label (``-1``: none).
+    """
+    face_plane = np.asarray(face_plane, dtype=np.int64)
+    ids = np.flatnonzero(face_plane >= 0)
+    return split_by_label(topology, ids, face_plane[ids])
+
+
+def split_by_label(topology: MeshTopology, face_ids: np.ndarray, labels: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """Components of ``face_ids`` connected through shared edges between faces of equal label:
+    ``(label, face ids)``, by label, then largest first, ties by smallest face id (each label's
+    part as :func:`split_patches` would give it)."""
+    ids = np.asarray(face_ids, dtype=np.int64)
+    lab = np.asarray(labels, dtype=np.int64)
+    if ids.size == 0:
+        return []
+    a, b = face_adjacency_pairs(topology.face_edges[ids])
+    same = lab[a] == lab[b]
+    g = sp.coo_matrix((np.ones(int(same.sum()), dtype=bool), (a[same], b[same])), shape=(ids.size, ids.size))
+    _, comp = connected_components(g, directed=False)
+    size = np.bincount(comp)
+    label_of = np.zeros(size.size, dtype=np.int64)
+    label_of[comp] = lab
+    order = np.lexsort((ids, comp))
+    bounds = np.flatnonzero(np.diff(comp[order])) + 1
+    members = ids[order]
+    first = members[np.r_[0, bounds]]  # sorted within each component: its first is its smallest
+    groups = np.split(members, bounds)
+    rank = np.lexsort((first, -size, label_of))
+    return [(int(label_of[c]), groups[c]) for c in rank.tolist()]
 
 
 _SMALL_LOOPS = 512  # below this many half-edges a plain walk beats the vectorised ranking

@@ -111,14 +111,20 @@ def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(M, 3) area-weighted face normals (length = 2 x area), not normalised."""
-    tri = vertices[faces]
-    a = tri[:, 1] - tri[:, 0]
-    b = tri[:, 2] - tri[:, 0]
-    # the cross product by components: np.cross costs ~50 us of set-up per call on small patches
+    faces = np.asarray(faces)
+    # corner by corner and component by component: no (M, 3, 3) gather, no np.cross set-up
+    p0 = vertices[faces[:, 0]]
+    a = vertices[faces[:, 1]]
+    a -= p0
+    b = vertices[faces[:, 2]]
+    b -= p0
     out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    np.multiply(a[:, 1], b[:, 2], out=out[:, 0])
+    out[:, 0] -= a[:, 2] * b[:, 1]
+    np.multiply(a[:, 2], b[:, 0], out=out[:, 1])
+    out[:, 1] -= a[:, 0] * b[:, 2]
+    np.multiply(a[:, 0], b[:, 1], out=out[:, 2])
+    out[:, 2] -= a[:, 1] * b[:, 0]
     return out
 
 

@@ -111,9 +111,6 @@ def split_patches(topology: MeshTopology, face_ids: np.ndarray) -> list[np.ndarr
     return groups
 
 
-_SMALL_LOOPS = 512  # below this many half-edges a plain walk beats the vectorised ranking
-
-
 def plane_patches(topology: MeshTopology, face_plane: np.ndarray) -> list[tuple[int, np.ndarray]]:
     """Every plane's patches at once: ``(plane index, face ids)`` by plane, then as
     :func:`split_patches` orders them (largest first, ties by smallest face id).
@@ -150,33 +147,6 @@ def split_by_label(topology: MeshTopology, face_ids: np.ndarray, labels: np.ndar
 
 
 _SMALL_LOOPS = 512  # below this many half-edges a plain walk beats the vectorised ranking
-
-
-def plane_patches(topology: MeshTopology, face_plane: np.ndarray) -> list[tuple[int, np.ndarray]]:
-    """Every plane's patches at once: ``(plane index, face ids)`` by plane, then as
-    :func:`split_patches` orders them (largest first, ties by smallest face id).
-
-    Faces are joined when they share an edge and carry the same plane label (``-1``: none).
-    """
-    face_plane = np.asarray(face_plane, dtype=np.int64)
-    ids = np.flatnonzero(face_plane >= 0)
-    if ids.size == 0:
-        return []
-    a, b = face_adjacency_pairs(topology.face_edges[ids])
-    lab = face_plane[ids]
-    same = lab[a] == lab[b]
-    g = sp.coo_matrix((np.ones(int(same.sum()), dtype=bool), (a[same], b[same])), shape=(ids.size, ids.size))
-    _, comp = connected_components(g, directed=False)
-    size = np.bincount(comp)
-    plane_of = np.zeros(size.size, dtype=np.int64)
-    plane_of[comp] = lab
-    order = np.argsort(comp, kind="stable")
-    bounds = np.flatnonzero(np.diff(comp[order])) + 1
-    members = ids[order]
-    first = members[np.r_[0, bounds]]  # ids ascend within each component: its first is its smallest
-    groups = np.split(members, bounds)
-    rank = np.lexsort((first, -size, plane_of))
-    return [(int(plane_of[c]), groups[c]) for c in rank.tolist()]
 
 
 def _cycles_walk(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | None:

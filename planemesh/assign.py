@@ -155,6 +155,7 @@ def assign_vertices_to_planes(
     *,
     voxel_size: float,
     config: RefineConfig | None = None,
+    face_normal: np.ndarray | None = None,
 ) -> Assignment:
     """Assign mesh vertices to planes (see the module docstring for the rule).
 
@@ -166,6 +167,8 @@ def assign_vertices_to_planes(
     voxel_size : float
         δ, > 0.
     config : RefineConfig, optional
+    face_normal : (M, 3) float64, optional
+        Area-weighted face normals of ``topology.faces``, when the caller has them.
 
     Returns
     -------
@@ -180,7 +183,9 @@ def assign_vertices_to_planes(
             np.full(n, -1, dtype=np.int64), np.zeros(n, bool), np.zeros(n, bool), np.zeros(k_planes), delta
         )
     eq = planes.as_array()
-    normals = vertex_normals(vertices, topology.faces, adjacency=topology.adjacency, smooth=config.normal_smoothing)
+    normals = vertex_normals(
+        vertices, topology.faces, adjacency=topology.adjacency, smooth=config.normal_smoothing, face_normal=face_normal
+    )
     cos_min = math.cos(math.radians(config.normal_angle_deg))
 
     seed_label, blocked = _seed_from_points(vertices, planes, delta, config)

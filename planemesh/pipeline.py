@@ -287,7 +287,10 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     if len(faces) == 0 or len(planes) == 0 or not delta > 0:
         return _empty_result(vertices, faces, planes, delta if delta > 0 else 0.0, t0)
 
-    assignment = assign_vertices_to_planes(vertices, topology, planes, voxel_size=delta, config=config)
+    fn_all = face_normals(vertices, faces)
+    assignment = assign_vertices_to_planes(
+        vertices, topology, planes, voxel_size=delta, config=config, face_normal=fn_all
+    )
     face_plane = planar_face_labels(faces, assignment.vertex_plane)
     queue: deque = deque((k, comp, 0, "") for k, comp in plane_patches(topology, face_plane))
 
@@ -295,14 +298,14 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
     results: list[tuple[PatchTopology, PatchTriangulation, int, str]] = []
     reports: list[PatchReport] = []
     workers = config.workers if config.workers is not None else _default_workers(len(faces))
-    runner = _PatchRunner(vertices, topology, planes, config, delta, workers=max(int(workers), 1))
+    runner = _PatchRunner(vertices, topology, planes, config, delta, workers=max(int(workers), 1), face_normal=fn_all)
     try:
         runner.drain(queue, results, reports, bar)
         # moving boundary vertices onto their plane must not flip or collapse the faces around them, and
         # new faces must not make an edge non-manifold: shrink the offending patches there and retry;
         # give up on a patch after flip_repair_rounds
         flip_round = 0
-        guard = _FlipGuard(vertices, faces)
+        guard = _FlipGuard(vertices, faces, fn_all)
         while True:
             hit = guard.hits(results)
             for i, bad in _edge_conflicts(len(vertices), faces, results).items():
@@ -404,8 +407,24 @@ def _tiles(vertices, topology, face_ids, plane, config, delta, size=None) -> lis
 _WORKER_RUNNER = None  # the runner a forked worker inherits
 
 
-def _work(item):
-    return _WORKER_RUNNER.step(item)
+def _work(batch):
+    return [_WORKER_RUNNER.step(item) for item in batch]
+
+
+def _batches(order: list[int], sizes: list[int], faces_per_batch: int = 20_000, items_per_batch: int = 64):
+    """Consecutive runs of ``order`` (largest first) with about ``faces_per_batch`` faces or
+    ``items_per_batch`` items each: big patches go alone, small ones travel together, so the
+    per-message cost of the pool does not dwarf a small patch's work."""
+    out, cur, total = [], [], 0
+    for i in order:
+        cur.append(i)
+        total += sizes[i]
+        if total >= faces_per_batch or len(cur) >= items_per_batch:
+            out.append(cur)
+            cur, total = [], 0
+    if cur:
+        out.append(cur)
+    return out
 
 
 def _default_workers(n_faces: int) -> int:
@@ -429,8 +448,9 @@ class _PatchRunner:
     does not depend on the number of workers.
     """
 
-    def __init__(self, vertices, topology, planes, config, delta, workers: int = 1):
+    def __init__(self, vertices, topology, planes, config, delta, workers: int = 1, face_normal=None):
         self.vertices, self.topology, self.planes = vertices, topology, planes
+        self.face_normal = face_normals(vertices, topology.faces) if face_normal is None else face_normal
         self.config, self.delta = config, delta
         self.workers = workers
         self._pool = None
@@ -469,9 +489,11 @@ class _PatchRunner:
                 _WORKER_RUNNER = None
         # largest first, so one big patch does not finish alone at the end of a round
         order = sorted(range(len(items)), key=lambda i: -items[i][1].size)
+        batches = _batches(order, [int(it[1].size) for it in items])
         out = [None] * len(items)
-        for i, res in zip(order, self._pool.imap(_work, [items[i] for i in order], chunksize=1)):
-            out[i] = res
+        for idx, res in zip(batches, self._pool.imap(_work, [[items[i] for i in b] for b in batches], chunksize=1)):
+            for i, r in zip(idx, res):
+                out[i] = r
         return out
 
     def drain(self, queue, results, reports, bar):
@@ -505,7 +527,7 @@ class _PatchRunner:
             )
             return "small", report, []
         faces0 = self.topology.faces[face_ids]
-        fn = face_normals(self.vertices, faces0)
+        fn = self.face_normal[face_ids]
         out = patch_topology(self.topology, k, face_ids, facing=fn @ self.planes.planes[k].normal)
         if not isinstance(out, PatchProblem):
             patch = out
@@ -553,13 +575,13 @@ class _PatchRunner:
         return "skip", (k, face_ids, out.reason, repairs), []
 
 
-def _spoiled(before: np.ndarray, after: np.ndarray, faces: np.ndarray, scale2: float) -> np.ndarray:
+def _spoiled(before: np.ndarray, after: np.ndarray, faces: np.ndarray, scale2: float, n_old=None) -> np.ndarray:
     """(F,) mask of faces that flip or collapse when their vertices move from ``before`` to ``after``.
 
     Faces already degenerate before the move are never blamed; ``scale2`` is the squared size of the
-    mesh, against which "degenerate" is measured.
+    mesh, against which "degenerate" is measured; ``n_old``: the faces' normals before, if known.
     """
-    n_old = face_normals(before, faces)
+    n_old = face_normals(before, faces) if n_old is None else n_old
     n_new = face_normals(after, faces)
     old_ok = np.linalg.norm(n_old, axis=1) > 1e-12 * scale2
     flipped = np.einsum("ij,ij->i", n_old, n_new) <= 0
@@ -585,8 +607,8 @@ class _FlipGuard:
     patch replaces any more.  Every other face was checked before with the same positions.
     """
 
-    def __init__(self, vertices, faces):
-        self.vertices, self.faces = vertices, faces
+    def __init__(self, vertices, faces, face_normal):
+        self.vertices, self.faces, self.face_normal = vertices, faces, face_normal
         self.scale2 = float(np.ptp(vertices, axis=0).max()) ** 2 if len(vertices) else 0.0
         self.pos = np.array(vertices, dtype=np.float64, copy=True)
         self.removed = np.zeros(len(faces), dtype=bool)
@@ -606,7 +628,7 @@ class _FlipGuard:
         if cand.size == 0:
             return {}
         f = faces[cand]
-        bad = _spoiled(vertices, pos, f, self.scale2)
+        bad = _spoiled(vertices, pos, f, self.scale2, n_old=self.face_normal[cand])
         if not bad.any():
             return {}
         bad_v = np.zeros(len(vertices), dtype=bool)

@@ -128,13 +128,16 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray, *, adjacency=None, smooth: int = 0) -> np.ndarray:
+def vertex_normals(
+    vertices: np.ndarray, faces: np.ndarray, *, adjacency=None, smooth: int = 0, face_normal: np.ndarray | None = None
+) -> np.ndarray:
     """(N, 3) unit vertex normals, area-weighted; optionally averaged over ``smooth`` rings.
 
-    Vertices without faces get a zero normal.
+    Vertices without faces get a zero normal.  ``face_normal``: :func:`face_normals` of the
+    faces, when the caller has them.
     """
     n = len(vertices)
-    fn = face_normals(vertices, faces)
+    fn = face_normals(vertices, faces) if face_normal is None else face_normal
     out = np.zeros((n, 3))
     flat = faces.ravel()
     for c in range(3):

@@ -86,6 +86,10 @@ class RefineConfig:
     flip_repair_rounds : int
         How many rounds of shrinking patches whose moved boundary would flip or
         collapse a neighbouring face (one face ring each) before giving up on them.
+    merge_seams : bool
+        After stitching, drop the seams between refined patches of one plane (tiles, quarters,
+        repaired parts): vertices whose faces are all new faces on their plane are removed and
+        those faces re-triangulated, without moving anything.
     snap_leftovers : bool
         Assigned vertices that no refined patch took (patches skipped, faces shed by
         repairs) are moved onto their plane in place where that flips or collapses
@@ -130,6 +134,7 @@ class RefineConfig:
     repair_iterations: int = 6
     flip_repair_rounds: int = 8
     snap_leftovers: bool = True
+    merge_seams: bool = True
     weld_duplicates: bool | None = None
     workers: int | None = None
     strict: bool = False

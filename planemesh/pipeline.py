@@ -42,7 +42,7 @@ from .regions import (
     split_patches,
 )
 from .retriangulate import PatchTriangulation, retriangulate_patch
-from .stitch import moved_positions, spliced_faces, stitch_patches
+from .stitch import StitchedMesh, moved_positions, spliced_faces, stitch_patches
 from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
 
 __all__ = ["PatchReport", "RefineResult", "refine"]
@@ -101,6 +101,9 @@ class RefineResult:
     patches : list of PatchReport
     voxel_size : float
         δ used.
+    seam_vertices_removed : int
+        Boundary vertices between refined patches of one plane dropped afterwards
+        (``RefineConfig.merge_seams``).
     """
 
     vertices: np.ndarray
@@ -117,6 +120,7 @@ class RefineResult:
     n_vertices_before: int = 0
     n_faces_before: int = 0
     seconds: float = 0.0
+    seam_vertices_removed: int = 0
 
     @property
     def n_vertices(self) -> int:
@@ -185,6 +189,7 @@ class RefineResult:
             "patches_refined": self.n_patches_refined,
             "patches_skipped": self.n_patches_skipped,
             "patches_small": sum(p.status == "small" for p in self.patches),
+            "seam_vertices_removed": self.seam_vertices_removed,
             "voxel_size": self.voxel_size,
             "seconds": round(self.seconds, 3),
         }
@@ -365,6 +370,9 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         )
     reports.sort(key=lambda r: (r.plane_index, -r.n_faces_before))
     attr = _attribute_source(vertices, stitched, results)
+    n_seam = 0
+    if config.merge_seams:
+        stitched, attr, n_seam = _merge_seams(stitched, attr, planes, delta)
     return RefineResult(
         vertices=stitched.vertices,
         faces=stitched.faces,
@@ -372,6 +380,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         vertex_source=stitched.vertex_source,
         attribute_source=attr,
         vertex_plane=stitched.vertex_plane,
+        seam_vertices_removed=n_seam,
         plane_ids=planes.ids,
         assigned_counts=assignment.counts(len(planes)),
         input_vertex_plane=assignment.vertex_plane,
@@ -725,6 +734,74 @@ def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float,
     else:
         return None
     return cand[active], target[active], k[active]
+
+
+def _merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float):
+    """Drop the seams between refined patches of one plane (tiles, quarters, repaired parts).
+
+    A seam vertex is a kept boundary vertex all of whose faces are new faces on its own plane, and
+    not on an open boundary: its whole fan is flat, so it can go without moving anything.  The new
+    faces touching seam vertices are re-triangulated, component by component, from their outer
+    loops (constrained Delaunay, no new points); a component whose loops do not make a valid
+    polygon, or whose triangulation would add an edge that faces outside it already use, keeps its
+    faces.  Returns ``(stitched, attribute_source, seam vertices removed)``.
+    """
+    v, f = stitched.vertices, stitched.faces
+    if len(f) == 0:
+        return stitched, attr, 0
+    vp = stitched.vertex_plane
+    lab = planar_face_labels(f, vp)
+    lab[stitched.face_source >= 0] = -1  # only new faces
+    topo = build_topology(len(v), f)
+    on_own = np.bincount(f[lab >= 0].ravel(), minlength=len(v))
+    seam = (
+        (vp >= 0)
+        & (stitched.vertex_source >= 0)
+        & (on_own == topo.vertex_face_count)
+        & (topo.vertex_face_count >= 3)
+        & ~topo.open_vertex_mask
+    )
+    if not seam.any():
+        return stitched, attr, 0
+    ring = np.flatnonzero((lab >= 0) & (seam[f[:, 0]] | seam[f[:, 1]] | seam[f[:, 2]]))
+    results = []
+    todo = [(k, comp, 0) for k, comp in split_by_label(topo, ring, lab[ring])]
+    while todo:
+        k, comp, tries = todo.pop()
+        out = patch_topology(topo, k, comp)
+        if not isinstance(out, PatchProblem):
+            if out.interior_vertex_ids.size == 0:
+                continue
+            patch = out
+            out = retriangulate_patch(v, patch, planes.planes[k], spacing=0.0, voxel_size=delta)
+            if not isinstance(out, PatchProblem):
+                results.append((patch, out))
+                continue
+        if out.bad_vertex_ids.size and tries < 3:
+            # where seam fans touch at one vertex (a pinch): leave that vertex's faces, retry the rest
+            rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
+            todo.extend((k, c, tries + 1) for c in split_patches(topo, rest))
+    for _ in range(3):  # dropping a clashing component can only remove clashes
+        clash = _edge_conflicts(len(v), f, results)
+        if not clash:
+            break
+        results = [r for i, r in enumerate(results) if i not in clash]
+    if not results or clash:
+        return stitched, attr, 0
+    merged = stitch_patches(v, f, results)
+    src = merged.vertex_source  # no new vertices: every one is a vertex of ``stitched``
+    fs = merged.face_source
+    return (
+        StitchedMesh(
+            vertices=merged.vertices,
+            faces=merged.faces,
+            face_source=np.where(fs >= 0, stitched.face_source[np.maximum(fs, 0)], -1),
+            vertex_source=stitched.vertex_source[src],
+            vertex_plane=vp[src],
+        ),
+        attr[src],
+        len(v) - len(merged.vertices),
+    )
 
 
 def _attribute_source(vertices, stitched, results) -> np.ndarray:

@@ -295,3 +295,36 @@ def test_shipped_tsdf_scene_invariants():
     res = refine(mesh, found.planes)
     check_refinement(mesh.vertices, mesh.faces, found.planes, res)
     assert res.n_planar_vertices < 0.2 * res.n_planar_vertices_before
+
+
+def _floor_with_pinch(n=40):
+    """A flat n x n grid with two holes touching at one vertex (a pinch the patch cannot keep)."""
+    v, f = grid_plane(n, n)
+    cell = np.r_[np.arange(n * n), np.arange(n * n)]
+    i, j = cell // n, cell % n
+    drop = ((i == n // 2) & (j == n // 2)) | ((i == n // 2 + 1) & (j == n // 2 + 1))
+    return v, f[~drop]
+
+
+def test_seams_between_tiles_are_merged():
+    v, f = _floor_with_pinch()
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
+    tiled = dict(max_distance=0.5, tile_size=8.0, min_tile_faces=100, fill_hole_area_factor=0)
+    kept = refine((v, f), planes, config=RefineConfig(merge_seams=False, **tiled))
+    merged = refine((v, f), planes, config=RefineConfig(**tiled))
+    # the pinch made the floor go in tiles, whose shared borders stay without the merge
+    assert sum(p.status == "refined" for p in kept.patches) > 4
+    assert kept.seam_vertices_removed == 0
+    assert merged.seam_vertices_removed > 20
+    assert merged.n_vertices == kept.n_vertices - merged.seam_vertices_removed
+    for res in (kept, merged):
+        # flat, the same area (holes kept, nothing filled or lost), no crack, no degenerate face
+        check_refinement(v, f, planes, res)
+        assert np.all(res.vertices[:, 2] == 0)
+        assert abs(surface_area(res.vertices, res.faces) - surface_area(v, f)) < 1e-9
+    # a seam vertex is one whose faces are all new faces of the plane: none is left
+    topo = build_topology(merged.n_vertices, merged.faces)
+    new_only = np.ones(merged.n_vertices, dtype=bool)
+    new_only[merged.faces[merged.face_source >= 0].ravel()] = False
+    seam = (merged.vertex_source >= 0) & new_only & ~topo.open_vertex_mask & (merged.vertex_plane >= 0)
+    assert seam.sum() <= 4  # at most the pinch corners, whose fans touch

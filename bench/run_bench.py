@@ -135,11 +135,21 @@ def bench_input(name, mesh_path, work, gt=None, log=print):
     tm = timed("planemesh", mesh_path, out_pm, "--planes", planes_path)
     log(f"  planemesh: {tm['vertices']:,} vertices, {tm['seconds']:.2f} s")
     pm = load_mesh(out_pm)
-    rows.append(quality_row(f"planemesh refine ({tm['workers']} process{'es' if tm['workers'] > 1 else ''})", (pm.vertices, pm.faces), refs, gt_mesh, tm))
+    rows.append(
+        quality_row(
+            f"planemesh refine ({tm['workers']} process{'es' if tm['workers'] > 1 else ''})",
+            (pm.vertices, pm.faces),
+            refs,
+            gt_mesh,
+            tm,
+        )
+    )
     if tm["workers"] > 1:  # the same result from one process: only its time and memory differ
         t1 = timed("planemesh", mesh_path, work / f"{name}.planemesh1.ply", "--planes", planes_path, "--workers", 1)
         log(f"  planemesh, 1 process: {t1['seconds']:.2f} s")
-        rows.append({**rows[-1], "tool": "planemesh refine (1 process)", "seconds": t1["seconds"], "peak_mb": t1["peak_mb"]})
+        rows.append(
+            {**rows[-1], "tool": "planemesh refine (1 process)", "seconds": t1["seconds"], "peak_mb": t1["peak_mb"]}
+        )
     target = tm["vertices"]
     for tool, label in (("fast_simplification", "fast_simplification"), ("pymeshlab", "pymeshlab quadric (planar)")):
         out = work / f"{name}.{tool}.ply"

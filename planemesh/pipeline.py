@@ -509,7 +509,7 @@ class _PatchRunner:
         while queue:
             items = list(queue)
             queue.clear()
-            for item, (kind, payload, follow) in zip(items, self._map(items)):
+            for kind, payload, follow in self._map(items):
                 bar.update(1)
                 if kind == "small":
                     reports.append(payload)

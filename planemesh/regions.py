@@ -232,6 +232,10 @@ def patch_topology(
     """
     face_ids = np.asarray(face_ids, dtype=np.int64)
     faces = topology.faces[face_ids]
+    if face_ids.size <= _SMALL_PATCH:
+        out = _small_patch_topology(topology, plane_index, face_ids, faces)
+        if out is not None:
+            return out
     fe = topology.face_edges[face_ids].ravel()
     uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
     per_he = count[inv]
@@ -271,6 +275,57 @@ def patch_topology(
     boundary = np.concatenate(loops)
     verts, in_patch = np.unique(faces.ravel(), return_counts=True)
     is_bnd = np.isin(verts, boundary)
+    alone = in_patch == topology.vertex_face_count[verts]
+    pinned = ~is_bnd & ~alone
+    if np.any(pinned):
+        return PatchProblem("interior vertex shared with faces outside the patch", verts[pinned])
+    free = alone[np.searchsorted(verts, boundary)]
+    return PatchTopology(plane_index, face_ids, faces, loops, boundary, verts[~is_bnd], free)
+
+
+_SMALL_PATCH = 48  # up to this many faces, plain Python beats numpy's per-call cost
+
+
+def _small_patch_topology(topology, plane_index, face_ids, faces) -> PatchTopology | PatchProblem | None:
+    """:func:`patch_topology` for a few faces, in plain Python: the same result, or None where the
+    general path must decide (a non-manifold edge, or faces to re-orient)."""
+    fl = faces.tolist()
+    fe = topology.face_edges[face_ids].tolist()
+    first: dict = {}  # edge id -> its first half-edge, or None once a consistent twin was seen
+    for (a, b, c), (e0, e1, e2) in zip(fl, fe):
+        for e, h in ((e0, (a, b)), (e1, (b, c)), (e2, (c, a))):
+            if e not in first:
+                first[e] = h
+            elif first[e] is None or first[e] != (h[1], h[0]):
+                return None  # a third face, or two faces the same way round
+            else:
+                first[e] = None
+    starts, ends = [], []
+    for (a, b, c), (e0, e1, e2) in zip(fl, fe):
+        for e, s_, t_ in ((e0, a, b), (e1, b, c), (e2, c, a)):
+            if first[e] is not None:
+                starts.append(s_)
+                ends.append(t_)
+    if not starts:
+        return PatchProblem("closed patch without boundary", np.zeros(0, dtype=np.int64))
+    if len(set(starts)) < len(starts):
+        seen, dup = set(), set()
+        for x in starts:
+            (dup if x in seen else seen).add(x)
+        return PatchProblem("pinched boundary (vertex with two boundary fans)", np.array(sorted(dup), dtype=np.int64))
+    loops = _cycles_walk(np.array(starts, dtype=np.int64), np.array(ends, dtype=np.int64))
+    if loops is None:
+        bnd = np.array([starts, ends], dtype=np.int64)
+        return PatchProblem("boundary does not close into loops", np.unique(bnd))
+    boundary = np.concatenate(loops)
+    counts: dict = {}
+    for tri in fl:
+        for x in tri:
+            counts[x] = counts.get(x, 0) + 1
+    verts = np.array(sorted(counts), dtype=np.int64)
+    in_patch = np.array([counts[x] for x in verts.tolist()], dtype=np.int64)
+    on_loop = set(boundary.tolist())
+    is_bnd = np.array([x in on_loop for x in verts.tolist()], dtype=bool)
     alone = in_patch == topology.vertex_face_count[verts]
     pinned = ~is_bnd & ~alone
     if np.any(pinned):

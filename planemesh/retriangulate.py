@@ -146,8 +146,8 @@ def _intersecting_pairs(xy: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np
         return np.sign((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
 
     o1, o2, o3, o4 = orient(p0, p1, q0), orient(p0, p1, q1), orient(q0, q1, p0), orient(q0, q1, p1)
-    boxes = (
-        (np.minimum(p0, p1) <= np.maximum(q0, q1)).all(axis=1) & (np.minimum(q0, q1) <= np.maximum(p0, p1)).all(axis=1)
+    boxes = (np.minimum(p0, p1) <= np.maximum(q0, q1)).all(axis=1) & (np.minimum(q0, q1) <= np.maximum(p0, p1)).all(
+        axis=1
     )
     hit = boxes & (o1 * o2 <= 0) & (o3 * o4 <= 0)
     return i[hit], j[hit]

@@ -62,7 +62,9 @@ def test_jagged_open_border_is_straightened_without_cracks(rng):
     # the border moved by at most the tolerance (0.5 δ) plus the noise it was projected off
     h = hausdorff_distance((v, f), (res.vertices, res.faces), 0.002)
     assert h <= 0.5 * 0.02 + 4 * 0.002 + 0.002
-    assert surface_area(res.vertices, res.faces) == pytest.approx(surface_area(res_keep.vertices, res_keep.faces), rel=0.02)
+    assert surface_area(res.vertices, res.faces) == pytest.approx(
+        surface_area(res_keep.vertices, res_keep.faces), rel=0.02
+    )
 
 
 def _without_cells(nx, ny, cells):
@@ -129,7 +131,7 @@ def _reference_simplify(xy, sizes, free, tol):
                 k[0] = True
                 k[int(np.argmax(np.linalg.norm(pts - pts[0], axis=1)))] = True
 
-            def rec(i, j):
+            def rec(i, j, pts=pts, n=n, k=k):
                 if j - i < 2:
                     return
                 p, q = pts[i % n], pts[j % n]
@@ -142,8 +144,8 @@ def _reference_simplify(xy, sizes, free, tol):
                 m = int(np.argmax(dist))
                 if dist[m] > tol:
                     k[(i + 1 + m) % n] = True
-                    rec(i, i + 1 + m)
-                    rec(i + 1 + m, j)
+                    rec(i, i + 1 + m, pts, n, k)
+                    rec(i + 1 + m, j, pts, n, k)
 
             anchors = np.flatnonzero(k).tolist()
             for a, b in zip(anchors, anchors[1:] + [anchors[0] + n]):

@@ -1,7 +1,6 @@
 import numpy as np
 
-from planemesh import Plane, build_topology
-from planemesh import regions, retriangulate
+from planemesh import Plane, build_topology, regions, retriangulate
 from planemesh.regions import (
     PatchProblem,
     PatchTopology,
@@ -185,3 +184,32 @@ def test_small_segment_sets_intersect_like_shapely(rng):
         a, b = shapely.STRtree(lines).query(lines, predicate="intersects")
         keep = a < b
         assert set(zip(i.tolist(), j.tolist())) == set(zip(a[keep].tolist(), b[keep].tolist())), trial
+
+
+def test_small_patch_path_matches_the_general_one(rng, monkeypatch):
+    # holes, pinches, shared vertices and open borders in small pieces of a grid
+    v, f = _cells(12, 12, drop=[(3, 3), (4, 4), (8, 2), (6, 9)])
+    topo = build_topology(len(v), f)
+    cent = v[f].mean(axis=1)[:, :2]
+    cases = []
+    for _ in range(300):
+        lo = rng.uniform(-1, 11, 2)
+        ids = np.flatnonzero(np.all((cent >= lo) & (cent <= lo + rng.uniform(1, 4.5, 2)), axis=1))
+        if 0 < ids.size <= regions._SMALL_PATCH:
+            cases.append(ids)
+    outs = {}
+    for limit in (regions._SMALL_PATCH, 0):
+        monkeypatch.setattr(regions, "_SMALL_PATCH", limit)
+        outs[limit] = [patch_topology(topo, 0, ids) for ids in cases]
+    kinds = set()
+    for a, b in zip(*outs.values()):
+        assert type(a) is type(b)
+        if isinstance(a, PatchProblem):
+            kinds.add(a.reason)
+            assert a.reason == b.reason and np.array_equal(a.bad_vertex_ids, b.bad_vertex_ids)
+        else:
+            kinds.add("ok")
+            assert len(a.loops) == len(b.loops) and all(np.array_equal(x, y) for x, y in zip(a.loops, b.loops))
+            assert np.array_equal(a.interior_vertex_ids, b.interior_vertex_ids)
+            assert np.array_equal(a.free_boundary, b.free_boundary)
+    assert "ok" in kinds and len(kinds) >= 2

@@ -236,6 +236,10 @@ def assign_vertices_to_planes(
         label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
     if config.open_regions:
         label = _open_regions(topology, label)
+        if config.max_island_vertices > 0:
+            # what the opening dropped inside one plane's region (a few vertices a nearly coplanar
+            # plane had taken) is now an island of that region: give it back
+            label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
     label[~has_faces] = -1  # vertices no face uses are not part of any surface
     return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta)
 

@@ -86,6 +86,10 @@ class RefineConfig:
     flip_repair_rounds : int
         How many rounds of shrinking patches whose moved boundary would flip or
         collapse a neighbouring face (one face ring each) before giving up on them.
+    snap_creases : bool
+        With ``snap_leftovers``: unassigned vertices between two or three planes (where a wall
+        meets the floor, a room's corner) move onto the planes' common line or point, where that
+        is within the planes' tolerances and flips no face: sharp corners instead of a noisy bevel.
     merge_seams : bool
         After stitching, drop the seams between refined patches of one plane (tiles, quarters,
         repaired parts): vertices whose faces are all new faces on their plane are removed and
@@ -134,6 +138,7 @@ class RefineConfig:
     repair_iterations: int = 6
     flip_repair_rounds: int = 8
     snap_leftovers: bool = True
+    snap_creases: bool = True
     merge_seams: bool = True
     weld_duplicates: bool | None = None
     workers: int | None = None

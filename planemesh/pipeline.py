@@ -16,6 +16,7 @@ Example
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing
 import os
 import time
@@ -43,7 +44,7 @@ from .regions import (
 )
 from .retriangulate import PatchTriangulation, retriangulate_patch
 from .stitch import StitchedMesh, moved_positions, spliced_faces, stitch_patches
-from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
+from .topology import build_topology, exact_duplicate_map, face_normals, gather_rows, median_edge_length
 
 __all__ = ["PatchReport", "RefineResult", "refine"]
 
@@ -344,7 +345,17 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
 
     pairs = [(p, t) for p, t, _, _ in results]
     snapped = (
-        _snap_leftovers(vertices, faces, pairs, assignment.vertex_plane, planes, guard.scale2)
+        _snap_leftovers(
+            vertices,
+            faces,
+            pairs,
+            assignment.vertex_plane,
+            planes,
+            guard.scale2,
+            extra=_crease_targets(vertices, topology, assignment.vertex_plane, planes, assignment.tolerance)
+            if config.snap_creases
+            else None,
+        )
         if config.snap_leftovers
         else None
     )
@@ -404,7 +415,8 @@ def _tiles(vertices, topology, face_ids, plane, config, delta, size=None) -> lis
     if size <= 0:
         return [face_ids]
     origin, u, v = plane.frame()
-    cent = vertices[topology.faces[face_ids]].mean(axis=1) - origin
+    f = topology.faces[face_ids]
+    cent = (vertices[f[:, 0]] + vertices[f[:, 1]] + vertices[f[:, 2]]) / 3.0 - origin
     iu = np.floor((cent @ u) / size).astype(np.int64)
     iv = np.floor((cent @ v) / size).astype(np.int64)
     if iu.max() == iu.min() and iv.max() == iv.min():
@@ -699,41 +711,119 @@ def _edge_conflicts(n_vertices, faces, results) -> dict[int, np.ndarray]:
     return {i: np.unique(np.asarray(v, dtype=np.int64)) for i, v in hit.items()}
 
 
-def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, rounds: int = 20):
+def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, extra=None, rounds: int = 20):
     """Move assigned vertices that no refined patch took (skipped patches, faces shed by repairs)
     onto their plane, in place, where that flips or collapses none of their faces.
 
-    Returns ``(ids, positions, plane)`` for :func:`stitch_patches`.
+    A vertex that cannot go all the way goes half, or a quarter, of the way where that is safe
+    (flatter, though not on the plane: it keeps no plane label).
+
+    ``extra = (ids, targets)``: more vertices to move the same way, to targets of their own
+    (creases: :func:`_crease_targets`); they keep no plane label.
+
+    Returns ``(ids, positions, plane)`` for :func:`stitch_patches` (plane -1 for part-way moves).
     """
     pos = moved_positions(vertices, pairs)
     removed = np.zeros(len(faces), dtype=bool)
     for p, _ in pairs:
         removed[p.face_ids] = True
-    moved = np.any(pos != vertices, axis=1)
+    moved = _rows_differ(pos, vertices)
     kept = faces[~removed]
     used = np.zeros(len(vertices), dtype=bool)
     used[kept.ravel()] = True
     cand = np.flatnonzero((vertex_plane >= 0) & ~moved & used)
-    if cand.size == 0:
-        return None
     eq = planes.as_array()
     k = vertex_plane[cand]
     target = vertices[cand] - (np.einsum("ij,ij->i", vertices[cand], eq[k, :3]) + eq[k, 3])[:, None] * eq[k, :3]
-    active = np.ones(cand.size, dtype=bool)
-    touch = kept[np.isin(kept, cand).any(axis=1)]
-    for _ in range(rounds):
-        trial = pos.copy()
-        trial[cand[active]] = target[active]
-        bad = _spoiled(vertices, trial, touch, scale2)
-        if not bad.any():
-            break
-        offenders = np.isin(cand, touch[bad].ravel())
-        if not (offenders & active).any():
-            break
-        active &= ~offenders
-    else:
+    if extra is not None and len(extra[0]):
+        ok = ~moved[extra[0]] & used[extra[0]] & (vertex_plane[extra[0]] < 0)
+        cand = np.r_[cand, extra[0][ok]]
+        target = np.vstack([target, extra[1][ok]])
+        k = np.r_[k, np.full(int(ok.sum()), -1, dtype=np.int64)]
+    if cand.size == 0:
         return None
-    return cand[active], target[active], k[active]
+    in_cand = np.zeros(len(vertices), dtype=bool)
+    in_cand[cand] = True
+    touch = kept[_corners(in_cand, kept) > 0]
+    ids, where, plane = [], [], []
+    left = np.ones(cand.size, dtype=bool)
+    for frac in (1.0, 0.5, 0.25):
+        goal = vertices[cand] + frac * (target - vertices[cand])
+        active = left.copy()
+        for _ in range(rounds):
+            trial = pos.copy()
+            trial[cand[active]] = goal[active]
+            bad = _spoiled(vertices, trial, touch, scale2)
+            if not bad.any():
+                break
+            offenders = np.isin(cand, touch[bad].ravel())
+            if not (offenders & active).any():
+                active[:] = False
+                break
+            active &= ~offenders
+        else:
+            active[:] = False
+        if active.any():
+            pos[cand[active]] = goal[active]
+            ids.append(cand[active])
+            where.append(goal[active])
+            plane.append(k[active] if frac == 1.0 else np.full(int(active.sum()), -1, dtype=np.int64))
+            left &= ~active
+        if not left.any():
+            break
+    if not ids:
+        return None
+    return np.concatenate(ids), np.vstack(where), np.concatenate(plane)
+
+
+def _crease_targets(vertices, topology, vertex_plane, planes, tolerance, min_angle_deg: float = 20.0):
+    """Unassigned vertices between two or three planes (the crease where a wall meets the floor, a
+    room's corner): the nearest point of the planes' common line (or point), where that is within
+    each plane's tolerance.  Returns ``(ids, targets)``.
+
+    Their neighbours went onto the planes; moving them onto the crease keeps the corner sharp
+    instead of leaving a bevel of noise.
+    """
+    free = np.flatnonzero((vertex_plane < 0) & (topology.vertex_face_count > 0))
+    if free.size == 0 or len(planes) < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    nb, row = gather_rows(topology.adjacency, free)
+    lab = vertex_plane[nb]
+    on = lab >= 0
+    pair = np.unique(row[on] * np.int64(len(planes)) + lab[on])  # (vertex row, plane), each once
+    r_, k_ = pair // len(planes), pair % len(planes)
+    count = np.bincount(r_, minlength=free.size)
+    eq = planes.as_array()
+    cos_max = math.cos(math.radians(min_angle_deg))
+    ids, targets = [], []
+    starts = np.r_[0, np.cumsum(count)[:-1]]
+    for n_planes in (2, 3):
+        rows = np.flatnonzero(count == n_planes)
+        if rows.size == 0:
+            continue
+        ks = k_[starts[rows][:, None] + np.arange(n_planes)]  # (R, n) plane indices
+        normals = eq[ks, :3]
+        offsets = eq[ks, 3]
+        p = vertices[free[rows]]
+        # nearest point on the intersection: x = p - N^T (N N^T)^-1 (N p + d)
+        gram = np.einsum("rik,rjk->rij", normals, normals)
+        resid = np.einsum("rik,rk->ri", normals, p) + offsets
+        det = np.linalg.det(gram)
+        off = np.abs(gram[:, 0, 1])
+        if n_planes == 3:
+            off = np.maximum(off, np.maximum(np.abs(gram[:, 0, 2]), np.abs(gram[:, 1, 2])))
+        good = (off < cos_max) & (det > 1e-6)
+        if not good.any():
+            continue
+        coef = np.linalg.solve(gram[good], resid[good][:, :, None])[:, :, 0]
+        x = p[good] - np.einsum("rik,ri->rk", normals[good], coef)
+        close = np.all(np.abs(resid[good]) <= tolerance[ks[good]], axis=1)
+        close &= np.linalg.norm(x - p[good], axis=1) <= tolerance[ks[good]].min(axis=1)
+        ids.append(free[rows[good][close]])
+        targets.append(x[close])
+    if not ids:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    return np.concatenate(ids), np.vstack(targets)
 
 
 def _merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float):

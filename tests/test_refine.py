@@ -328,3 +328,43 @@ def test_seams_between_tiles_are_merged():
     new_only[merged.faces[merged.face_source >= 0].ravel()] = False
     seam = (merged.vertex_source >= 0) & new_only & ~topo.open_vertex_mask & (merged.vertex_plane >= 0)
     assert seam.sum() <= 4  # at most the pinch corners, whose fans touch
+
+
+def _floor_and_wall(n=20, noise=0.004, seed=0):
+    """A floor (z = 0) and a wall (y = 0) of n x n cells of 0.1 m meeting at a shared crease, noisy."""
+    vf, ff = grid_plane(n, n, spacing=0.1)
+    vw = vf[:, [0, 2, 1]].copy()  # (x, y, 0) -> (x, 0, y)
+    fw = ff[:, [0, 2, 1]] + len(vf)  # mirrored: the wall faces +y, into the room
+    v = np.vstack([vf, vw])
+    f = np.vstack([ff, fw])
+    crease_f = np.flatnonzero(vf[:, 1] == 0)
+    crease_w = np.flatnonzero(vw[:, 2] == 0) + len(vf)
+    remap = np.arange(len(v))
+    remap[crease_w] = crease_f[np.argsort(vf[crease_f, 0])][np.argsort(np.argsort(vw[crease_w - len(vf), 0]))]
+    f = remap[f]
+    v = v + np.random.default_rng(seed).normal(0, noise, v.shape)
+    # member points on the noiseless sheets: the crease's points belong to both planes, which blocks it
+    floor = Plane(id=0, normal=[0, 0, 1], offset=0.0, points=vf)
+    wall = Plane(id=1, normal=[0, 1, 0], offset=0.0, points=vw)
+    return v, f, PlaneSet([floor, wall]), crease_f
+
+
+def test_crease_between_two_planes_is_made_sharp():
+    v, f, planes, crease = _floor_and_wall()
+    sharp = refine((v, f), planes, config=RefineConfig(voxel_size=0.1))
+    soft = refine((v, f), planes, config=RefineConfig(voxel_size=0.1, snap_creases=False))
+    check_refinement(v, f, planes, sharp)
+    eq = planes.as_array()
+
+    def off_line(res):
+        at = np.isin(res.vertex_source, crease)
+        p = res.vertices[at]
+        return np.abs(p @ eq[:, :3].T + eq[:, 3]).max(axis=1), at.sum()
+
+    d_sharp, n_sharp = off_line(sharp)
+    d_soft, _ = off_line(soft)
+    # the crease vertices stay (they belong to both planes), and now lie on both
+    assert n_sharp >= 15
+    assert np.median(d_soft) > 1e-3
+    assert np.all(d_sharp <= 1e-9)
+    assert np.all(sharp.vertex_plane[np.isin(sharp.vertex_source, crease)] == -1)

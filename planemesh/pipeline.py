@@ -312,9 +312,10 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         # give up on a patch after flip_repair_rounds
         flip_round = 0
         guard = _FlipGuard(vertices, faces, fn_all)
+        edge_guard = _EdgeGuard(len(vertices), faces)
         while True:
             hit = guard.hits(results)
-            for i, bad in _edge_conflicts(len(vertices), faces, results).items():
+            for i, bad in edge_guard.hits(results).items():
                 hit[i] = np.union1d(hit.get(i, np.zeros(0, dtype=np.int64)), bad)
             if not hit:
                 break
@@ -620,36 +621,66 @@ def _corners(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return mask[faces[:, 0]].astype(np.int8) + mask[faces[:, 1]] + mask[faces[:, 2]]
 
 
+class _Tracker:
+    """The refined patches of the previous round, to tell which came and which went since."""
+
+    def __init__(self, n_faces: int):
+        self.known: dict[int, tuple] = {}
+        self.removed = np.zeros(n_faces, dtype=bool)  # faces some current patch replaces
+
+    def update(self, results):
+        """Returns ``(fresh, gone)`` lists of (patch, tri) and updates ``removed``."""
+        current = {id(t): (p, t) for p, t, *_ in results}
+        gone = [self.known.pop(k) for k in [k for k in self.known if k not in current]]
+        fresh = [current[k] for k in current if k not in self.known]
+        for p, _ in gone:
+            self.removed[p.face_ids] = False
+        for p, _ in fresh:
+            self.removed[p.face_ids] = True
+        self.known.update((id(t), (p, t)) for p, t in fresh)
+        return fresh, gone
+
+
 class _FlipGuard:
     """Finds refined patches whose moved boundary would flip or collapse an untouched face.
 
     It is called once per repair round, and only looks again at faces whose state can have
-    changed since the last call: faces touching a vertex whose position changed, and faces no
-    patch replaces any more.  Every other face was checked before with the same positions.
+    changed since the last call: faces touching a boundary vertex of a patch that came or went,
+    and faces no patch replaces any more.  Every other face was checked before with the same
+    positions.
     """
 
     def __init__(self, vertices, faces, face_normal):
         self.vertices, self.faces, self.face_normal = vertices, faces, face_normal
         self.scale2 = float(np.ptp(vertices, axis=0).max()) ** 2 if len(vertices) else 0.0
         self.pos = np.array(vertices, dtype=np.float64, copy=True)
-        self.removed = np.zeros(len(faces), dtype=bool)
+        self.movers = np.zeros(len(vertices), dtype=np.int64)  # current patches moving each vertex
+        self.track = _Tracker(len(faces))
 
     def hits(self, results) -> dict[int, np.ndarray]:
         """{index into results: offending vertex ids}."""
         vertices, faces = self.vertices, self.faces
-        pos = moved_positions(vertices, [(p, t) for p, t, _, _ in results])
-        removed = np.zeros(len(faces), dtype=bool)
-        for p, *_ in results:
-            removed[p.face_ids] = True
-        changed = _rows_differ(pos, self.pos)
-        returned = self.removed & ~removed
-        self.pos, self.removed = pos, removed
-        moved = _rows_differ(pos, vertices)
-        cand = np.flatnonzero(~removed & (_corners(moved, faces) > 0) & ((_corners(changed, faces) > 0) | returned))
+        before = self.track.removed.copy()
+        fresh, gone = self.track.update(results)
+        changed = np.zeros(len(vertices), dtype=bool)
+        for _, t in gone:
+            self.movers[t.boundary_vertex_ids] -= 1
+            changed[t.boundary_vertex_ids] = True
+        for _, t in fresh:
+            self.movers[t.boundary_vertex_ids] += 1
+            self.pos[t.boundary_vertex_ids] = t.boundary_points
+            changed[t.boundary_vertex_ids] = True
+        back = changed & (self.movers == 0)
+        self.pos[back] = vertices[back]
+        removed = self.track.removed
+        returned = before & ~removed
+        moved = self.movers > 0
+        cand = np.flatnonzero(~removed & ((_corners(changed, faces) > 0) | returned))
+        cand = cand[_corners(moved, faces[cand]) > 0]
         if cand.size == 0:
             return {}
         f = faces[cand]
-        bad = _spoiled(vertices, pos, f, self.scale2, n_old=self.face_normal[cand])
+        bad = _spoiled(vertices, self.pos, f, self.scale2, n_old=self.face_normal[cand])
         if not bad.any():
             return {}
         bad_v = np.zeros(len(vertices), dtype=bool)
@@ -664,51 +695,62 @@ class _FlipGuard:
         return hit
 
 
-def _edge_conflicts(n_vertices, faces, results) -> dict[int, np.ndarray]:
-    """Refined patches whose new faces would make an edge non-manifold.
+class _EdgeGuard:
+    """Finds refined patches whose new faces would make an edge non-manifold.
 
-    A constrained triangulation may add a chord between two boundary vertices that
-    an untouched face (or another patch's new faces) already joins; the edge would
-    then carry three or more faces.  Returns {index into results: the chord's vertices}.
+    A constrained triangulation may add a chord between two boundary vertices that an untouched
+    face (or another patch's new faces) already joins; the edge would then carry three or more
+    faces.  Only an edge between two kept boundary vertices can gain a third face (grid vertices
+    are new, and each patch's own triangulation is manifold), and after the first call only an edge
+    whose faces changed: both its ends are then boundary vertices of a patch that came, or vertices
+    of faces no patch replaces any more.  So each call counts faces on those edges only.
     """
-    if not results:
-        return {}
-    n = np.int64(n_vertices)
-    removed = np.zeros(len(faces), dtype=bool)
-    on_boundary = np.zeros(int(n), dtype=bool)
-    owner = []
-    for i, (p, t, *_) in enumerate(results):
-        removed[p.face_ids] = True
-        on_boundary[t.boundary_vertex_ids] = True
-        owner.append(np.full(len(t.faces), i, dtype=np.int64))
-    # only an edge between two kept boundary vertices can gain a third face: grid vertices are new, and
-    # each patch's own triangulation is manifold; so only faces with two such vertices take part
-    new_f = np.vstack(spliced_faces(results, int(n)))
-    new_owner = np.concatenate(owner)
-    in_b = np.zeros(int(n) + sum(len(t.grid_points) for _, t, *_ in results), dtype=bool)
-    in_b[: int(n)] = on_boundary
-    take_new = _corners(in_b, new_f) >= 2
-    new_f, new_owner = new_f[take_new], new_owner[take_new]
-    old_f = faces[~removed & (_corners(on_boundary, faces) >= 2)]
-    all_f = np.vstack([old_f, new_f])
-    is_new = np.r_[np.zeros(len(old_f), bool), np.ones(len(new_f), bool)]
-    he = all_f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    he_ok = in_b[he[:, 0]] & in_b[he[:, 1]]
-    he, he_new = he[he_ok], np.repeat(is_new, 3)[he_ok]
-    he_row = np.repeat(np.arange(len(all_f)), 3)[he_ok]
-    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
-    uniq, inv, count = np.unique(key, return_inverse=True, return_counts=True)
-    from_new = np.zeros(uniq.size, dtype=bool)
-    from_new[inv[he_new]] = True
-    bad_edge = (count > 2) & from_new
-    if not bad_edge.any():
-        return {}
-    he_bad = bad_edge[inv] & he_new
-    rows = he_row[he_bad] - len(old_f)
-    hit: dict[int, list] = {}
-    for r, e in zip(new_owner[rows], he[he_bad]):
-        hit.setdefault(int(r), []).extend(int(x) for x in e if x < n)
-    return {i: np.unique(np.asarray(v, dtype=np.int64)) for i, v in hit.items()}
+
+    def __init__(self, n_vertices: int, faces):
+        self.n = np.int64(max(n_vertices, 1))
+        self.faces = faces
+        self.track = _Tracker(len(faces))
+
+    def hits(self, results) -> dict[int, np.ndarray]:
+        """{index into results: the clashing chord's vertices}."""
+        n, faces = self.n, self.faces
+        before = self.track.removed.copy()
+        fresh, _gone = self.track.update(results)
+        removed = self.track.removed
+        hot = np.zeros(int(n), dtype=bool)  # vertices whose edges may have gained a face
+        for _, t in fresh:
+            hot[t.boundary_vertex_ids] = True
+        hot[faces[before & ~removed].ravel()] = True
+        if not results or not hot.any():
+            return {}
+        rows = [i for i, (_p, t, *_) in enumerate(results) if hot[t.boundary_vertex_ids].any()]
+        mine = [results[i] for i in rows]
+        new_f = np.vstack(spliced_faces(mine, int(n))) if mine else np.zeros((0, 3), dtype=np.int64)
+        new_owner = np.concatenate([np.full(len(results[i][1].faces), i, dtype=np.int64) for i in rows] or [[]])
+        in_b = np.zeros(int(n) + sum(len(t.grid_points) for _, t, *_ in mine), dtype=bool)
+        in_b[: int(n)] = hot
+        take_new = _corners(in_b, new_f) >= 2
+        new_f, new_owner = new_f[take_new], new_owner[take_new].astype(np.int64)
+        old_f = faces[~removed & (_corners(hot, faces) >= 2)]
+        all_f = np.vstack([old_f, new_f])
+        is_new = np.r_[np.zeros(len(old_f), bool), np.ones(len(new_f), bool)]
+        he = all_f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        he_ok = in_b[he[:, 0]] & in_b[he[:, 1]]
+        he, he_new = he[he_ok], np.repeat(is_new, 3)[he_ok]
+        he_row = np.repeat(np.arange(len(all_f)), 3)[he_ok]
+        key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
+        uniq, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+        from_new = np.zeros(uniq.size, dtype=bool)
+        from_new[inv[he_new]] = True
+        bad_edge = (count > 2) & from_new
+        if not bad_edge.any():
+            return {}
+        he_bad = bad_edge[inv] & he_new
+        owner_rows = he_row[he_bad] - len(old_f)
+        hit: dict[int, list] = {}
+        for r, e in zip(new_owner[owner_rows], he[he_bad]):
+            hit.setdefault(int(r), []).extend(int(x) for x in e if x < n)
+        return {i: np.unique(np.asarray(v, dtype=np.int64)) for i, v in hit.items()}
 
 
 def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, extra=None, rounds: int = 20):
@@ -871,8 +913,9 @@ def _merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, del
             # where seam fans touch at one vertex (a pinch): leave that vertex's faces, retry the rest
             rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
             todo.extend((k, c, tries + 1) for c in split_patches(topo, rest))
+    edge_guard = _EdgeGuard(len(v), f)
     for _ in range(3):  # dropping a clashing component can only remove clashes
-        clash = _edge_conflicts(len(v), f, results)
+        clash = edge_guard.hits(results)
         if not clash:
             break
         results = [r for i, r in enumerate(results) if i not in clash]

@@ -118,6 +118,16 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="processes for the patches (default: one per core, at most 8, for meshes of 1M faces or more)",
     )
+    r.add_argument(
+        "--keep-seams",
+        action="store_true",
+        help="keep the vertices where refined patches of one plane meet (tiles, repaired parts)",
+    )
+    r.add_argument(
+        "--soft-creases",
+        action="store_true",
+        help="leave vertices between two planes where they are (default: onto the planes' common line)",
+    )
     r.add_argument("--report", metavar="JSON", help="write a per-patch report")
     r.add_argument("--png", metavar="PNG", help="write a before/after picture (planes coloured, wireframe)")
     r.add_argument("--save-planes", metavar="JSON", help="with detection: also write the detected planes.json")
@@ -293,6 +303,8 @@ def _cmd_refine(args) -> int:
         grid_spacing=args.grid_spacing,
         max_distance=args.max_distance,
         open_boundary_tolerance_factor=args.open_boundary_tolerance,
+        merge_seams=not args.keep_seams,
+        snap_creases=not args.soft_creases,
         workers=args.workers,
         strict=args.strict,
         progress=not args.quiet,

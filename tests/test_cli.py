@@ -60,6 +60,25 @@ def test_options_reach_the_library(tmp_path, inputs):
     assert len(load_mesh(a).vertices) < len(load_mesh(b).vertices)
 
 
+def test_seam_and_crease_options_reach_the_library(tmp_path, inputs, monkeypatch):
+    import planemesh
+
+    seen = []
+    real = planemesh.refine
+
+    def spy(mesh, planes, *, config=None):
+        seen.append(config)
+        return real(mesh, planes, config=config)
+
+    monkeypatch.setattr(planemesh, "refine", spy)
+    mesh, planes = inputs
+    assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "a.ply"), "-q"]) == 0
+    argv = ["refine", str(mesh), str(planes), "-o", str(tmp_path / "b.ply"), "-q", "--keep-seams", "--soft-creases"]
+    assert main(argv) == 0
+    assert (seen[0].merge_seams, seen[0].snap_creases) == (True, True)
+    assert (seen[1].merge_seams, seen[1].snap_creases) == (False, False)
+
+
 def _bad(capsys, argv, match, tmp_path):
     before = sorted(p.name for p in tmp_path.iterdir())
     assert main(argv) == 2

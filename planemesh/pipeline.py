@@ -58,6 +58,8 @@ class PatchReport:
     ``status`` is ``"refined"``, ``"skipped"`` (kept its original faces; ``reason``
     says why) or ``"small"`` (fewer than ``min_patch_faces`` faces, left alone).
     ``repairs`` counts how often the patch was shrunk before it succeeded or gave up.
+    ``n_pinned_vertices``: boundary vertices kept where they were, off the plane, because moving
+    them would have flipped a face outside the patch.
     """
 
     plane_index: int
@@ -68,6 +70,7 @@ class PatchReport:
     n_faces_after: int = 0
     n_boundary_vertices: int = 0
     n_removed_vertices: int = 0
+    n_pinned_vertices: int = 0
     n_grid_vertices: int = 0
     area_before: float = 0.0
     area_projected_before: float = 0.0
@@ -314,29 +317,34 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         guard = _FlipGuard(vertices, faces, fn_all)
         edge_guard = _EdgeGuard(len(vertices), faces)
         while True:
-            hit = guard.hits(results)
-            for i, bad in edge_guard.hits(results).items():
-                hit[i] = np.union1d(hit.get(i, np.zeros(0, dtype=np.int64)), bad)
-            if not hit:
+            flips = guard.hits(results)
+            clashes = edge_guard.hits(results)
+            if not flips and not clashes:
                 break
             flip_round += 1
             keep = []
             for i, item in enumerate(results):
-                if i not in hit:
+                if i not in flips and i not in clashes:
                     keep.append(item)
                     continue
-                patch, _tri, repairs, _why = item
+                patch, tri, repairs, why = item
+                if i not in clashes and flip_round <= config.flip_repair_rounds:
+                    # keep the boundary vertices whose move would flip a face where they are: the
+                    # triangles keep their layout on the plane, the face outside keeps its side
+                    keep.append((patch, tri.with_pinned(vertices, flips[i]), repairs, why))
+                    continue
+                hit = np.union1d(flips.get(i, np.zeros(0, dtype=np.int64)), clashes.get(i, np.zeros(0, dtype=np.int64)))
                 if flip_round > config.flip_repair_rounds:
                     reason = "would flip or degenerate neighbouring faces, or make an edge non-manifold"
                     runner.skip(reports, patch.plane_index, patch.face_ids, reason, repairs)
                     continue
-                remaining = shrink_patch(topology, patch.face_ids, hit[i], rings=1)
+                remaining = shrink_patch(topology, patch.face_ids, hit, rings=1)
                 comps = split_patches(topology, remaining)
                 if not comps:
-                    reason = "nothing left after shrinking away flipping faces or edge clashes"
+                    reason = "nothing left after shrinking away edge clashes"
                     runner.skip(reports, patch.plane_index, patch.face_ids, reason, repairs)
                 for comp in comps:
-                    queue.append((patch.plane_index, comp, repairs, "neighbouring face would flip or edge clash"))
+                    queue.append((patch.plane_index, comp, repairs, "edge clash"))
                     bar.total += 1
             results = keep
             runner.drain(queue, results, reports, bar)
@@ -372,6 +380,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
                 n_faces_after=int(len(tri.faces)),
                 n_boundary_vertices=int(patch.boundary_vertex_ids.size),
                 n_removed_vertices=int(patch.interior_vertex_ids.size),
+                n_pinned_vertices=int(tri.pinned.sum()) if tri.pinned is not None else 0,
                 n_grid_vertices=int(len(tri.grid_points)),
                 area_before=tri.area_before,
                 area_projected_before=tri.area_projected_before,
@@ -654,7 +663,9 @@ class _FlipGuard:
         self.vertices, self.faces, self.face_normal = vertices, faces, face_normal
         self.scale2 = float(np.ptp(vertices, axis=0).max()) ** 2 if len(vertices) else 0.0
         self.pos = np.array(vertices, dtype=np.float64, copy=True)
+        self.proj = self.pos.copy()  # each boundary vertex's place on its plane (the same from every patch)
         self.movers = np.zeros(len(vertices), dtype=np.int64)  # current patches moving each vertex
+        self.pinners = np.zeros(len(vertices), dtype=np.int64)  # current patches keeping it in place
         self.track = _Tracker(len(faces))
 
     def hits(self, results) -> dict[int, np.ndarray]:
@@ -663,18 +674,20 @@ class _FlipGuard:
         before = self.track.removed.copy()
         fresh, gone = self.track.update(results)
         changed = np.zeros(len(vertices), dtype=bool)
-        for _, t in gone:
-            self.movers[t.boundary_vertex_ids] -= 1
-            changed[t.boundary_vertex_ids] = True
-        for _, t in fresh:
-            self.movers[t.boundary_vertex_ids] += 1
-            self.pos[t.boundary_vertex_ids] = t.boundary_points
-            changed[t.boundary_vertex_ids] = True
-        back = changed & (self.movers == 0)
-        self.pos[back] = vertices[back]
+        for sign, group in ((-1, gone), (1, fresh)):
+            for _, t in group:
+                b = t.boundary_vertex_ids
+                pin = np.zeros(b.size, dtype=bool) if t.pinned is None else t.pinned
+                self.movers[b[~pin]] += sign
+                self.pinners[b[pin]] += sign
+                if sign > 0:
+                    self.proj[b[~pin]] = t.boundary_points[~pin]
+                changed[b] = True
+        moved = (self.movers > 0) & (self.pinners == 0)
+        at = np.flatnonzero(changed)
+        self.pos[at] = np.where(moved[at, None], self.proj[at], vertices[at])
         removed = self.track.removed
         returned = before & ~removed
-        moved = self.movers > 0
         cand = np.flatnonzero(~removed & ((_corners(changed, faces) > 0) | returned))
         cand = cand[_corners(moved, faces[cand]) > 0]
         if cand.size == 0:

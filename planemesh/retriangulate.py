@@ -20,6 +20,7 @@ triangulation that fails or needs extra points, a wrong triangle count or area.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from dataclasses import dataclass
 
@@ -62,6 +63,10 @@ class PatchTriangulation:
         faithful re-triangulation must keep: notches and holes included).
     spacing : float
         Grid spacing used (0 for none).
+    pinned : (B,) bool or None
+        Boundary vertices kept where they are instead of moved onto the plane (moving them
+        would flip a face outside the patch); their ``boundary_points`` are their input
+        positions.  The triangles keep their layout on the plane, so none of them flips.
     """
 
     boundary_vertex_ids: np.ndarray
@@ -72,6 +77,16 @@ class PatchTriangulation:
     area_after: float
     area_projected_before: float
     spacing: float
+    pinned: np.ndarray | None = None
+
+    def with_pinned(self, vertices: np.ndarray, ids: np.ndarray) -> "PatchTriangulation":
+        """A copy with the boundary vertices ``ids`` (original ids) also pinned at their input positions."""
+        pin = np.isin(self.boundary_vertex_ids, ids)
+        if self.pinned is not None:
+            pin |= self.pinned
+        points = self.boundary_points.copy()
+        points[pin] = vertices[self.boundary_vertex_ids[pin]]
+        return dataclasses.replace(self, boundary_points=points, pinned=pin)
 
 
 def patch_frame(plane: Plane, orientation: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

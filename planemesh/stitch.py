@@ -15,7 +15,7 @@ import numpy as np
 from .regions import PatchTopology
 from .retriangulate import PatchTriangulation
 
-__all__ = ["StitchedMesh", "stitch_patches", "moved_positions", "spliced_faces"]
+__all__ = ["StitchedMesh", "stitch_patches", "moved_positions", "spliced_faces", "pinned_ids"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,7 +46,15 @@ def moved_positions(vertices: np.ndarray, results: list[tuple[PatchTopology, Pat
     out = np.array(vertices, dtype=np.float64, copy=True)
     for _, tri in results:
         out[tri.boundary_vertex_ids] = tri.boundary_points
+    pins = pinned_ids(results)
+    out[pins] = vertices[pins]  # a vertex one patch pins stays put for every patch that shares it
     return out
+
+
+def pinned_ids(results) -> np.ndarray:
+    """Original ids of the boundary vertices some patch keeps in place (``PatchTriangulation.pinned``)."""
+    ids = [t.boundary_vertex_ids[t.pinned] for _, t, *_ in results if t.pinned is not None]
+    return np.unique(np.concatenate(ids)) if ids else np.zeros(0, dtype=np.int64)
 
 
 def spliced_faces(results: list, first_new_id: int) -> list[np.ndarray]:
@@ -83,9 +91,6 @@ def stitch_patches(
     pos = moved_positions(vertices, results)
     removed = np.zeros(m, dtype=bool)
     plane_of = np.full(n, -1, dtype=np.int64)
-    if snapped is not None and len(snapped[0]):
-        pos[snapped[0]] = snapped[1]
-        plane_of[snapped[0]] = snapped[2]
     new_pts, new_plane = [], []
     new_faces = spliced_faces(results, n)
     for patch, tri in results:
@@ -93,6 +98,10 @@ def stitch_patches(
         plane_of[tri.boundary_vertex_ids] = patch.plane_index
         new_pts.append(tri.grid_points)
         new_plane.append(np.full(len(tri.grid_points), patch.plane_index, dtype=np.int64))
+    plane_of[pinned_ids(results)] = -1  # kept in place: not on the plane
+    if snapped is not None and len(snapped[0]):
+        pos[snapped[0]] = snapped[1]
+        plane_of[snapped[0]] = snapped[2]
     all_v = np.vstack([pos, *new_pts]) if new_pts else pos
     all_plane = np.concatenate([plane_of, *new_plane]) if new_plane else plane_of
     kept = np.flatnonzero(~removed)

@@ -368,3 +368,34 @@ def test_crease_between_two_planes_is_made_sharp():
     assert np.median(d_soft) > 1e-3
     assert np.all(d_sharp <= 1e-9)
     assert np.all(sharp.vertex_plane[np.isin(sharp.vertex_source, crease)] == -1)
+
+
+def test_boundary_vertex_whose_move_would_flip_a_face_is_pinned():
+    # a floor whose border vertex b sits 0.25 up, with a steep face outside that would turn over
+    # if b went down onto the floor
+    v, f = grid_plane(6, 6)
+    v = v.copy()
+    b, a, c = 3, 2, 4  # grid vertices (0, 3), (0, 2), (0, 4)
+    v[b, 2] = 0.25
+    p, q = len(v), len(v) + 1
+    v = np.vstack([v, [[-0.05, 2.5, 0.1], [-0.05, 3.5, 0.1]]])
+    f = np.vstack([f, [[b, p, a], [b, c, q], [b, q, p]]])
+    pts = np.vstack([np.delete(v[:49], b, axis=0), [[0, 3, 0]]])
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0, points=pts)])
+    cfg = dict(voxel_size=0.2, grow=False, max_distance=0.3, open_boundary_tolerance_factor=0)
+    res = refine((v, f), planes, config=RefineConfig(fill_hole_area_factor=0, **cfg))
+    (patch,) = [x for x in res.patches if x.status == "refined"]
+    assert patch.n_pinned_vertices == 1 and res.n_patches_skipped == 0
+    check_refinement(v, f, planes, res)
+    # b stays off the floor (then goes part of the way down, as far as no face turns over)
+    (at,) = np.flatnonzero(res.vertex_source == b)
+    assert res.vertex_plane[at] == -1 and 0 < res.vertices[at, 2] <= 0.25
+    kept = res.face_source >= 0
+    n_in = np.cross(*(v[f[res.face_source[kept]]][:, 1:] - v[f[res.face_source[kept]]][:, :1]).transpose(1, 0, 2))
+    tri = res.vertices[res.faces[kept]]
+    n_out = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.all(np.einsum("ij,ij->i", n_in, n_out) > 0)
+    # the rest of the floor is on it, and its new faces face up
+    new = res.faces[~kept]
+    tri = res.vertices[new]
+    assert np.all(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0)

@@ -79,7 +79,7 @@ class PatchTriangulation:
     spacing: float
     pinned: np.ndarray | None = None
 
-    def with_pinned(self, vertices: np.ndarray, ids: np.ndarray) -> "PatchTriangulation":
+    def with_pinned(self, vertices: np.ndarray, ids: np.ndarray) -> PatchTriangulation:
         """A copy with the boundary vertices ``ids`` (original ids) also pinned at their input positions."""
         pin = np.isin(self.boundary_vertex_ids, ids)
         if self.pinned is not None:

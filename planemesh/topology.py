@@ -229,10 +229,17 @@ def exact_duplicate_map(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray |
     bits = p.view(np.uint64).reshape(-1, 3)
     with np.errstate(over="ignore"):
         h = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15) ^ bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F) ^ bits[:, 2]
-    hs = np.sort(h)
-    if not np.any(hs[1:] == hs[:-1]):
+    by_hash = np.argsort(h)
+    hs = h[by_hash]
+    twin = hs[1:] == hs[:-1]
+    if not np.any(twin):
         return None
-    order = np.lexsort((p[:, 2], p[:, 1], p[:, 0]))
+    # only vertices sharing a hash can be duplicates: sort just those by their coordinates
+    maybe = np.zeros(len(h), dtype=bool)
+    maybe[1:] |= twin
+    maybe[:-1] |= twin
+    sub = by_hash[maybe]
+    order = sub[np.lexsort((p[sub, 2], p[sub, 1], p[sub, 0]))]
     ps = p[order]
     same = np.all(ps[1:] == ps[:-1], axis=1)
     if not same.any():

@@ -2,16 +2,18 @@
 
     python bench/run_bench.py                 # writes BENCHMARKS.md (about 15 minutes on 2 cores)
     python bench/run_bench.py --quick         # one small scene, for a smoke run
+    python bench/run_bench.py --scenes small:0,small:1,medium:0 --large large:0   # what BENCHMARKS.md shows
 
 Needs the bench extra: pip install -e ".[bench,synthetic]".
 
-Inputs: synthetic scenes (planemesh.scenes: TSDF fusion of noisy ray-cast depth, ~250k and ~1.3M vertices,
+Inputs: synthetic scenes (planemesh.scenes: TSDF fusion of noisy ray-cast depth, ~250k and ~1.1M vertices,
 exact GT mesh and planes) and the real Kinect meshes of ../shared/data/real when present.  Planes come from
 ``planemesh detect`` on the input (no GT leaks into refinement).  The peers run at the vertex count refine
 reached: ``fast_simplification.simplify(target_count=F)`` and pymeshlab
 ``meshing_decimation_quadric_edge_collapse(targetfacenum=F, planarquadric=True, preserveboundary=True)``,
 with F tuned until the vertex count matches within 2%.  Every tool runs 3 times in its own process; the table
-gives the median compute seconds and the largest peak RSS.
+gives the median compute seconds and the largest peak RSS.  ``--large`` scenes (~3M vertices) are timed for
+refine alone, in one process and with the default workers.
 
 Metrics (planemesh.metrics): planar vertices, RMS distance to their plane of planar vertices and of uniform
 surface samples near the planes (by area: fair between dense and sparse meshes), area-weighted normal
@@ -247,6 +249,11 @@ def main() -> None:
     ap.add_argument(
         "--scenes", default="small:0,small:1,medium:0,medium:1", help="comma-separated size:seed synthetic scenes"
     )
+    ap.add_argument(
+        "--large",
+        default="",
+        help="comma-separated size:seed scenes timed for refine only (one process and the default), e.g. large:0",
+    )
     a = ap.parse_args()
     cache = Path(a.cache)
     work = cache / "work"
@@ -273,10 +280,27 @@ def main() -> None:
         scaling.append({"copies": copies, "vertices": n, "seconds": t["seconds"], "peak_mb": t["peak_mb"]})
         print(f"  tile x{copies}: {n:,} vertices {t['seconds']:.2f} s {t['peak_mb']:.0f} MB")
 
+    large = []
+    for spec in [x for x in a.large.split(",") if x]:
+        size, seed = spec.split(":")[0], int(spec.split(":")[1])
+        print(f"large scene {size}_{seed}")
+        mesh_path, _gt = make_scene(size, seed, cache)
+        planes_path = work / f"{size}_{seed}.planes.json"
+        if not planes_path.exists():
+            write_planes(detect_planes(load_mesh(mesh_path)).planes, planes_path)
+        one = timed(
+            "planemesh", mesh_path, work / f"{size}_{seed}.planemesh1.ply", "--planes", planes_path, "--workers", 1
+        )
+        auto = timed("planemesh", mesh_path, work / f"{size}_{seed}.planemesh.ply", "--planes", planes_path)
+        n_in = len(load_mesh(mesh_path).vertices)
+        large.append({"name": f"{size}_{seed}", "vertices": n_in, "one": one, "auto": auto})
+        print(f"  {n_in:,} vertices: {one['seconds']:.2f} s (1 process), {auto['seconds']:.2f} s ({auto['workers']})")
+
     lines = [
         "# Benchmarks",
         "",
-        f"Made by `python bench/run_bench.py{' --quick' if a.quick else ' --scenes ' + a.scenes}` on "
+        f"Made by `python bench/run_bench.py{' --quick' if a.quick else ' --scenes ' + a.scenes}"
+        f"{' --large ' + a.large if a.large else ''}` on "
         f"{datetime.date.today()} "
         f"({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}); "
         "all numbers below come from that one run.",
@@ -325,6 +349,20 @@ def main() -> None:
             f"Time grew x{a1['seconds'] / a0['seconds']:.2f} for x{a1['vertices'] / a0['vertices']:.2f} "
             f"vertices (n log n would be x{nlogn:.2f}).",
         ]
+    if large:
+        lines += [
+            "",
+            "## Large generated scenes (`--large`: refine only, its detected planes)",
+            "",
+            "| scene | input vertices | output vertices | processes | median s | peak MB | s per 100k vertices |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for g in large:
+            for t in (g["one"], g["auto"]):
+                lines.append(
+                    f"| {g['name']} | {g['vertices']:,} | {t['vertices']:,} | {t['workers']} | {t['seconds']:.2f} | "
+                    f"{t['peak_mb']:.0f} | {1e5 * t['seconds'] / g['vertices']:.3f} |"
+                )
     out = Path(a.out)
     tail = ""
     if out.exists():  # keep the sections other benchmarks wrote (gsplane-train ...)
@@ -332,7 +370,7 @@ def main() -> None:
         at = old.find("\n## gsplane-train")
         tail = old[at:] if at >= 0 else ""
     out.write_text("\n".join(lines) + "\n" + tail)
-    (cache / "results.json").write_text(json.dumps({"results": results, "scaling": scaling}, indent=1))
+    (cache / "results.json").write_text(json.dumps({"results": results, "scaling": scaling, "large": large}, indent=1))
     print(f"wrote {a.out}")
 
 

@@ -131,21 +131,45 @@ def _seed_from_points(vertices, planes: PlaneSet, delta: float, config: RefineCo
     return seed, blocked
 
 
-def _plane_distances(vertices, eq, budget: int = 20_000_000):
-    """``(k, signed distances to plane k)`` plane after plane, in float32 about the centroid
-    (memory-bound: half the traffic of float64, and exact to well under a micron at room scale),
-    for blocks of planes at once (one matrix product per block, at most ``budget`` floats)."""
-    n = max(len(vertices), 1)
-    centre = vertices.mean(axis=0) if len(vertices) else np.zeros(3)
-    vt = np.ascontiguousarray((vertices - centre).T, dtype=np.float32)
-    block = max(1, min(len(eq), budget // n))
-    for s in range(0, len(eq), block):
-        e = eq[s : s + block]
-        off = (e[:, 3] + e[:, :3] @ centre).astype(np.float32)
-        dist = e[:, :3].astype(np.float32) @ vt
-        dist += off[:, None]
-        for j in range(len(e)):
-            yield s + j, dist[j]
+def _ids_by_label(label: np.ndarray, k: int) -> list[np.ndarray]:
+    """For each label 0..k-1, the (ascending) ids that carry it."""
+    order = np.argsort(label, kind="stable")
+    bounds = np.searchsorted(label[order], np.arange(k + 1))
+    return [order[bounds[i] : bounds[i + 1]] for i in range(k)]
+
+
+class _SlabIndex:
+    """Vertices bucketed in a coarse grid, to find those within a distance of a plane without
+    measuring all of them: only cells whose centre is within that distance plus half a cell
+    diagonal are opened, then their vertices are measured exactly."""
+
+    def __init__(self, vertices: np.ndarray, cells: int = 64):
+        self.vertices = vertices
+        lo = vertices.min(axis=0)
+        size = float(np.ptp(vertices, axis=0).max()) / cells or 1.0
+        ijk = np.floor((vertices - lo) / size).astype(np.int64)
+        dims = ijk.max(axis=0) + 1
+        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+        self.order = np.argsort(key, kind="stable")
+        ks = key[self.order]
+        first = np.r_[True, ks[1:] != ks[:-1]]
+        self.starts = np.flatnonzero(first)
+        self.counts = np.diff(np.r_[self.starts, ks.size])
+        cell = ks[self.starts]
+        cijk = np.stack([cell // (dims[1] * dims[2]), (cell // dims[2]) % dims[1], cell % dims[2]], axis=1)
+        self.centres = lo + (cijk + 0.5) * size
+        self.reach = 0.5 * np.sqrt(3.0) * size
+
+    def band(self, equation: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(ids, signed distances)`` of the vertices within ``r`` of the plane ``equation``."""
+        dc = self.centres @ equation[:3] + equation[3]
+        cells = np.flatnonzero(np.abs(dc) <= r + self.reach)
+        counts = self.counts[cells]
+        at = np.repeat(self.starts[cells] - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+        ids = np.sort(self.order[at])
+        dist = self.vertices[ids] @ equation[:3] + equation[3]
+        keep = np.abs(dist) <= r
+        return ids[keep], dist[keep]
 
 
 def assign_vertices_to_planes(
@@ -193,41 +217,46 @@ def assign_vertices_to_planes(
     seed_mask = np.zeros(n, dtype=bool)
     tolerance = np.zeros(k_planes)
     has_faces = topology.vertex_face_count > 0
-    for k, dist in _plane_distances(vertices, eq):
+    slabs = _SlabIndex(vertices)
+    by_seed = _ids_by_label(seed_label, k_planes)
+    for k in range(k_planes):
         plane = planes.planes[k]
         if plane.points is not None and len(plane.points):
-            seeds = seed_label == k
-            tol = _robust_tolerance(dist[seeds].astype(np.float64), delta, config)
-            seeds &= np.abs(dist) <= tol
+            cand = by_seed[k]
+            dist = vertices[cand] @ eq[k, :3] + eq[k, 3]
+            tol = _robust_tolerance(dist, delta, config)
+            seeds = cand[np.abs(dist) <= tol]
         else:
-            band = (np.abs(dist) <= max(config.max_distance_factor, 1.5) * delta) & has_faces
-            idx = np.flatnonzero(band)
-            band[idx[np.abs(normals[idx] @ eq[k, :3]) < cos_min]] = False
-            tol = _robust_tolerance(dist[band].astype(np.float64), delta, config)
-            seeds = (np.abs(dist) <= tol) & band & ~blocked
+            cand, dist = slabs.band(eq[k], max(config.max_distance_factor, 1.5) * delta)
+            ok = has_faces[cand] & (np.abs(normals[cand] @ eq[k, :3]) >= cos_min)
+            cand, dist = cand[ok], dist[ok]
+            tol = _robust_tolerance(dist, delta, config)
+            seeds = cand[(np.abs(dist) <= tol) & ~blocked[cand]]
         tolerance[k] = tol
-        seed_mask |= seeds
-        free = seeds & (label < 0)
-        label[free] = k
+        seed_mask[seeds] = True
+        label[seeds[label[seeds] < 0]] = k
 
     if config.grow:
         best = np.full(n, np.inf)
         grown = np.full(n, -1, dtype=np.int64)
         open_label = (label < 0) & ~blocked
-        for k, dist in _plane_distances(vertices, eq):
-            # recomputed rather than kept: K planes x N vertices would not fit for large meshes
-            region = (np.abs(dist) <= tolerance[k]) & open_label
-            idx = np.flatnonzero(region)
-            region[idx[np.abs(normals[idx] @ eq[k, :3]) < cos_min]] = False
-            region |= label == k
-            ids, comp, n_comp = subgraph_components(topology, region)
+        by_label = _ids_by_label(label, k_planes)
+        for k in range(k_planes):
+            # each plane looks only at the vertices within its tolerance (a slab of the mesh), not at all
+            # of them: the cost follows the planes' sizes, not planes x vertices
+            cand, dist = slabs.band(eq[k], tolerance[k])
+            ok = open_label[cand] & (np.abs(normals[cand] @ eq[k, :3]) >= cos_min)
+            cand, dist = cand[ok], np.abs(dist[ok])
+            # ``cand`` holds unlabelled vertices only, so it is disjoint from the plane's labelled ones
+            ids, comp, n_comp = subgraph_components(topology, np.sort(np.r_[by_label[k], cand]))
             if n_comp == 0:
                 continue
             has_seed = np.zeros(n_comp, dtype=bool)
             has_seed[comp[label[ids] == k]] = True
             reach = ids[has_seed[comp] & (label[ids] < 0)]
-            closer = np.abs(dist[reach]) < best[reach]
-            best[reach[closer]] = np.abs(dist[reach[closer]])
+            d = dist[np.searchsorted(cand, reach)]  # every reached vertex comes from ``cand`` (sorted)
+            closer = d < best[reach]
+            best[reach[closer]] = d[closer]
             grown[reach[closer]] = k
         take = grown >= 0
         label[take] = grown[take]

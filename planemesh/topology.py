@@ -185,7 +185,8 @@ def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.nd
     Parameters
     ----------
     topology : MeshTopology
-    mask : (N,) bool
+    mask : (N,) bool, or (K,) int64 distinct vertex ids in ascending order (then nothing of size N
+        is allocated)
 
     Returns
     -------
@@ -195,14 +196,22 @@ def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.nd
         Component of each of them.
     n_components : int
     """
-    ids = np.flatnonzero(mask)
+    mask = np.asarray(mask)
+    ids = np.flatnonzero(mask) if mask.dtype == bool else mask.astype(np.int64, copy=False)
     if ids.size == 0:
         return ids, np.zeros(0, dtype=np.int64), 0
-    local = np.full(len(mask), -1, dtype=np.int64)
+    local = topology.__dict__.get("_local")
+    if local is None:  # scratch global -> local map, put back to -1 after each use
+        local = np.full(topology.n_vertices, -1, dtype=np.int64)
+        object.__setattr__(topology, "_local", local)
     local[ids] = np.arange(ids.size)
-    nb, src = gather_rows(topology.adjacency, ids)
-    keep = mask[nb]
-    g = sp.coo_matrix((np.ones(int(keep.sum()), dtype=bool), (src[keep], local[nb[keep]])), shape=(ids.size, ids.size))
+    try:
+        nb, src = gather_rows(topology.adjacency, ids)
+        lk = local[nb]
+    finally:
+        local[ids] = -1
+    keep = lk >= 0
+    g = sp.coo_matrix((np.ones(int(keep.sum()), dtype=bool), (src[keep], lk[keep])), shape=(ids.size, ids.size))
     n_comp, labels = connected_components(g, directed=False)
     return ids, labels.astype(np.int64), int(n_comp)
 

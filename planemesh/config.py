@@ -118,7 +118,7 @@ class RefineConfig:
     seed_radius_factor: float = 1.5
     exclusion_radius_factor: float = 0.5
     max_distance: float | None = None
-    max_distance_factor: float = 4.0
+    max_distance_factor: float = 8.0
     grow: bool = True
     normal_angle_deg: float = 45.0
     normal_smoothing: int = 2

@@ -314,9 +314,11 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
         # new faces must not make an edge non-manifold: shrink the offending patches there and retry;
         # give up on a patch after flip_repair_rounds
         flip_round = 0
-        guard = _FlipGuard(vertices, faces, fn_all)
-        edge_guard = _EdgeGuard(len(vertices), faces)
+        track = _Tracker(len(faces))
+        guard = _FlipGuard(vertices, faces, fn_all, track)
+        edge_guard = _EdgeGuard(len(vertices), faces, track)
         while True:
+            track.update(results)
             flips = guard.hits(results)
             clashes = edge_guard.hits(results)
             if not flips and not clashes:
@@ -631,23 +633,31 @@ def _corners(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 class _Tracker:
-    """The refined patches of the previous round, to tell which came and which went since."""
+    """The refined patches of the previous round, to tell which came and which went since.
+
+    After :meth:`update`: ``fresh`` and ``gone`` list the (patch, tri) that came and went,
+    ``removed`` marks the faces some current patch replaces, ``returned`` those no patch
+    replaces any more.  The repair guards read it; whoever calls them updates it first.
+    """
 
     def __init__(self, n_faces: int):
         self.known: dict[int, tuple] = {}
-        self.removed = np.zeros(n_faces, dtype=bool)  # faces some current patch replaces
+        self.removed = np.zeros(n_faces, dtype=bool)
+        self.returned = np.zeros(n_faces, dtype=bool)
+        self.fresh: list = []
+        self.gone: list = []
 
-    def update(self, results):
-        """Returns ``(fresh, gone)`` lists of (patch, tri) and updates ``removed``."""
+    def update(self, results) -> None:
         current = {id(t): (p, t) for p, t, *_ in results}
-        gone = [self.known.pop(k) for k in [k for k in self.known if k not in current]]
-        fresh = [current[k] for k in current if k not in self.known]
-        for p, _ in gone:
+        self.gone = [self.known.pop(k) for k in [k for k in self.known if k not in current]]
+        self.fresh = [current[k] for k in current if k not in self.known]
+        before = self.removed.copy()
+        for p, _ in self.gone:
             self.removed[p.face_ids] = False
-        for p, _ in fresh:
+        for p, _ in self.fresh:
             self.removed[p.face_ids] = True
-        self.known.update((id(t), (p, t)) for p, t in fresh)
-        return fresh, gone
+        self.returned = before & ~self.removed
+        self.known.update((id(t), (p, t)) for p, t in self.fresh)
 
 
 class _FlipGuard:
@@ -659,22 +669,20 @@ class _FlipGuard:
     positions.
     """
 
-    def __init__(self, vertices, faces, face_normal):
+    def __init__(self, vertices, faces, face_normal, track: _Tracker):
         self.vertices, self.faces, self.face_normal = vertices, faces, face_normal
         self.scale2 = float(np.ptp(vertices, axis=0).max()) ** 2 if len(vertices) else 0.0
         self.pos = np.array(vertices, dtype=np.float64, copy=True)
         self.proj = self.pos.copy()  # each boundary vertex's place on its plane (the same from every patch)
         self.movers = np.zeros(len(vertices), dtype=np.int64)  # current patches moving each vertex
         self.pinners = np.zeros(len(vertices), dtype=np.int64)  # current patches keeping it in place
-        self.track = _Tracker(len(faces))
+        self.track = track
 
     def hits(self, results) -> dict[int, np.ndarray]:
-        """{index into results: offending vertex ids}."""
+        """{index into results: offending vertex ids}; the tracker must have seen ``results``."""
         vertices, faces = self.vertices, self.faces
-        before = self.track.removed.copy()
-        fresh, gone = self.track.update(results)
         changed = np.zeros(len(vertices), dtype=bool)
-        for sign, group in ((-1, gone), (1, fresh)):
+        for sign, group in ((-1, self.track.gone), (1, self.track.fresh)):
             for _, t in group:
                 b = t.boundary_vertex_ids
                 pin = np.zeros(b.size, dtype=bool) if t.pinned is None else t.pinned
@@ -687,8 +695,7 @@ class _FlipGuard:
         at = np.flatnonzero(changed)
         self.pos[at] = np.where(moved[at, None], self.proj[at], vertices[at])
         removed = self.track.removed
-        returned = before & ~removed
-        cand = np.flatnonzero(~removed & ((_corners(changed, faces) > 0) | returned))
+        cand = np.flatnonzero(~removed & ((_corners(changed, faces) > 0) | self.track.returned))
         cand = cand[_corners(moved, faces[cand]) > 0]
         if cand.size == 0:
             return {}
@@ -719,21 +726,19 @@ class _EdgeGuard:
     of faces no patch replaces any more.  So each call counts faces on those edges only.
     """
 
-    def __init__(self, n_vertices: int, faces):
+    def __init__(self, n_vertices: int, faces, track: _Tracker):
         self.n = np.int64(max(n_vertices, 1))
         self.faces = faces
-        self.track = _Tracker(len(faces))
+        self.track = track
 
     def hits(self, results) -> dict[int, np.ndarray]:
-        """{index into results: the clashing chord's vertices}."""
+        """{index into results: the clashing chord's vertices}; the tracker must have seen ``results``."""
         n, faces = self.n, self.faces
-        before = self.track.removed.copy()
-        fresh, _gone = self.track.update(results)
         removed = self.track.removed
         hot = np.zeros(int(n), dtype=bool)  # vertices whose edges may have gained a face
-        for _, t in fresh:
+        for _, t in self.track.fresh:
             hot[t.boundary_vertex_ids] = True
-        hot[faces[before & ~removed].ravel()] = True
+        hot[faces[self.track.returned].ravel()] = True
         if not results or not hot.any():
             return {}
         rows = [i for i, (_p, t, *_) in enumerate(results) if hot[t.boundary_vertex_ids].any()]
@@ -926,8 +931,10 @@ def _merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, del
             # where seam fans touch at one vertex (a pinch): leave that vertex's faces, retry the rest
             rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
             todo.extend((k, c, tries + 1) for c in split_patches(topo, rest))
-    edge_guard = _EdgeGuard(len(v), f)
+    track = _Tracker(len(f))
+    edge_guard = _EdgeGuard(len(v), f, track)
     for _ in range(3):  # dropping a clashing component can only remove clashes
+        track.update(results)
         clash = edge_guard.hits(results)
         if not clash:
             break

@@ -275,6 +275,12 @@ def patch_topology(
     boundary = np.concatenate(loops)
     verts, in_patch = np.unique(faces.ravel(), return_counts=True)
     is_bnd = np.isin(verts, boundary)
+    return _with_interior(topology, plane_index, face_ids, faces, loops, boundary, verts, in_patch, is_bnd)
+
+
+def _with_interior(topology, plane_index, face_ids, faces, loops, boundary, verts, in_patch, is_bnd):
+    """The patch from its loops and its (sorted) vertices with their face counts in the patch, or
+    the problem of an interior vertex that other faces share."""
     alone = in_patch == topology.vertex_face_count[verts]
     pinned = ~is_bnd & ~alone
     if np.any(pinned):
@@ -326,12 +332,7 @@ def _small_patch_topology(topology, plane_index, face_ids, faces) -> PatchTopolo
     in_patch = np.array([counts[x] for x in verts.tolist()], dtype=np.int64)
     on_loop = set(boundary.tolist())
     is_bnd = np.array([x in on_loop for x in verts.tolist()], dtype=bool)
-    alone = in_patch == topology.vertex_face_count[verts]
-    pinned = ~is_bnd & ~alone
-    if np.any(pinned):
-        return PatchProblem("interior vertex shared with faces outside the patch", verts[pinned])
-    free = alone[np.searchsorted(verts, boundary)]
-    return PatchTopology(plane_index, face_ids, faces, loops, boundary, verts[~is_bnd], free)
+    return _with_interior(topology, plane_index, face_ids, faces, loops, boundary, verts, in_patch, is_bnd)
 
 
 def shrink_patch(

@@ -413,13 +413,11 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
     shell = xy[starts[o] : starts[o] + sizes[o]]
     holes = [xy[s : s + n] for k, (s, n) in enumerate(zip(starts, sizes)) if k != o]
     poly = shapely.Polygon(shell, holes)
-    valid = poly.is_valid
-    if not valid:
+    if not poly.is_valid:
         # GEOS's validity test is the fast accept; the pairwise test names the folded vertices
         crossing = _crossing_vertices(xy, seg)
         if crossing.size:
             return PatchProblem("projected boundary crosses itself (fold)", bids[crossing])
-    if not valid:
         reason = shapely.is_valid_reason(poly)
         found = re.search(r"\[([-+0-9.eE]+)\s+([-+0-9.eE]+)", reason)
         bad = np.zeros(0, dtype=np.int64)

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from ._alloc import heap_allocation
 from ._progress import progress_bar
 from .fitting import fit_plane_lstsq
 from .io import as_mesh_arrays
@@ -228,6 +229,7 @@ def _robust_refit(vertices, faces_region, plane, tau):
     return p, float(np.sqrt(np.mean(d**2)))
 
 
+@heap_allocation()
 def detect_planes(mesh, *, config: DetectConfig | None = None) -> DetectResult:
     """Detect planes on a triangle mesh.
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ._alloc import heap_allocation
 from ._progress import progress_bar
 from .assign import assign_vertices_to_planes
 from .config import RefineConfig
@@ -254,6 +255,7 @@ def resolve_voxel_size(config: RefineConfig, planes: PlaneSet, vertices, edges) 
     return median_edge_length(vertices, edges)
 
 
+@heap_allocation()
 def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> RefineResult:
     """Refine the planar regions of a mesh (GSPlane Mesh Layout Refinement).
 

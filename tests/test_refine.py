@@ -399,3 +399,22 @@ def test_boundary_vertex_whose_move_would_flip_a_face_is_pinned():
     new = res.faces[~kept]
     tri = res.vertices[new]
     assert np.all(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0)
+
+
+def test_heap_allocation_nests_and_refine_runs_inside_it():
+    """The allocator setting is scoped: nested uses count down to zero, and refine (which enters it
+    itself) gives the same result inside an outer one."""
+    from planemesh import _alloc
+
+    v, f = grid_plane(30, 30, spacing=0.05)
+    v = v + np.random.default_rng(0).normal(0, 0.002, v.shape) * [0, 0, 1]
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)])
+    plain = refine((v, f), planes)
+    with _alloc.heap_allocation():
+        with _alloc.heap_allocation():
+            big = np.ones(8_000_000)  # above glibc's largest mmap threshold
+            inside = refine((v, f), planes)
+        assert _alloc._depth in (0, 1) and big.sum() == 8_000_000
+    assert _alloc._depth == 0
+    np.testing.assert_array_equal(plain.faces, inside.faces)
+    np.testing.assert_array_equal(plain.vertices, inside.vertices)

@@ -31,6 +31,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+from scipy import ndimage
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .config import RefineConfig
@@ -141,9 +144,17 @@ def _ids_by_label(label: np.ndarray, k: int) -> list[np.ndarray]:
 class _SlabIndex:
     """Vertices bucketed in a coarse grid, to find those within a distance of a plane without
     measuring all of them: only cells whose centre is within that distance plus half a cell
-    diagonal are opened, then their vertices are measured exactly."""
+    diagonal are opened, then their vertices are measured exactly.
 
-    def __init__(self, vertices: np.ndarray, cells: int = 64):
+    With ``edges``, a band can also be cut down to the cells connected (through band cells) to
+    given vertices: a path of mesh edges between vertices of the band only steps between
+    neighbouring band cells, or between the cells of an edge longer than a cell (those cell pairs
+    are linked explicitly), so vertices of the other cells cannot be reached from them.  Coplanar
+    planes apart from each other (tables at one height, the floors of a building's rooms) then
+    each measure their own part of the slab, not all of it.
+    """
+
+    def __init__(self, vertices: np.ndarray, edges: np.ndarray | None = None, cells: int = 64):
         self.vertices = vertices
         lo = vertices.min(axis=0)
         size = float(np.ptp(vertices, axis=0).max()) / cells or 1.0
@@ -154,16 +165,61 @@ class _SlabIndex:
         ks = key[self.order]
         first = np.r_[True, ks[1:] != ks[:-1]]
         self.starts = np.flatnonzero(first)
+        self.cell_of = np.empty(len(key), dtype=np.int64)  # each vertex's occupied cell
+        self.cell_of[self.order] = np.cumsum(first) - 1
         self.counts = np.diff(np.r_[self.starts, ks.size])
         cell = ks[self.starts]
         cijk = np.stack([cell // (dims[1] * dims[2]), (cell // dims[2]) % dims[1], cell % dims[2]], axis=1)
         self.centres = lo + (cijk + 0.5) * size
         self.reach = 0.5 * np.sqrt(3.0) * size
+        self.cijk = cijk
+        self.links = None
+        if edges is not None:
+            self.links = self._long_edge_links(cell, ijk, key, edges)
 
-    def band(self, equation: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(ids, signed distances)`` of the vertices within ``r`` of the plane ``equation``."""
+    @staticmethod
+    def _long_edge_links(cell, ijk, key, edges) -> np.ndarray:
+        """(P, 2) pairs of occupied cells joined by an edge but not neighbours (edges longer than a cell)."""
+        if len(edges) == 0:
+            return np.zeros((0, 2), dtype=np.int64)
+        a, b = edges[:, 0], edges[:, 1]
+        far = np.zeros(len(edges), dtype=bool)
+        for axis in range(3):  # 1-D gathers of small ints: cheap over all edges
+            c = ijk[:, axis].astype(np.int16)
+            far |= np.abs(c[a] - c[b]) > 1
+        return np.searchsorted(cell, key[edges[far]]).reshape(-1, 2)
+
+    def _cells(self, equation: np.ndarray, r: float, near: np.ndarray | None) -> np.ndarray:
         dc = self.centres @ equation[:3] + equation[3]
         cells = np.flatnonzero(np.abs(dc) <= r + self.reach)
+        if near is None or self.links is None or cells.size < 2:
+            return cells
+        # components of the band cells (26-connected in the grid, plus the long-edge links)
+        c = self.cijk[cells]
+        lo = c.min(axis=0)
+        grid = np.zeros(tuple(c.max(axis=0) - lo + 1), dtype=bool)
+        at = tuple((c - lo).T)
+        grid[at] = True
+        lab, n = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+        comp = lab[at] - 1
+        if len(self.links):
+            local = np.full(len(self.centres), -1, dtype=np.int64)
+            local[cells] = comp
+            la, lb = local[self.links[:, 0]], local[self.links[:, 1]]
+            both = (la >= 0) & (lb >= 0) & (la != lb)
+            if both.any():
+                g = sp.coo_matrix((np.ones(int(both.sum()), dtype=bool), (la[both], lb[both])), shape=(n, n))
+                comp = connected_components(g, directed=False)[1][comp]
+        held = np.zeros(n, dtype=bool)
+        mine = np.zeros(len(self.centres), dtype=bool)
+        mine[self.cell_of[near]] = True
+        held[comp[mine[cells]]] = True
+        return cells[held[comp]]
+
+    def band(self, equation: np.ndarray, r: float, near: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(ids, signed distances)`` of the vertices within ``r`` of the plane ``equation``;
+        with ``near`` (vertex ids), only those in cells the band connects to theirs."""
+        cells = self._cells(equation, r, near)
         counts = self.counts[cells]
         at = np.repeat(self.starts[cells] - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
         ids = np.sort(self.order[at])
@@ -217,7 +273,7 @@ def assign_vertices_to_planes(
     seed_mask = np.zeros(n, dtype=bool)
     tolerance = np.zeros(k_planes)
     has_faces = topology.vertex_face_count > 0
-    slabs = _SlabIndex(vertices)
+    slabs = _SlabIndex(vertices, topology.edges)
     by_seed = _ids_by_label(seed_label, k_planes)
     for k in range(k_planes):
         plane = planes.planes[k]
@@ -244,7 +300,7 @@ def assign_vertices_to_planes(
         for k in range(k_planes):
             # each plane looks only at the vertices within its tolerance (a slab of the mesh), not at all
             # of them: the cost follows the planes' sizes, not planes x vertices
-            cand, dist = slabs.band(eq[k], tolerance[k])
+            cand, dist = slabs.band(eq[k], tolerance[k], near=by_label[k])
             ok = open_label[cand] & (np.abs(normals[cand] @ eq[k, :3]) >= cos_min)
             cand, dist = cand[ok], np.abs(dist[ok])
             # ``cand`` holds unlabelled vertices only, so it is disjoint from the plane's labelled ones

@@ -99,3 +99,64 @@ def test_empty_inputs():
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
     res = assign_vertices_to_planes(np.zeros((0, 3)), build_topology(0, np.zeros((0, 3), int)), planes, voxel_size=1.0)
     assert res.vertex_plane.shape == (0,) and res.tolerance.shape == (1,)
+
+
+def _two_sheets(gap: float, bridge: bool):
+    """Two coplanar 1 m sheets in z = 0, ``gap`` apart along x, optionally joined by one long sliver."""
+    va, fa = grid_plane(10, 10, spacing=0.1)
+    vb = va + [1.0 + gap, 0.0, 0.0]
+    v = np.vstack([va, vb])
+    f = [fa, fa + len(va)]
+    if bridge:  # corner (1, 0) of A to corner (0, 0) and (0, 0.1) of B
+        f.append(np.array([[110, 121, 122]]))
+    return v, np.vstack(f)
+
+
+def test_slab_band_follows_connectivity_not_just_the_plane():
+    """The band of a plane cut down to the cells linked to given vertices drops a coplanar sheet
+    the mesh does not join, and keeps it when one long edge (longer than a grid cell) joins it."""
+    from planemesh.assign import _SlabIndex
+
+    eq = np.array([0.0, 0.0, 1.0, 0.0])
+    for bridge in (False, True):
+        v, f = _two_sheets(3.0, bridge)
+        topo = build_topology(len(v), f)
+        index = _SlabIndex(v, topo.edges)
+        all_ids, _ = index.band(eq, 0.01)
+        assert len(all_ids) == len(v)  # the plain band: both sheets
+        ids, dist = index.band(eq, 0.01, near=np.array([0]))
+        in_b = ids >= 121
+        assert np.all(dist == 0) and (ids < 121).sum() == 121
+        assert in_b.any() == bridge
+        assert not bridge or in_b.sum() == 121
+
+
+def test_connected_band_gives_the_same_assignment(room):
+    """Two copies of a room side by side with their planes (coplanar twins): assignment with the
+    connectivity-cut bands equals the one that measures whole slabs."""
+    from planemesh import assign as assign_mod
+
+    ext = np.ptp(room.vertices, axis=0)
+    shift = np.array([ext[0] + 0.5, 0.0, 0.0])
+    v = np.vstack([room.vertices, room.vertices + shift])
+    f = np.vstack([room.faces, room.faces + len(room.vertices)])
+    base = scene_planes(room, point_fraction=0.05, seed=3)
+    twins = [
+        Plane(id=i, normal=p.normal, offset=p.offset - float(np.asarray(p.normal) @ s), points=p.points + s)
+        for i, (p, s) in enumerate((p, s) for s in (0 * shift, shift) for p in base)
+    ]
+    planes = PlaneSet(twins)
+    topo = build_topology(len(v), f)
+    cut = assign_vertices_to_planes(v, topo, planes, voxel_size=room.voxel_size)
+    band = assign_mod._SlabIndex.band
+    try:
+        assign_mod._SlabIndex.band = lambda self, eq, r, near=None: band(self, eq, r)
+        whole = assign_vertices_to_planes(v, topo, planes, voxel_size=room.voxel_size)
+    finally:
+        assign_mod._SlabIndex.band = band
+    np.testing.assert_array_equal(cut.vertex_plane, whole.vertex_plane)
+    # each copy's vertices went to that copy's planes
+    k = len(base)
+    lab = cut.vertex_plane
+    n = len(room.vertices)
+    assert np.all(lab[:n][lab[:n] >= 0] < k) and np.all(lab[n:][lab[n:] >= 0] >= k)

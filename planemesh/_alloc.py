@@ -9,7 +9,13 @@ heap instead and are reused; on leaving, the settings glibc's own adaptive rule 
 large block has been freed are set (mmap threshold 32 MB, trim threshold twice that) and the
 freed heap is handed back to the system with ``malloc_trim``.
 
-Elsewhere (another libc, macOS, Windows) this does nothing.
+numpy also asks the kernel for transparent huge pages on its large arrays (``madvise``).  Where the
+kernel's THP defrag setting is ``madvise`` (a common default), each such first touch may stall on
+direct memory compaction: on this project's 2-core benchmark VM that took refine on the 1.8M-vertex
+scene from 10.2 s to 12.1 s (the 226k scene unchanged).  Since the heap is reused, huge pages save
+little here, so numpy's hint is switched off inside the context and put back after.
+
+Elsewhere (another libc, macOS, Windows) the allocator part does nothing.
 """
 
 from __future__ import annotations
@@ -30,6 +36,17 @@ _MMAP_MAX_DEFAULT = 65536
 _lock = threading.Lock()
 _depth = 0
 _libc = None
+_hugepage_before = None
+
+
+def _set_numpy_hugepage(enabled: bool):
+    """numpy's huge-page hint (private API, hence guarded); returns the previous state or None."""
+    try:
+        from numpy._core import multiarray
+    except ImportError:  # numpy < 2
+        from numpy.core import multiarray
+    setter = getattr(multiarray, "_set_madvise_hugepage", None)
+    return None if setter is None else bool(setter(enabled))
 
 
 def _glibc():
@@ -50,15 +67,14 @@ def _glibc():
 @contextlib.contextmanager
 def heap_allocation():
     """Context in which large allocations are served from the (reused) heap; nests."""
-    global _depth
+    global _depth, _hugepage_before
     lib = _glibc()
-    if lib is None:
-        yield
-        return
     with _lock:
         if _depth == 0:
-            lib.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
-            lib.mallopt(_M_MMAP_MAX, 0)
+            _hugepage_before = _set_numpy_hugepage(False)
+            if lib is not None:
+                lib.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
+                lib.mallopt(_M_MMAP_MAX, 0)
         _depth += 1
     try:
         yield
@@ -66,7 +82,10 @@ def heap_allocation():
         with _lock:
             _depth -= 1
             if _depth == 0:
-                lib.mallopt(_M_MMAP_MAX, _MMAP_MAX_DEFAULT)
-                lib.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX)
-                lib.mallopt(_M_TRIM_THRESHOLD, 2 * _MMAP_THRESHOLD_MAX)
-                lib.malloc_trim(0)
+                if _hugepage_before is not None:
+                    _set_numpy_hugepage(_hugepage_before)
+                if lib is not None:
+                    lib.mallopt(_M_MMAP_MAX, _MMAP_MAX_DEFAULT)
+                    lib.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX)
+                    lib.mallopt(_M_TRIM_THRESHOLD, 2 * _MMAP_THRESHOLD_MAX)
+                    lib.malloc_trim(0)

@@ -410,11 +410,19 @@ def test_heap_allocation_nests_and_refine_runs_inside_it():
     v = v + np.random.default_rng(0).normal(0, 0.002, v.shape) * [0, 0, 1]
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)])
     plain = refine((v, f), planes)
+
+    def hugepage_hint():  # read numpy's huge-page hint without changing it
+        state = _alloc._set_numpy_hugepage(True)
+        _alloc._set_numpy_hugepage(state)
+        return state
+
+    before = hugepage_hint()
     with _alloc.heap_allocation():
+        assert hugepage_hint() is False
         with _alloc.heap_allocation():
             big = np.ones(8_000_000)  # above glibc's largest mmap threshold
             inside = refine((v, f), planes)
-        assert _alloc._depth in (0, 1) and big.sum() == 8_000_000
-    assert _alloc._depth == 0
+        assert _alloc._depth == 1 and big.sum() == 8_000_000
+    assert _alloc._depth == 0 and hugepage_hint() == before
     np.testing.assert_array_equal(plain.faces, inside.faces)
     np.testing.assert_array_equal(plain.vertices, inside.vertices)

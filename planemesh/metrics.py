@@ -276,8 +276,9 @@ def mesh_quality(
         flab = labels[jf[planar_f]]
         cons = np.abs(np.einsum("ij,ij->i", unit[planar_f], eq[flab, :3]))
         wts = area2[planar_f]
-        # area-weighted: uniform surface samples near the planes (fair across vertex densities)
-        samp = sample_surface(v, f, radius / 2, seed=3)
+        # area-weighted: uniform surface samples near the planes, without the vertices (which would
+        # weigh a dense mesh by its vertex count again)
+        samp = sample_surface(v, f, radius / 2, seed=3, with_vertices=False)
         ds, js = tree.query(samp, k=1, distance_upper_bound=radius)
         hit = np.isfinite(ds)
         slab = labels[js[hit]]

@@ -54,8 +54,11 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
     return 0.5 * float(np.linalg.norm(face_normals(vertices, faces), axis=1).sum())
 
 
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, spacing: float, *, seed: int = 0) -> np.ndarray:
-    """About one point per ``spacing**2`` of area, plus every vertex (deterministic)."""
+def sample_surface(
+    vertices: np.ndarray, faces: np.ndarray, spacing: float, *, seed: int = 0, with_vertices: bool = True
+) -> np.ndarray:
+    """About one point per ``spacing**2`` of area (deterministic), plus every used vertex unless
+    ``with_vertices`` is False (then the samples are uniform by area whatever the vertex density)."""
     rng = np.random.default_rng(seed)
     area = 0.5 * np.linalg.norm(face_normals(vertices, faces), axis=1)
     count = rng.poisson(area / spacing**2)
@@ -64,7 +67,7 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, spacing: float, *, s
     s = np.sqrt(r1)
     tri = vertices[faces[owner]]
     pts = (1 - s)[:, None] * tri[:, 0] + (s * (1 - r2))[:, None] * tri[:, 1] + (s * r2)[:, None] * tri[:, 2]
-    return np.vstack([vertices[np.unique(faces)], pts])
+    return np.vstack([vertices[np.unique(faces)], pts]) if with_vertices else pts
 
 
 def hausdorff_distance(mesh_a, mesh_b, spacing: float) -> float:

@@ -297,6 +297,8 @@ def assign_vertices_to_planes(
         grown = np.full(n, -1, dtype=np.int64)
         open_label = (label < 0) & ~blocked
         by_label = _ids_by_label(label, k_planes)
+        group = _twin_groups(vertices, eq, tolerance, by_label)
+        contested = np.zeros(n, dtype=bool)
         for k in range(k_planes):
             # each plane looks only at the vertices within its tolerance (a slab of the mesh), not at all
             # of them: the cost follows the planes' sizes, not planes x vertices
@@ -311,9 +313,14 @@ def assign_vertices_to_planes(
             has_seed[comp[label[ids] == k]] = True
             reach = ids[has_seed[comp] & (label[ids] < 0)]
             d = dist[np.searchsorted(cand, reach)]  # every reached vertex comes from ``cand`` (sorted)
+            held = grown[reach]
+            twin = held >= 0
+            twin[twin] = group[held[twin]] == group[k]
+            contested[reach[twin]] = True
             closer = d < best[reach]
             best[reach[closer]] = d[closer]
             grown[reach[closer]] = k
+        _split_twins(vertices, grown, contested, group, by_label)
         take = grown >= 0
         label[take] = grown[take]
 
@@ -327,6 +334,53 @@ def assign_vertices_to_planes(
             label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
     label[~has_faces] = -1  # vertices no face uses are not part of any surface
     return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta)
+
+
+def _twin_groups(vertices, eq, tolerance, by_label, angle_deg: float = 2.0, samples: int = 64) -> np.ndarray:
+    """(K,) group of each plane: planes that are the same surface within their tolerances (normals
+    within ``angle_deg``, same orientation, each one's seeds within the other's tolerance) share a
+    group; the rest are alone.
+
+    Such twins (a floor found twice by a detector, one plane per tile of a split surface) reach the
+    same vertices, and the nearest-plane rule would deal those out by noise: a speckle of tiny
+    regions.  :func:`_split_twins` divides them by their seeds instead.
+    """
+    k = len(eq)
+    group = np.arange(k)
+    seeded = np.flatnonzero([len(s) > 0 for s in by_label])
+    if seeded.size < 2:
+        return group
+    cos = eq[seeded, :3] @ eq[seeded, :3].T
+    ii, jj = np.nonzero(np.triu(cos >= math.cos(math.radians(angle_deg)), 1))
+    if ii.size == 0:
+        return group
+    # a few seeds of each plane, evenly spread over its list (ascending ids follow the mesh order)
+    pick = np.stack([by_label[p][np.linspace(0, len(by_label[p]) - 1, samples).astype(np.int64)] for p in seeded])
+    pts = vertices[pick]  # (S, samples, 3)
+    a, b = seeded[ii], seeded[jj]
+    d_ab = np.median(np.abs(np.einsum("psk,pk->ps", pts[ii], eq[b, :3]) + eq[b, 3][:, None]), axis=1)
+    d_ba = np.median(np.abs(np.einsum("psk,pk->ps", pts[jj], eq[a, :3]) + eq[a, 3][:, None]), axis=1)
+    lim = np.minimum(tolerance[a], tolerance[b])
+    same = (d_ab <= lim) & (d_ba <= lim)
+    if not same.any():
+        return group
+    g = sp.coo_matrix((np.ones(int(same.sum()), dtype=bool), (a[same], b[same])), shape=(k, k))
+    return connected_components(g, directed=False)[1].astype(np.int64)
+
+
+def _split_twins(vertices, grown, contested, group, by_label, max_seeds: int = 20_000) -> None:
+    """Give each vertex that twin planes both reached to the twin with the nearest seed (in place)."""
+    idx = np.flatnonzero(contested & (grown >= 0))
+    if idx.size == 0:
+        return
+    gid = group[grown[idx]]
+    for g in np.unique(gid).tolist():
+        members = np.flatnonzero(group == g)
+        seeds = [by_label[m][:: max(1, len(by_label[m]) // max_seeds)] for m in members.tolist()]
+        owner = np.concatenate([np.full(len(s), m, dtype=np.int64) for m, s in zip(members.tolist(), seeds)])
+        at = idx[gid == g]
+        _, nearest = cKDTree(vertices[np.concatenate(seeds)]).query(vertices[at], k=1)
+        grown[at] = owner[nearest]
 
 
 def _open_regions(topology, label):

@@ -128,6 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="leave vertices between two planes where they are (default: onto the planes' common line)",
     )
+    r.add_argument(
+        "--keep-flaps",
+        action="store_true",
+        help="leave the curled flaps along open borders next to a plane where they are (default: onto the plane)",
+    )
     r.add_argument("--report", metavar="JSON", help="write a per-patch report")
     r.add_argument("--png", metavar="PNG", help="write a before/after picture (planes coloured, wireframe)")
     r.add_argument("--save-planes", metavar="JSON", help="with detection: also write the detected planes.json")
@@ -305,6 +310,7 @@ def _cmd_refine(args) -> int:
         open_boundary_tolerance_factor=args.open_boundary_tolerance,
         merge_seams=not args.keep_seams,
         snap_creases=not args.soft_creases,
+        snap_flaps=not args.keep_flaps,
         workers=args.workers,
         strict=args.strict,
         progress=not args.quiet,

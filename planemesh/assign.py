@@ -408,10 +408,26 @@ def _open_regions(topology, label):
 
 def _absorb_islands(vertices, topology, label, eq, tolerance, max_size):
     """Step 3: give small enclosed unassigned islands to the single plane around them."""
+    ids, plane = island_planes(vertices, topology, label, eq, tolerance, max_size)
+    out = label.copy()
+    out[ids] = plane
+    return out
+
+
+def island_planes(vertices, topology, label, eq, tolerance, max_size, *, open_border: bool = False, reach: float = 2.0):
+    """Small unassigned islands bordered by one plane only, within ``reach`` times its tolerance of
+    it: ``(vertex ids, plane of each)``.
+
+    ``open_border=False``: the islands enclosed by their plane (none of their vertices on an open
+    boundary of the mesh), which :func:`assign_vertices_to_planes` gives to it.  True: only those that
+    touch an open boundary instead, the curled flaps at the edge of a scan that the refinement snaps
+    onto the plane without labelling them.
+    """
     free = label < 0
+    none = np.zeros(0, dtype=np.int64)
     ids, comp, n_comp = subgraph_components(topology, free)
     if n_comp == 0:
-        return label
+        return none, none
     size = np.bincount(comp, minlength=n_comp)
     comp_of = np.full(len(label), -1, dtype=np.int64)
     comp_of[ids] = comp
@@ -428,16 +444,14 @@ def _absorb_islands(vertices, topology, label, eq, tolerance, max_size):
     touches_open = np.zeros(n_comp, dtype=bool)
     open_v = topology.open_vertex_mask
     touches_open[comp[open_v[ids]]] = True
-    cand = (hi >= 0) & (lo == hi) & (size <= max_size) & ~touches_open
+    cand = (hi >= 0) & (lo == hi) & (size <= max_size) & (touches_open == open_border)
     if not cand.any():
-        return label
+        return none, none
     plane = np.where(cand, hi, 0)
     vplane = plane[comp]
     dist = np.abs(np.einsum("ij,ij->i", vertices[ids], eq[vplane, :3]) + eq[vplane, 3])
     worst = np.zeros(n_comp)
     np.maximum.at(worst, comp, dist)
-    cand &= worst <= 2.0 * tolerance[plane]
-    out = label.copy()
+    cand &= worst <= reach * tolerance[plane]
     take = cand[comp]
-    out[ids[take]] = plane[comp[take]]
-    return out
+    return ids[take], plane[comp[take]]

@@ -90,6 +90,10 @@ class RefineConfig:
         With ``snap_leftovers``: unassigned vertices between two or three planes (where a wall
         meets the floor, a room's corner) move onto the planes' common line or point, where that
         is within the planes' tolerances and flips no face: sharp corners instead of a noisy bevel.
+    snap_flaps : bool
+        With ``snap_leftovers``: small unassigned islands (at most ``max_island_vertices``) that
+        touch an open boundary of the mesh and border one plane only, within 3τ of it (the curled
+        edge of a scan along a hole or the scan's end), move onto that plane where that flips no face.
     merge_seams : bool
         After stitching, drop the seams between refined patches of one plane (tiles, quarters,
         repaired parts): vertices whose faces are all new faces on their plane are removed and
@@ -139,6 +143,7 @@ class RefineConfig:
     flip_repair_rounds: int = 8
     snap_leftovers: bool = True
     snap_creases: bool = True
+    snap_flaps: bool = True
     merge_seams: bool = True
     weld_duplicates: bool | None = None
     workers: int | None = None

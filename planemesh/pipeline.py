@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from ._alloc import heap_allocation
 from ._progress import progress_bar
-from .assign import assign_vertices_to_planes
+from .assign import assign_vertices_to_planes, island_planes
 from .config import RefineConfig
 from .errors import PatchError, PlanesSchemaError
 from .io import as_mesh_arrays
@@ -365,9 +365,7 @@ def refine(mesh, planes: PlaneSet, *, config: RefineConfig | None = None) -> Ref
             assignment.vertex_plane,
             planes,
             guard.scale2,
-            extra=_crease_targets(vertices, topology, assignment.vertex_plane, planes, assignment.tolerance)
-            if config.snap_creases
-            else None,
+            extra=_leftover_targets(vertices, topology, assignment, planes, config),
         )
         if config.snap_leftovers
         else None
@@ -836,6 +834,29 @@ def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float,
     if not ids:
         return None
     return np.concatenate(ids), np.vstack(where), np.concatenate(plane)
+
+
+def _leftover_targets(vertices, topology, assignment, planes, config):
+    """Unassigned vertices to move with the leftovers: ``(ids, targets)`` of the creases
+    (:func:`_crease_targets`, with ``config.snap_creases``) and of the curled flaps at open
+    borders of the mesh, small unassigned islands bordered by one plane only and within three times
+    its tolerance (a curl grows towards the border), which go onto that plane (with
+    ``config.snap_flaps``)."""
+    ids, targets = [np.zeros(0, dtype=np.int64)], [np.zeros((0, 3))]
+    label, tol = assignment.vertex_plane, assignment.tolerance
+    if config.snap_creases:
+        i, t = _crease_targets(vertices, topology, label, planes, tol)
+        ids.append(i)
+        targets.append(t)
+    if config.snap_flaps and config.max_island_vertices > 0:
+        eq = planes.as_array()
+        i, k = island_planes(
+            vertices, topology, label, eq, tol, config.max_island_vertices, open_border=True, reach=3.0
+        )
+        p = vertices[i]
+        ids.append(i)
+        targets.append(p - (np.einsum("ij,ij->i", p, eq[k, :3]) + eq[k, 3])[:, None] * eq[k, :3])
+    return np.concatenate(ids), np.vstack(targets)
 
 
 def _crease_targets(vertices, topology, vertex_plane, planes, tolerance, min_angle_deg: float = 20.0):

@@ -160,3 +160,33 @@ def test_connected_band_gives_the_same_assignment(room):
     lab = cut.vertex_plane
     n = len(room.vertices)
     assert np.all(lab[:n][lab[:n] >= 0] < k) and np.all(lab[n:][lab[n:] >= 0] >= k)
+
+
+def _components_per_label(v, f, label, k):
+    from planemesh.topology import subgraph_components
+
+    _, _, n = subgraph_components(build_topology(len(v), f), label == k)
+    return n
+
+
+def test_twin_planes_split_a_floor_into_two_regions_not_a_speckle():
+    """Two near-identical planes for one noisy floor (a detector found it twice), each with member
+    points on its own half: each takes one coherent region, instead of the vertices between being
+    dealt out by noise to the nearest of two planes 1 mm apart."""
+    rng = np.random.default_rng(0)
+    v, f = grid_plane(60, 30, spacing=0.02)
+    v = v + rng.normal(0, 0.002, v.shape) * [0, 0, 1]
+    left, right = v[v[:, 0] < 0.2], v[v[:, 0] > 1.0]
+    tilt = np.array([np.sin(np.radians(0.03)), 0.0, np.cos(np.radians(0.03))])
+    planes = PlaneSet(
+        [
+            Plane(id=0, normal=[0, 0, 1], offset=0.0, points=left[::3]),
+            Plane(id=1, normal=tilt, offset=-0.001, points=right[::3]),
+        ]
+    )
+    res = _assign(v, f, planes, 0.02, config=RefineConfig(max_distance=0.008))
+    lab = res.vertex_plane
+    assert (lab >= 0).mean() > 0.97
+    assert _components_per_label(v, f, lab, 0) == 1 and _components_per_label(v, f, lab, 1) == 1
+    # the split follows the seeds: left half to plane 0, right half to plane 1
+    assert np.all(lab[v[:, 0] < 0.3] != 1) and np.all(lab[v[:, 0] > 0.9] != 0)

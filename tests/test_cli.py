@@ -74,9 +74,9 @@ def test_seam_and_crease_options_reach_the_library(tmp_path, inputs, monkeypatch
     mesh, planes = inputs
     assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "a.ply"), "-q"]) == 0
     argv = ["refine", str(mesh), str(planes), "-o", str(tmp_path / "b.ply"), "-q", "--keep-seams", "--soft-creases"]
-    assert main(argv) == 0
-    assert (seen[0].merge_seams, seen[0].snap_creases) == (True, True)
-    assert (seen[1].merge_seams, seen[1].snap_creases) == (False, False)
+    assert main(argv + ["--keep-flaps"]) == 0
+    assert (seen[0].merge_seams, seen[0].snap_creases, seen[0].snap_flaps) == (True, True, True)
+    assert (seen[1].merge_seams, seen[1].snap_creases, seen[1].snap_flaps) == (False, False, False)
 
 
 def _bad(capsys, argv, match, tmp_path):

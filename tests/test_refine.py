@@ -382,7 +382,8 @@ def test_boundary_vertex_whose_move_would_flip_a_face_is_pinned():
     f = np.vstack([f, [[b, p, a], [b, c, q], [b, q, p]]])
     pts = np.vstack([np.delete(v[:49], b, axis=0), [[0, 3, 0]]])
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0, points=pts)])
-    cfg = dict(voxel_size=0.2, grow=False, max_distance=0.3, open_boundary_tolerance_factor=0)
+    # (p and q, off the floor at its open border, would otherwise be snapped onto it as a flap)
+    cfg = dict(voxel_size=0.2, grow=False, max_distance=0.3, open_boundary_tolerance_factor=0, snap_flaps=False)
     res = refine((v, f), planes, config=RefineConfig(fill_hole_area_factor=0, **cfg))
     (patch,) = [x for x in res.patches if x.status == "refined"]
     assert patch.n_pinned_vertices == 1 and res.n_patches_skipped == 0
@@ -426,3 +427,28 @@ def test_heap_allocation_nests_and_refine_runs_inside_it():
     assert _alloc._depth == 0 and hugepage_hint() == before
     np.testing.assert_array_equal(plain.faces, inside.faces)
     np.testing.assert_array_equal(plain.vertices, inside.vertices)
+
+
+def test_curled_flap_at_an_open_border_goes_onto_the_plane():
+    """A corner of a floor's open border curls up beyond the tolerance (the ragged end of a scan):
+    it stays unassigned, and is moved onto the floor, flipping nothing; ``snap_flaps=False`` leaves it."""
+    v, f = grid_plane(20, 20, spacing=0.05)
+    v = v.copy()
+    ij = np.stack(np.meshgrid(np.arange(21), np.arange(21), indexing="ij"), -1).reshape(-1, 2)
+    flap = (ij[:, 0] >= 18) & (ij[:, 1] >= 18)  # a 3 x 3 corner on the border
+    v[flap, 2] = 0.02 + 0.005 * (ij[flap, 0] - 18)
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0, points=v[~flap])])
+    base = dict(voxel_size=0.05, max_distance=0.01, grow=False)
+    on = refine((v, f), planes, config=RefineConfig(**base))
+    off = refine((v, f), planes, config=RefineConfig(snap_flaps=False, **base))
+    assert np.all(on.input_vertex_plane[flap] == -1)
+    check_refinement(v, f, planes, on)
+    for res, height in ((on, 0.0), (off, None)):
+        moved = np.isin(res.vertex_source, np.flatnonzero(flap))
+        z = res.vertices[moved, 2]
+        if height is None:
+            assert np.all(z >= 0.02)
+        else:
+            assert np.all(z == height) and moved.sum() == flap.sum()
+        tri = res.vertices[res.faces]
+        assert np.all(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0)

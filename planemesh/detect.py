@@ -135,20 +135,30 @@ def _face_adjacency(topology) -> sp.csr_matrix:
     return sp.coo_matrix((np.ones(2 * a.size, bool), (np.r_[a, b], np.r_[b, a])), shape=(m, m)).tocsr()
 
 
-def _grow(seed, adj, fn, cent, tri, area, free, cos_min, tau):
-    """Grow one region from ``seed``; returns (face ids, plane)."""
+def _distinct(ids: np.ndarray, scratch: np.ndarray) -> np.ndarray:
+    """``ids`` without repeats (in no particular order), through a scratch array of the full size
+    instead of a sort; ``scratch`` is left as it was."""
+    pos = np.arange(ids.size)
+    scratch[ids] = pos
+    out = ids[scratch[ids] == pos]  # the last occurrence of each id
+    scratch[ids] = -1
+    return out
+
+
+def _grow(seed, adj, fn, cent, tri, area, free, cos_min, tau, in_region, scratch):
+    """Grow one region from ``seed``; returns (face ids, plane).  ``in_region`` (all False) and
+    ``scratch`` (all -1) are full-size work arrays, given back as they came."""
     n = fn[seed].copy()
     c = cent[seed].copy()
     plane = np.r_[n, -n @ c]
     region = np.array([seed])
-    in_region = np.zeros(len(fn), dtype=bool)
     in_region[seed] = True
     frontier = region
     refit_at = 8
     tau_eff = tau
     while frontier.size:
-        nb = np.unique(gather_rows(adj, frontier)[0])
-        nb = nb[free[nb] & ~in_region[nb]]
+        nb = gather_rows(adj, frontier)[0]
+        nb = np.sort(_distinct(nb[free[nb] & ~in_region[nb]], scratch))
         if nb.size == 0:
             break
         ok = np.abs(fn[nb] @ plane[:3]) >= cos_min
@@ -166,6 +176,7 @@ def _grow(seed, adj, fn, cent, tri, area, free, cos_min, tau):
             # noisier surfaces (far from a depth sensor) get a wider band, up to 4x the base
             res = np.abs(tri[region] @ plane[:3] + plane[3])
             tau_eff = float(np.clip(3.0 * 1.4826 * np.median(res), tau, 4.0 * tau))
+    in_region[region] = False
     return region, plane
 
 
@@ -271,6 +282,8 @@ def detect_planes(mesh, *, config: DetectConfig | None = None) -> DetectResult:
     valid = area > 0
     free = valid.copy()
     tried = ~valid
+    in_region = np.zeros(len(faces), dtype=bool)  # work arrays of _grow
+    scratch = np.full(len(faces), -1, dtype=np.int64)
     seeds = np.argsort(-flatness, kind="stable")
     seeds = seeds[flatness[seeds] >= math.cos(math.radians(config.angle_deg / 2))]
     regions = []
@@ -286,7 +299,7 @@ def detect_planes(mesh, *, config: DetectConfig | None = None) -> DetectResult:
                 continue
             bar.update(pos - shown)
             shown = pos
-            region, plane = _grow(s, adj, fn, cent, tri, area, free, cos_min, tau)
+            region, plane = _grow(s, adj, fn, cent, tri, area, free, cos_min, tau, in_region, scratch)
             tried[region] = True
             a = float(area[region].sum())
             if a >= min_area and not _is_curved(vertices[np.unique(faces[region])], plane, delta):
@@ -363,24 +376,31 @@ def _mark_supportive(regions, vertices, faces, topo, face_plane, config, delta):
     rings = int(np.clip(np.ceil(2 * height / max(delta, 1e-12)), 3, 40))
     vadj = topo.adjacency
     side = np.zeros(len(regions))
+    # work arrays, put back after each region: the rings cost what they reach, not the mesh size
+    blocked = np.zeros(len(vertices), dtype=bool)  # on the plane's region, or reached already
+    scratch = np.full(len(vertices), -1, dtype=np.int64)
     for k, r in enumerate(regions):
         n, d = r.equation[:3], r.equation[3]
         hole_vertices = _hole_vertices(vertices, topo, r.face_ids)
         if hole_vertices.size == 0:
             continue
-        on_plane = np.zeros(len(vertices), dtype=bool)
-        on_plane[np.unique(faces[r.face_ids])] = True
-        reach = np.zeros(len(vertices), dtype=bool)
-        reach[hole_vertices] = True
-        frontier = reach.copy()
+        on_plane = np.unique(faces[r.face_ids])
+        blocked[on_plane] = True
+        frontier = hole_vertices
+        blocked[frontier] = True
+        found = []
         for _ in range(rings):
-            nxt = (vadj @ frontier.astype(np.int8)) > 0
-            nxt &= ~reach & ~on_plane
-            if not nxt.any():
+            nb = gather_rows(vadj, frontier)[0]
+            frontier = _distinct(nb[~blocked[nb]], scratch)
+            if frontier.size == 0:
                 break
-            reach |= nxt
-            frontier = nxt
-        ids = np.flatnonzero(reach & ~on_plane)
+            blocked[frontier] = True
+            found.append(frontier)
+        blocked[on_plane] = False
+        blocked[hole_vertices] = False
+        # the hole vertices are on the plane's region: only the rings around them count
+        ids = np.concatenate(found) if found else np.zeros(0, dtype=np.int64)
+        blocked[ids] = False
         if ids.size == 0:
             continue
         h = vertices[ids] @ n + d

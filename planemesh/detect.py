@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from ._alloc import heap_allocation
 from ._progress import progress_bar
@@ -308,7 +309,7 @@ def detect_planes(mesh, *, config: DetectConfig | None = None) -> DetectResult:
         bar.update(pos - shown)
     finally:
         bar.close()
-    regions = _merge_coplanar(regions, adj, vertices, faces, area, config, tau)
+    regions = _merge_coplanar(regions, adj, vertices, faces, area, config, tau, topo, delta)
     out = []
     face_plane = np.full(len(faces), -1, dtype=np.int64)
     for region, plane in regions:
@@ -322,8 +323,45 @@ def detect_planes(mesh, *, config: DetectConfig | None = None) -> DetectResult:
     return DetectResult(planes, out, face_plane, up, delta)
 
 
-def _merge_coplanar(regions, adj, vertices, faces, area, config, tau):
-    """Union regions that touch and describe the same plane."""
+def _near_twins(regions, vertices, topo, tau, delta, angle_deg: float = 1.0, gap: float = 5.0) -> np.ndarray:
+    """(P, 2) pairs of regions that do not touch but are one surface: normals within ``angle_deg``,
+    the larger one's plane fits the smaller region about as well as its own plane does (median
+    distance at most 1.5 times its own plus the larger region's noise, and under ``tau / 2``), and
+    their boundaries come within ``gap * delta`` of each other (a floor cut in two by a strip of
+    faces the growth refused).  Left apart, such twins would compete for the same vertices when
+    the mesh is refined."""
+    eq = np.array([p for _, p in regions])
+    cos = np.abs(eq[:, :3] @ eq[:, :3].T)
+    ii, jj = np.nonzero(np.triu(cos >= math.cos(math.radians(angle_deg)), 1))
+    if ii.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    cache: dict[int, tuple] = {}
+
+    def info(i):
+        if i not in cache:
+            fe = topo.face_edges[regions[i][0]].ravel()
+            uniq, count = np.unique(fe, return_counts=True)
+            pts = vertices[np.unique(topo.faces[regions[i][0]])]
+            own = float(np.median(np.abs(pts @ eq[i, :3] + eq[i, 3])))
+            cache[i] = (pts, own, vertices[np.unique(topo.edges[uniq[count == 1]])])
+        return cache[i]
+
+    out = []
+    for i, j in zip(ii.tolist(), jj.tolist()):
+        (pi, oi, ri), (pj, oj, rj) = info(i), info(j)
+        (ps, os_, _), (b, ob) = ((pi, oi, ri), (j, oj)) if len(pi) <= len(pj) else ((pj, oj, rj), (i, oi))
+        fit = float(np.median(np.abs(ps @ eq[b, :3] + eq[b, 3])))
+        if fit > min(1.5 * os_ + 1.4826 * ob, tau / 2) or not (len(ri) and len(rj)):
+            continue
+        d, _ = cKDTree(rj).query(ri, k=1, distance_upper_bound=gap * delta)
+        if np.isfinite(d).any():
+            out.append((i, j))
+    return np.array(out, dtype=np.int64).reshape(-1, 2)
+
+
+def _merge_coplanar(regions, adj, vertices, faces, area, config, tau, topo=None, delta=None):
+    """Union regions that touch and describe the same plane, and (with ``topo`` and ``delta``) the
+    near twins that do not quite touch (:func:`_near_twins`)."""
     if len(regions) < 2:
         return regions
     k = len(regions)
@@ -334,6 +372,8 @@ def _merge_coplanar(regions, adj, vertices, faces, area, config, tau):
     a, b = label[coo.row], label[coo.col]
     touch = (a >= 0) & (b >= 0) & (a < b)
     pairs = np.unique(np.stack([a[touch], b[touch]], axis=1), axis=0) if touch.any() else np.zeros((0, 2), int)
+    if topo is not None and delta is not None:
+        pairs = np.vstack([pairs, _near_twins(regions, vertices, topo, tau, delta)])
     cos_merge = math.cos(math.radians(config.merge_angle_deg))
     parent = np.arange(k)
 

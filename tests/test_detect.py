@@ -103,3 +103,34 @@ def test_kinect_room_gives_sensible_planes(name):
     assert all(r.rms < 0.01 for r in found.regions)
     assert sum(r.area for r in found.regions) > 0.5
     assert found.regions[0].area > 0.3
+
+
+def _floor_cut_by_a_ridge(step: float):
+    """A 1.2 x 0.6 m floor (2 cm grid, 1 mm noise) cut in two by a one-column ridge that region
+    growing refuses; the right half is raised by ``step``."""
+    rng = np.random.default_rng(0)
+    v, f = grid_plane(60, 30, spacing=0.02)
+    v = v.copy()
+    v[:, 2] += rng.normal(0, 0.001, len(v))
+    col = np.round(v[:, 0] / 0.02).astype(int)
+    v[col == 30, 2] += 0.15
+    v[col > 30, 2] += step
+    return v, f, col
+
+
+def test_floor_cut_in_two_is_one_plane_but_a_step_is_two():
+    """Regions that do not touch but are one surface, close to each other, merge into one plane
+    (left apart they would compete for the same vertices in refine); a 2 cm step does not merge."""
+    for step, n_expected in ((0.0, 1), (0.02, 2)):
+        v, f, col = _floor_cut_by_a_ridge(step)
+        # unsmoothed normals: the regions stop at the ridge, two grid steps apart
+        res = detect_planes((v, f), config=DetectConfig(min_area=0.05, normal_smoothing=0))
+        tri_col = col[f].min(axis=1)
+        left = res.face_plane[tri_col < 25]  # a few rings off the ridge, whose smoothed normals tilt
+        right = res.face_plane[tri_col > 35]
+        assert (left >= 0).mean() > 0.95 and (right >= 0).mean() > 0.95
+        left, right = left[left >= 0], right[right >= 0]
+        kinds = {int(np.bincount(left).argmax()), int(np.bincount(right).argmax())}
+        assert len(kinds) == n_expected, (step, kinds, len(res.planes))
+        for k in kinds:
+            assert abs(abs(res.planes.planes[k].normal[2]) - 1) < 1e-3

@@ -15,7 +15,10 @@ The rule, in three steps:
    within τ of the plane whose (smoothed, unoriented) normal is within
    ``normal_angle_deg`` of the plane normal; only connected regions that hold a
    seed are taken, so a plane never jumps to unrelated geometry that happens to
-   cross it.  A vertex reached by several planes goes to the nearest plane.
+   cross it.  A vertex reached by several planes goes to the nearest plane, except
+   between twins (planes that are one surface within their tolerances, such as a
+   floor found twice): there it goes to the twin with the nearest seed, since the
+   nearer plane would be decided by noise.
 3. **Islands.**  Small unassigned islands enclosed by one plane (noise bumps)
    that stay within 2τ of it join that plane.
 4. **Opening.**  Each region is opened morphologically (one ring): spurs and

@@ -411,13 +411,15 @@ def _open_regions(topology, label):
 
 def _absorb_islands(vertices, topology, label, eq, tolerance, max_size):
     """Step 3: give small enclosed unassigned islands to the single plane around them."""
-    ids, plane = island_planes(vertices, topology, label, eq, tolerance, max_size)
+    ids, plane = _island_planes(vertices, topology, label, eq, tolerance, max_size)
     out = label.copy()
     out[ids] = plane
     return out
 
 
-def island_planes(vertices, topology, label, eq, tolerance, max_size, *, open_border: bool = False, reach: float = 2.0):
+def _island_planes(
+    vertices, topology, label, eq, tolerance, max_size, *, open_border: bool = False, reach: float = 2.0
+):
     """Small unassigned islands bordered by one plane only, within ``reach`` times its tolerance of
     it: ``(vertex ids, plane of each)``.
 

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from ._alloc import heap_allocation
 from ._progress import progress_bar
-from .assign import assign_vertices_to_planes, island_planes
+from .assign import _island_planes, assign_vertices_to_planes
 from .config import RefineConfig
 from .errors import PatchError, PlanesSchemaError
 from .io import as_mesh_arrays
@@ -850,7 +850,7 @@ def _leftover_targets(vertices, topology, assignment, planes, config):
         targets.append(t)
     if config.snap_flaps and config.max_island_vertices > 0:
         eq = planes.as_array()
-        i, k = island_planes(
+        i, k = _island_planes(
             vertices, topology, label, eq, tol, config.max_island_vertices, open_border=True, reach=3.0
         )
         p = vertices[i]

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import threading
 
 __all__ = ["heap_allocation"]
@@ -54,12 +53,14 @@ def _glibc():
     if _libc is None:
         _libc = False
         try:
-            name = ctypes.util.find_library("c")
-            lib = ctypes.CDLL(name) if name else None
-            if lib is not None and hasattr(lib, "mallopt") and hasattr(lib, "malloc_trim"):
+            # the symbols already loaded into this process (libc among them), not
+            # ctypes.util.find_library, which forks ldconfig: from a process holding a big mesh
+            # that costs time, and the child's resident size is counted as this process's
+            lib = ctypes.CDLL(None)
+            if hasattr(lib, "mallopt") and hasattr(lib, "malloc_trim"):
                 lib.gnu_get_libc_version  # noqa: B018  (glibc only: raises AttributeError elsewhere)
                 _libc = lib
-        except (OSError, AttributeError):
+        except (OSError, AttributeError, TypeError):
             _libc = False
     return _libc or None
 

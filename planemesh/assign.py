@@ -372,7 +372,11 @@ def _twin_groups(vertices, eq, tolerance, by_label, angle_deg: float = 2.0, samp
 
 
 def _split_twins(vertices, grown, contested, group, by_label, max_seeds: int = 20_000) -> None:
-    """Give each vertex that twin planes both reached to the twin with the nearest seed (in place)."""
+    """Give each vertex that twin planes both reached to the twin with the nearest seed (in place).
+
+    With two twins that is one of the planes that reached it; with three or more, the nearest seed
+    may belong to a twin that did not (its seeds are not connected to the vertex through its band),
+    which later steps see as a small stray region of that plane."""
     idx = np.flatnonzero(contested & (grown >= 0))
     if idx.size == 0:
         return

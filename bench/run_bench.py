@@ -285,14 +285,16 @@ def main() -> None:
         size, seed = spec.split(":")[0], int(spec.split(":")[1])
         print(f"large scene {size}_{seed}")
         mesh_path, _gt = make_scene(size, seed, cache)
+        mesh = load_mesh(mesh_path)
         planes_path = work / f"{size}_{seed}.planes.json"
         if not planes_path.exists():
-            write_planes(detect_planes(load_mesh(mesh_path)).planes, planes_path)
+            write_planes(detect_planes(mesh).planes, planes_path)
         one = timed(
             "planemesh", mesh_path, work / f"{size}_{seed}.planemesh1.ply", "--planes", planes_path, "--workers", 1
         )
         auto = timed("planemesh", mesh_path, work / f"{size}_{seed}.planemesh.ply", "--planes", planes_path)
-        n_in = len(load_mesh(mesh_path).vertices)
+        n_in = len(mesh.vertices)
+        del mesh  # the timed runs load it in their own processes
         large.append({"name": f"{size}_{seed}", "vertices": n_in, "one": one, "auto": auto})
         print(f"  {n_in:,} vertices: {one['seconds']:.2f} s (1 process), {auto['seconds']:.2f} s ({auto['workers']})")
 

@@ -771,6 +771,11 @@ class _EdgeGuard:
         return {i: np.unique(np.asarray(v, dtype=np.int64)) for i, v in hit.items()}
 
 
+def _onto_planes(points: np.ndarray, eq: np.ndarray) -> np.ndarray:
+    """Each of the (N, 3) points projected onto its own plane, the matching row of (N, 4) ``eq``."""
+    return points - (np.einsum("ij,ij->i", points, eq[:, :3]) + eq[:, 3])[:, None] * eq[:, :3]
+
+
 def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, extra=None, rounds: int = 20):
     """Move assigned vertices that no refined patch took (skipped patches, faces shed by repairs)
     onto their plane, in place, where that flips or collapses none of their faces.
@@ -794,7 +799,7 @@ def _snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float,
     cand = np.flatnonzero((vertex_plane >= 0) & ~moved & used)
     eq = planes.as_array()
     k = vertex_plane[cand]
-    target = vertices[cand] - (np.einsum("ij,ij->i", vertices[cand], eq[k, :3]) + eq[k, 3])[:, None] * eq[k, :3]
+    target = _onto_planes(vertices[cand], eq[k])
     if extra is not None and len(extra[0]):
         ok = ~moved[extra[0]] & used[extra[0]] & (vertex_plane[extra[0]] < 0)
         cand = np.r_[cand, extra[0][ok]]
@@ -853,9 +858,8 @@ def _leftover_targets(vertices, topology, assignment, planes, config):
         i, k = _island_planes(
             vertices, topology, label, eq, tol, config.max_island_vertices, open_border=True, reach=3.0
         )
-        p = vertices[i]
         ids.append(i)
-        targets.append(p - (np.einsum("ij,ij->i", p, eq[k, :3]) + eq[k, 3])[:, None] * eq[k, :3])
+        targets.append(_onto_planes(vertices[i], eq[k]))
     return np.concatenate(ids), np.vstack(targets)
 
 

@@ -342,14 +342,33 @@ def planar_reference(
     return pts[core], lab[core], planes
 
 
-def _plane_interiors(vertices, faces, labels, pts, pts_labels, *, margin: float) -> np.ndarray:
-    """Mask of planar samples farther than ``margin`` from any sample of another surface."""
+def _plane_interiors(vertices, faces, labels, pts, pts_labels, *, margin: float, k: int = 64) -> np.ndarray:
+    """Mask of planar samples farther than ``margin`` from any sample of another surface.
+
+    The other surfaces are area-uniform samples of every face, thinned to one per label and
+    voxel of ``margin / 4`` (so a small, densely sampled mesh is not checked over a smaller radius
+    than a large one: every surface within the margin is seen, to a quarter of it).  Each sample
+    looks at its ``k`` nearest; where all of those lie inside the margin it looks at all of them.
+    """
+    if margin <= 0 or len(pts) == 0:
+        return np.ones(len(pts), dtype=bool)
     # every face sampled (labels shifted so that -1, "no plane", is sampled too)
     all_pts, all_lab = sample_labelled(vertices, faces, labels + 1, 4 * len(pts), seed=7)
     all_lab -= 1
-    d, j = cKDTree(all_pts).query(pts, k=64, distance_upper_bound=margin)
-    lab = np.where(np.isfinite(d), all_lab[np.minimum(j, len(all_lab) - 1)], pts_labels[:, None])
-    return np.all(lab == pts_labels[:, None], axis=1)
+    key = np.floor(all_pts / (margin / 4)).astype(np.int64)
+    _, first = np.unique(np.c_[key, all_lab], axis=0, return_index=True)
+    all_pts, all_lab = all_pts[first], all_lab[first]
+    tree = cKDTree(all_pts)
+    k = min(k, len(all_pts))
+    d, j = tree.query(pts, k=k, distance_upper_bound=margin)
+    d, j = d.reshape(len(pts), k), j.reshape(len(pts), k)
+    inside = np.isfinite(d)
+    other = inside & (all_lab[np.minimum(j, len(all_lab) - 1)] != pts_labels[:, None])
+    keep = ~other.any(axis=1)
+    full = np.flatnonzero(keep & inside[:, -1])  # the k nearest are all inside: there may be more
+    for i, near in zip(full, tree.query_ball_point(pts[full], margin)):
+        keep[i] = bool(np.all(all_lab[near] == pts_labels[i]))
+    return keep
 
 
 def planes_only_mesh(vertices, faces, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

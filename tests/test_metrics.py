@@ -176,3 +176,20 @@ def test_area_weighted_planar_rms_ignores_vertex_density():
     bumped[0, 2] = 0.005
     qd = mesh_quality((bumped, dense_f), gt_planar=ref)
     assert qd["planar_rms_area"] < qd["planar_rms"] * 2
+
+
+def test_planar_reference_margin_holds_on_a_small_dense_mesh():
+    # a 20 cm floor meeting a wall, 2 mm triangles: the densely sampled neighbourhood must not shrink
+    # the margin (the k nearest samples of a small mesh all lie well inside it)
+    fv, ff = grid_plane(100, 100, spacing=0.002)
+    wv = np.c_[np.zeros(len(fv)), fv[:, 1], fv[:, 0]]  # the same grid turned into the plane x = 0
+    v = np.vstack([fv, wv])
+    f = np.vstack([ff, ff + len(fv)])
+    labels = np.r_[np.zeros(len(ff), int), np.ones(len(ff), int)]
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0), Plane(id=1, normal=[1, 0, 0], offset=0)])
+    pts, lab, _ = planar_reference(v, f, labels, planes, n_samples=20_000, margin=0.02)
+    assert len(pts) > 1000
+    floor, wall = pts[lab == 0], pts[lab == 1]
+    assert floor[:, 0].min() >= 0.02 * 0.75  # within a quarter of the margin (thinned samples)
+    assert wall[:, 2].min() >= 0.02 * 0.75
+    assert floor[:, 0].min() < 0.025  # and not much more than asked for

@@ -18,7 +18,9 @@ The rule, in three steps:
    cross it.  A vertex reached by several planes goes to the nearest plane, except
    between twins (planes that are one surface within their tolerances, such as a
    floor found twice): there it goes to the twin with the nearest seed, since the
-   nearer plane would be decided by noise.
+   nearer plane would be decided by noise.  Then one more ring joins whatever its
+   normal: unassigned vertices next to a plane's region within τ/2 of the plane (at a
+   crease the last vertices on the floor have normals leaning towards the wall).
 3. **Islands.**  Small unassigned islands enclosed by one plane (noise bumps)
    that stay within 2τ of it join that plane.
 4. **Opening.**  Each region is opened morphologically (one ring): spurs and
@@ -41,7 +43,7 @@ from scipy.spatial import cKDTree
 
 from .config import RefineConfig
 from .planes import PlaneSet
-from .topology import MeshTopology, subgraph_components, vertex_normals
+from .topology import MeshTopology, gather_rows, subgraph_components, vertex_normals
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
@@ -326,6 +328,7 @@ def assign_vertices_to_planes(
         _split_twins(vertices, grown, contested, group, by_label)
         take = grown >= 0
         label[take] = grown[take]
+        label = _join_ring(vertices, topology, label, eq, tolerance, blocked)
 
     if config.max_island_vertices > 0:
         label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
@@ -337,6 +340,31 @@ def assign_vertices_to_planes(
             label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
     label[~has_faces] = -1  # vertices no face uses are not part of any surface
     return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta)
+
+
+def _join_ring(vertices, topology, label, eq, tolerance, blocked, reach: float = 0.5):
+    """Unassigned vertices next to a plane's region and within ``reach`` times its tolerance of the
+    plane join it, whatever their normal: at a crease the smoothed normal of the last vertex on the
+    floor leans towards the wall, though the vertex lies on the floor.  One ring only; next to
+    several planes, the one nearest relative to its tolerance wins."""
+    free = np.flatnonzero((label < 0) & ~blocked & (topology.vertex_face_count > 0))
+    if free.size == 0:
+        return label
+    nb, row = gather_rows(topology.adjacency, free)
+    k = label[nb]
+    on = k >= 0
+    row, k = row[on], k[on]
+    rel = np.abs(np.einsum("ij,ij->i", vertices[free[row]], eq[k, :3]) + eq[k, 3]) / tolerance[k]
+    near = rel <= reach
+    if not near.any():
+        return label
+    row, k, rel = row[near], k[near], rel[near]
+    order = np.lexsort((rel, row))
+    row, k = row[order], k[order]
+    first = np.r_[True, row[1:] != row[:-1]]
+    out = label.copy()
+    out[free[row[first]]] = k[first]
+    return out
 
 
 def _twin_groups(vertices, eq, tolerance, by_label, angle_deg: float = 2.0, samples: int = 64) -> np.ndarray:

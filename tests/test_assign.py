@@ -190,3 +190,24 @@ def test_twin_planes_split_a_floor_into_two_regions_not_a_speckle():
     assert _components_per_label(v, f, lab, 0) == 1 and _components_per_label(v, f, lab, 1) == 1
     # the split follows the seeds: left half to plane 0, right half to plane 1
     assert np.all(lab[v[:, 0] < 0.3] != 1) and np.all(lab[v[:, 0] > 0.9] != 0)
+
+
+def test_vertex_on_the_plane_next_to_its_region_joins_it_whatever_its_normal():
+    """An L-shaped crease (floor meeting a wall): the smoothed normals of the last floor rows lean
+    towards the wall.  With a 5° normal test the growth stops two rows before the crease; the row
+    after it, on the floor plane and next to the floor's region, still joins the floor."""
+    g, f = grid_plane(40, 10, spacing=0.05)
+    u, y = g[:, 0], g[:, 1]
+    v = np.where((u <= 1.0)[:, None], np.c_[1.0 - u, y, 0 * u], np.c_[0 * u, y, u - 1.0])
+    floor_pts, wall_pts = v[u <= 0.7 + 1e-9][::3], v[u >= 1.3 - 1e-9][::3]
+    planes = PlaneSet(
+        [
+            Plane(id=0, normal=[0, 0, 1], offset=0, points=floor_pts),
+            Plane(id=1, normal=[1, 0, 0], offset=0, points=wall_pts),
+        ]
+    )
+    res = _assign(v, f, planes, 0.05, RefineConfig(normal_angle_deg=5))
+    lab = res.vertex_plane
+    assert np.all(lab[u <= 0.9 + 1e-9] == 0)  # u = 0.9: smoothed normal 5.07° off the floor
+    assert np.all(lab[u >= 1.1 - 1e-9] == 1)
+    assert not np.any(lab[u < 1.0 - 1e-9] == 1) and not np.any(lab[u > 1.0 + 1e-9] == 0)  # no plane crosses

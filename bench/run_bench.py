@@ -20,7 +20,10 @@ surface samples near the planes (by area: fair between dense and sparse meshes),
 consistency of planar faces, measured the same way for every output against (a) the detected planes
 on the interiors of the input's planar regions ("own") and (b) the GT planes on the GT planar interiors
 ("GT"); F-score at 5 cm and 2 cm against the GT mesh (against the input for real scans); open and
-non-manifold edges.
+non-manifold edges.  Interiors are samples farther than 2 cm from any other surface of that mesh; a vertex
+(face, sample) counts as planar within 1 cm of one.  On its own planes refine's interiors are flat by
+construction, so "own" mostly ranks the peers and shows what refine leaves next to the planes; "GT" is the
+independent measure, and it includes the detected planes' own error.
 """
 
 from __future__ import annotations

@@ -21,7 +21,8 @@ The rule, in three steps:
    nearer plane would be decided by noise.  Then one more ring joins whatever its
    normal: unassigned vertices next to a plane's region within τ/2 of the plane (at a
    crease the last vertices on the floor have normals leaning towards the wall).
-3. **Islands.**  Small unassigned islands enclosed by one plane (noise bumps)
+3. **Islands.**  Small unassigned islands enclosed by one plane (noise bumps: at most
+   ``max_island_vertices``, or of an area within ``max_island_area_factor`` τ²)
    that stay within 2τ of it join that plane.
 4. **Opening.**  Each region is opened morphologically (one ring): spurs and
    one-vertex bridges, which would pinch its boundary, are dropped.
@@ -331,13 +332,13 @@ def assign_vertices_to_planes(
         label = _join_ring(vertices, topology, label, eq, tolerance, blocked)
 
     if config.max_island_vertices > 0:
-        label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
+        label = _absorb_islands(vertices, topology, label, eq, tolerance, config)
     if config.open_regions:
         label = _open_regions(topology, label)
         if config.max_island_vertices > 0:
             # what the opening dropped inside one plane's region (a few vertices a nearly coplanar
             # plane had taken) is now an island of that region: give it back
-            label = _absorb_islands(vertices, topology, label, eq, tolerance, config.max_island_vertices)
+            label = _absorb_islands(vertices, topology, label, eq, tolerance, config)
     label[~has_faces] = -1  # vertices no face uses are not part of any surface
     return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta)
 
@@ -441,19 +442,31 @@ def _open_regions(topology, label):
     return out
 
 
-def _absorb_islands(vertices, topology, label, eq, tolerance, max_size):
+def _absorb_islands(vertices, topology, label, eq, tolerance, config):
     """Step 3: give small enclosed unassigned islands to the single plane around them."""
-    ids, plane = _island_planes(vertices, topology, label, eq, tolerance, max_size)
+    ids, plane = _island_planes(
+        vertices, topology, label, eq, tolerance, config.max_island_vertices, area_factor=config.max_island_area_factor
+    )
     out = label.copy()
     out[ids] = plane
     return out
 
 
 def _island_planes(
-    vertices, topology, label, eq, tolerance, max_size, *, open_border: bool = False, reach: float = 2.0
+    vertices,
+    topology,
+    label,
+    eq,
+    tolerance,
+    max_size,
+    *,
+    area_factor: float = 0.0,
+    open_border: bool = False,
+    reach: float = 2.0,
 ):
     """Small unassigned islands bordered by one plane only, within ``reach`` times its tolerance of
-    it: ``(vertex ids, plane of each)``.
+    it: ``(vertex ids, plane of each)``.  Small: at most ``max_size`` vertices, or an area of at most
+    ``area_factor`` times the plane's tolerance squared.
 
     ``open_border=False``: the islands enclosed by their plane (none of their vertices on an open
     boundary of the mesh), which :func:`assign_vertices_to_planes` gives to it.  True: only those that
@@ -481,10 +494,21 @@ def _island_planes(
     touches_open = np.zeros(n_comp, dtype=bool)
     open_v = topology.open_vertex_mask
     touches_open[comp[open_v[ids]]] = True
-    cand = (hi >= 0) & (lo == hi) & (size <= max_size) & (touches_open == open_border)
+    cand = (hi >= 0) & (lo == hi) & (touches_open == open_border)
+    plane = np.where(cand, hi, 0)
+    small = size <= max_size
+    if area_factor > 0 and (cand & ~small).any():
+        # a bump of a given size has more vertices on a denser mesh: by area, in units of τ²
+        f = topology.faces
+        fa = 0.5 * np.linalg.norm(
+            np.cross(vertices[f[:, 1]] - vertices[f[:, 0]], vertices[f[:, 2]] - vertices[f[:, 0]]), axis=1
+        )
+        va = np.bincount(f.ravel(), weights=np.repeat(fa / 3, 3), minlength=len(label))
+        area = np.bincount(comp, weights=va[ids], minlength=n_comp)
+        small |= area <= area_factor * tolerance[plane] ** 2
+    cand &= small
     if not cand.any():
         return none, none
-    plane = np.where(cand, hi, 0)
     vplane = plane[comp]
     dist = np.abs(np.einsum("ij,ij->i", vertices[ids], eq[vplane, :3]) + eq[vplane, 3])
     worst = np.zeros(n_comp)

@@ -47,6 +47,11 @@ class RefineConfig:
     max_island_vertices : int
         Unassigned islands of at most this many vertices, enclosed by one plane's
         vertices and within 2τ of it, are absorbed into that plane (noise bumps).
+        0 turns islands (and flaps) off.
+    max_island_area_factor : float
+        Larger islands are absorbed too when their area is at most this times τ² of the
+        plane: on a dense mesh a bump of a given size has many more vertices (on the Kinect
+        table 64 vertices cover under 2 cm²).  0: the vertex count only.
     open_regions : bool
         Morphological opening (one ring) of each plane's region: drops spurs and
         one-vertex bridges that would pinch the boundary of noisy regions.
@@ -91,7 +96,8 @@ class RefineConfig:
         meets the floor, a room's corner) move onto the planes' common line or point, where that
         is within the planes' tolerances and flips no face: sharp corners instead of a noisy bevel.
     snap_flaps : bool
-        With ``snap_leftovers``: small unassigned islands (at most ``max_island_vertices``) that
+        With ``snap_leftovers``: small unassigned islands (as ``max_island_vertices`` and
+        ``max_island_area_factor`` say) that
         touch an open boundary of the mesh and border one plane only, within 3τ of it (the curled
         edge of a scan along a hole or the scan's end), move onto that plane where that flips no face.
     merge_seams : bool
@@ -127,6 +133,7 @@ class RefineConfig:
     normal_angle_deg: float = 45.0
     normal_smoothing: int = 2
     max_island_vertices: int = 64
+    max_island_area_factor: float = 64.0
     open_regions: bool = True
     grid_spacing: float | None = None
     grid_spacing_factor: float = 10.0

@@ -211,3 +211,27 @@ def test_vertex_on_the_plane_next_to_its_region_joins_it_whatever_its_normal():
     assert np.all(lab[u <= 0.9 + 1e-9] == 0)  # u = 0.9: smoothed normal 5.07° off the floor
     assert np.all(lab[u >= 1.1 - 1e-9] == 1)
     assert not np.any(lab[u < 1.0 - 1e-9] == 1) and not np.any(lab[u > 1.0 + 1e-9] == 0)  # no plane crosses
+
+
+def _sheet_with_bump(radius, spacing=0.001, n=60, height=0.003):
+    v, f = grid_plane(n, n, spacing=spacing)
+    v = v.copy()
+    centre = v[:, :2].mean(axis=0)
+    bump = np.linalg.norm(v[:, :2] - centre, axis=1) <= radius
+    v[bump, 2] = height
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0, points=v[~bump][::7])])
+    return v, f, planes, bump
+
+
+def test_islands_are_small_by_area_on_a_dense_mesh():
+    """A 3 mm bump of 6 mm radius on a 1 mm grid has over 100 vertices, more than max_island_vertices,
+    but its area is within max_island_area_factor τ² (τ = 2 mm): it is noise of the plane and joins it.
+    A bump of 20 mm radius is relief and stays; with the area rule off the small one stays too."""
+    config = RefineConfig(max_distance=0.002)
+    v, f, planes, bump = _sheet_with_bump(0.006)
+    assert bump.sum() > 1.5 * config.max_island_vertices
+    assert np.all(_assign(v, f, planes, 0.001, config).vertex_plane[bump] == 0)
+    off = RefineConfig(max_distance=0.002, max_island_area_factor=0)
+    assert np.all(_assign(v, f, planes, 0.001, off).vertex_plane[bump] == -1)
+    v, f, planes, bump = _sheet_with_bump(0.02)
+    assert np.all(_assign(v, f, planes, 0.001, config).vertex_plane[bump] == -1)

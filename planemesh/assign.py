@@ -497,14 +497,19 @@ def _island_planes(
     cand = (hi >= 0) & (lo == hi) & (touches_open == open_border)
     plane = np.where(cand, hi, 0)
     small = size <= max_size
-    if area_factor > 0 and (cand & ~small).any():
-        # a bump of a given size has more vertices on a denser mesh: by area, in units of τ²
-        f = topology.faces
+    big = cand & ~small
+    if area_factor > 0 and big.any():
+        # a bump of a given size has more vertices on a denser mesh: by area, in units of τ²; a third
+        # of each face's area goes to each of its corners in a big candidate island
+        in_big = np.zeros(len(label), dtype=bool)
+        in_big[ids[big[comp]]] = True
+        f = topology.faces[in_big[topology.faces].any(axis=1)]
         fa = 0.5 * np.linalg.norm(
             np.cross(vertices[f[:, 1]] - vertices[f[:, 0]], vertices[f[:, 2]] - vertices[f[:, 0]]), axis=1
         )
-        va = np.bincount(f.ravel(), weights=np.repeat(fa / 3, 3), minlength=len(label))
-        area = np.bincount(comp, weights=va[ids], minlength=n_comp)
+        corner = f.ravel()
+        inside = in_big[corner]
+        area = np.bincount(comp_of[corner[inside]], weights=np.repeat(fa / 3, 3)[inside], minlength=n_comp)
         small |= area <= area_factor * tolerance[plane] ** 2
     cand &= small
     if not cand.any():

@@ -358,6 +358,8 @@ def _plane_interiors(vertices, faces, labels, pts, pts_labels, *, margin: float,
     key = np.floor(all_pts / (margin / 4)).astype(np.int64)
     _, first = np.unique(np.c_[key, all_lab], axis=0, return_index=True)
     all_pts, all_lab = all_pts[first], all_lab[first]
+    if len(all_pts) == 0:  # a mesh without area: no other surface anywhere
+        return np.ones(len(pts), dtype=bool)
     tree = cKDTree(all_pts)
     k = min(k, len(all_pts))
     d, j = tree.query(pts, k=k, distance_upper_bound=margin)

@@ -44,7 +44,7 @@ from scipy.spatial import cKDTree
 
 from .config import RefineConfig
 from .planes import PlaneSet
-from .topology import MeshTopology, gather_rows, subgraph_components, vertex_normals
+from .topology import MeshTopology, face_normals, gather_rows, subgraph_components, vertex_normals
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
@@ -444,29 +444,16 @@ def _open_regions(topology, label):
 
 def _absorb_islands(vertices, topology, label, eq, tolerance, config):
     """Step 3: give small enclosed unassigned islands to the single plane around them."""
-    ids, plane = _island_planes(
-        vertices, topology, label, eq, tolerance, config.max_island_vertices, area_factor=config.max_island_area_factor
-    )
+    ids, plane = _island_planes(vertices, topology, label, eq, tolerance, config)
     out = label.copy()
     out[ids] = plane
     return out
 
 
-def _island_planes(
-    vertices,
-    topology,
-    label,
-    eq,
-    tolerance,
-    max_size,
-    *,
-    area_factor: float = 0.0,
-    open_border: bool = False,
-    reach: float = 2.0,
-):
+def _island_planes(vertices, topology, label, eq, tolerance, config, *, open_border: bool = False, reach: float = 2.0):
     """Small unassigned islands bordered by one plane only, within ``reach`` times its tolerance of
-    it: ``(vertex ids, plane of each)``.  Small: at most ``max_size`` vertices, or an area of at most
-    ``area_factor`` times the plane's tolerance squared.
+    it: ``(vertex ids, plane of each)``.  Small: at most ``config.max_island_vertices`` vertices, or
+    an area of at most ``config.max_island_area_factor`` times the plane's tolerance squared.
 
     ``open_border=False``: the islands enclosed by their plane (none of their vertices on an open
     boundary of the mesh), which :func:`assign_vertices_to_planes` gives to it.  True: only those that
@@ -496,17 +483,16 @@ def _island_planes(
     touches_open[comp[open_v[ids]]] = True
     cand = (hi >= 0) & (lo == hi) & (touches_open == open_border)
     plane = np.where(cand, hi, 0)
-    small = size <= max_size
+    small = size <= config.max_island_vertices
     big = cand & ~small
+    area_factor = config.max_island_area_factor
     if area_factor > 0 and big.any():
         # a bump of a given size has more vertices on a denser mesh: by area, in units of τ²; a third
         # of each face's area goes to each of its corners in a big candidate island
         in_big = np.zeros(len(label), dtype=bool)
         in_big[ids[big[comp]]] = True
         f = topology.faces[in_big[topology.faces].any(axis=1)]
-        fa = 0.5 * np.linalg.norm(
-            np.cross(vertices[f[:, 1]] - vertices[f[:, 0]], vertices[f[:, 2]] - vertices[f[:, 0]]), axis=1
-        )
+        fa = 0.5 * np.linalg.norm(face_normals(vertices, f), axis=1)
         corner = f.ravel()
         inside = in_big[corner]
         area = np.bincount(comp_of[corner[inside]], weights=np.repeat(fa / 3, 3)[inside], minlength=n_comp)

@@ -97,9 +97,9 @@ class RefineConfig:
         is within the planes' tolerances and flips no face: sharp corners instead of a noisy bevel.
     snap_flaps : bool
         With ``snap_leftovers``: small unassigned islands (as ``max_island_vertices`` and
-        ``max_island_area_factor`` say) that
-        touch an open boundary of the mesh and border one plane only, within 3τ of it (the curled
-        edge of a scan along a hole or the scan's end), move onto that plane where that flips no face.
+        ``max_island_area_factor`` say) that touch an open boundary of the mesh and border one
+        plane only, within 3τ of it (the curled edge of a scan along a hole or the scan's end),
+        move onto that plane where that flips no face.
     merge_seams : bool
         After stitching, drop the seams between refined patches of one plane (tiles, quarters,
         repaired parts): vertices whose faces are all new faces on their plane are removed and

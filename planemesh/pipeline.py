@@ -855,17 +855,7 @@ def _leftover_targets(vertices, topology, assignment, planes, config):
         targets.append(t)
     if config.snap_flaps and config.max_island_vertices > 0:
         eq = planes.as_array()
-        i, k = _island_planes(
-            vertices,
-            topology,
-            label,
-            eq,
-            tol,
-            config.max_island_vertices,
-            area_factor=config.max_island_area_factor,
-            open_border=True,
-            reach=3.0,
-        )
+        i, k = _island_planes(vertices, topology, label, eq, tol, config, open_border=True, reach=3.0)
         ids.append(i)
         targets.append(_onto_planes(vertices[i], eq[k]))
     return np.concatenate(ids), np.vstack(targets)

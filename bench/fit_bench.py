@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cli.gsplane_train_cmd import main as train_main  # noqa: E402
+from gsplane_cli.gsplane_train_cmd import main as train_main  # noqa: E402
 from planemesh import load_mesh, read_planes  # noqa: E402
 from planemesh.metrics import mesh_quality, planar_reference, scene_metrics  # noqa: E402
 

@@ -23,10 +23,11 @@ sys.path.insert(0, str(ROOT))
 def main() -> None:
     import torch
 
+    from gsplane_train.config import PRESETS
     from gsplane_train.data import load_dataset
-    from gsplane_train.pipeline import compute_priors
+    from gsplane_train.priors import compute_priors
     from gsplane_train.render import render
-    from gsplane_train.train import PRESETS, Trainer, init_model
+    from gsplane_train.train import Trainer, init_model
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default=str(ROOT / "data" / "scenes" / "tiny_0"))
@@ -39,12 +40,12 @@ def main() -> None:
     speeds = {}
     trainers = {}
     for backend in ("torch", "gsplat"):
+        base = PRESETS["cpu-small"].with_iterations(args.iterations)
         cfg = replace(
-            PRESETS["cpu-small"],
-            iterations=args.iterations,
+            base,
+            schedule=replace(base.schedule, densify_until=args.iterations // 2),
             device="cuda",
             backend=backend,
-            densify_until=args.iterations // 2,
             checkpoint_every=0,
         )
         model = init_model(ds, pri.lift.point_labels, pri.lift.planes, seed=0)

@@ -25,8 +25,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gsplane_train.data import load_dataset  # noqa: E402
-from gsplane_train.pipeline import compute_priors  # noqa: E402
-from planemesh.scenes import _plane_table, build_scene, random_room, render_view  # noqa: E402
+from gsplane_train.priors import compute_priors  # noqa: E402
+from planemesh.synth import build_scene, plane_table, random_room, render_view  # noqa: E402
 
 
 def _score(built, ds, res, min_area):
@@ -55,7 +55,7 @@ def _score(built, ds, res, min_area):
                 ok = True
                 break
         spurious += not ok
-    planes = _plane_table(built.scene)
+    planes = plane_table(built.scene)
     gt_px = cov_px = 0
     for cam, pm in zip(built.cameras, res.masks):
         plane_ids = render_view(built.scene, cam, planes)[3]

@@ -6,7 +6,7 @@
 
 Needs the bench extra: pip install -e ".[bench,synthetic]".
 
-Inputs: synthetic scenes (planemesh.scenes: TSDF fusion of noisy ray-cast depth, ~250k and ~1.1M vertices,
+Inputs: synthetic scenes (planemesh.synth: TSDF fusion of noisy ray-cast depth, ~250k and ~1.1M vertices,
 exact GT mesh and planes) and the real Kinect meshes of ../shared/data/real when present.  Planes come from
 ``planemesh detect`` on the input (no GT leaks into refinement).  The peers run at the vertex count refine
 reached: ``fast_simplification.simplify(target_count=F)`` and pymeshlab
@@ -58,7 +58,7 @@ from planemesh import (  # noqa: E402
 )
 from planemesh.metrics import mesh_quality, planar_reference, scene_metrics  # noqa: E402
 from planemesh.regions import planar_face_labels  # noqa: E402
-from planemesh.scenes import SCENE_SIZES, build_scene, random_room  # noqa: E402
+from planemesh.synth import SCENE_SIZES, build_scene, random_room  # noqa: E402
 
 
 def run_worker(*args) -> dict:

@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from planemesh import RefineConfig, load_mesh, read_planes, refine, save_mesh
+from planemesh import RunOptions, load_mesh, read_planes, refine, save_mesh
 
 
 def _peak_mb() -> float:
@@ -39,17 +39,17 @@ def main() -> None:
     ap.add_argument("out")
     ap.add_argument("--planes")
     ap.add_argument("--faces", type=int)
-    ap.add_argument("--workers", type=int, help="planemesh: worker processes (default: RefineConfig's auto)")
+    ap.add_argument("--workers", type=int, help="planemesh: worker processes (default: RunOptions' auto)")
     a = ap.parse_args()
     mesh = load_mesh(a.mesh)
     planes = read_planes(a.planes) if a.planes else None
     workers = 1
     t0 = time.perf_counter()
     if a.tool == "planemesh":
-        from planemesh.pipeline import _default_workers
+        from planemesh.patch_queue import default_workers
 
-        workers = a.workers or _default_workers(len(mesh.faces))
-        res = refine(mesh, planes, config=RefineConfig(workers=a.workers))
+        workers = a.workers or default_workers(len(mesh.faces))
+        res = refine(mesh, planes, run=RunOptions(workers=a.workers))
         v, f = res.vertices, res.faces
     elif a.tool == "fast_simplification":
         import fast_simplification

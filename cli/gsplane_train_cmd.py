@@ -10,24 +10,25 @@ import argparse
 import sys
 from pathlib import Path
 
-from cli.planemesh_cmd import EXIT_BAD_INPUT, EXIT_OK, _BadInput, _common, _count, _positive, run_command
+from .common import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    BadInput,
+    add_common_options,
+    count,
+    default_of,
+    fraction,
+    positive,
+    run_command,
+)
 
 __all__ = ["main", "build_parser"]
 
 
-def _fraction(text: str) -> float:
-    v = _positive(text)
-    if v >= 1:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}")
-    return v
+def _add_priors(sub) -> None:
+    from gsplane_train.lift import LiftConfig
+    from gsplane_train.masks import PriorsConfig
 
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="gsplane-train",
-        description="GSPlane training: planar priors from posed images, planar Gaussian splatting.",
-    )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser(
         "priors",
         help="per-view plane masks (Alg. 1) lifted to 3D planes: planes.json + point labels",
@@ -46,12 +47,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--masks", metavar="DIR", help="mask proposals by image stem (.npz masks/labels, .npy, PNG label map)"
     )
-    p.add_argument("--alpha", type=_fraction, default=0.98, help="cosine similarity threshold α (default 0.98)")
-    p.add_argument("--sigma", type=_count, default=200, help="min pixels for the K-means split σ (default 200)")
-    p.add_argument("--depth-scale", type=_positive, help="PNG depth units per metre (default: scene.json, else 1000)")
-    p.add_argument("--min-area", type=_positive, default=0.05, help="smallest plane kept, m² (default 0.05)")
+    p.add_argument(
+        "--alpha",
+        type=fraction,
+        default=default_of(PriorsConfig, "alpha"),
+        help="cosine similarity threshold α (default: %(default)s)",
+    )
+    p.add_argument(
+        "--sigma",
+        type=count,
+        default=default_of(PriorsConfig, "sigma"),
+        help="min pixels for the K-means split σ (default: %(default)s)",
+    )
+    p.add_argument("--depth-scale", type=positive, help="PNG depth units per metre (default: scene.json, else 1000)")
+    p.add_argument(
+        "--min-area",
+        type=positive,
+        default=default_of(LiftConfig, "min_area"),
+        help="smallest plane kept, m² (default: %(default)s)",
+    )
     p.add_argument("--no-overlays", action="store_true", help="do not write the per-view PNGs")
-    _common(p)
+    add_common_options(p)
+
+
+def _add_fit(sub) -> None:
+    from gsplane_train.config import PRESET_NOTES, PRESETS
 
     f = sub.add_parser(
         "fit",
@@ -64,41 +84,48 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", required=True, help="output folder")
     f.add_argument(
         "--preset",
-        choices=["cpu-small", "paper", "smoke"],
+        choices=list(PRESETS),
         default="cpu-small",
-        help="cpu-small: this machine, minutes; paper: GPU, 30k iterations; smoke: a few iterations",
+        help="; ".join(f"{name}: {PRESET_NOTES.get(name, '')}" for name in PRESETS) + " (default: %(default)s)",
     )
     f.add_argument("--priors", metavar="DIR", help="use planes.json + point_labels.npy from gsplane-train priors")
-    f.add_argument("--iterations", type=_count, help="override the preset's iteration count (schedule scaled)")
+    f.add_argument("--iterations", type=count, help="override the preset's iteration count (schedule scaled)")
     f.add_argument("--backend", choices=["torch", "gsplat"], help="renderer (default: the preset's)")
     f.add_argument("--device", help="torch device (default: the preset's; cuda needs a GPU)")
     f.add_argument("--no-planar", action="store_true", help="ablation: every Gaussian free, no DGR")
     f.add_argument("--no-dgr", action="store_true", help="planar representation without the re-classifier")
     f.add_argument("--depth-weight", type=float, help="weight of the depth loss where depth maps exist (0 = off)")
-    f.add_argument("--depth-scale", type=_positive, help="PNG depth units per metre (default: scene.json, else 1000)")
+    f.add_argument("--depth-scale", type=positive, help="PNG depth units per metre (default: scene.json, else 1000)")
     f.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     f.add_argument("--no-refine", action="store_true", help="stop after the mesh, planes and Gaussians")
-    _common(f)
+    add_common_options(f)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gsplane-train",
+        description="GSPlane training: planar priors from posed images, planar Gaussian splatting.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_priors(sub)
+    _add_fit(sub)
     return parser
 
 
 def _cmd_priors(args) -> int:
-    import tempfile
-
     from gsplane_train.data import load_dataset
     from gsplane_train.lift import LiftConfig
-    from gsplane_train.pipeline import compute_priors, write_priors
-    from gsplane_train.priors import PriorsConfig
+    from gsplane_train.masks import PriorsConfig
+    from gsplane_train.priors import compute_priors, write_priors
+    from planemesh.io import StagedFolder
 
     data, out = Path(args.data), Path(args.output)
     if out.exists() and not out.is_dir():
-        raise _BadInput(f"{out}: exists and is not a folder")
+        raise BadInput(f"{out}: exists and is not a folder")
     if out.resolve() == data.resolve():
-        raise _BadInput(f"{out}: refusing to write into the dataset folder itself")
+        raise BadInput(f"{out}: refusing to write into the dataset folder itself")
     ds = load_dataset(data, depth_scale=args.depth_scale)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with StagedFolder(out) as stage:
         res = compute_priors(
             ds,
             normals_dir=args.normals,
@@ -106,13 +133,9 @@ def _cmd_priors(args) -> int:
             priors=PriorsConfig(alpha=args.alpha, sigma=args.sigma),
             lift=LiftConfig(min_area=args.min_area),
             progress=not args.quiet,
-            stage_dir=None if args.no_overlays else stage,
+            stage_dir=None if args.no_overlays else stage.path,
         )
-        write_priors(res, ds, out, stage_dir=stage)
-    finally:
-        import shutil
-
-        shutil.rmtree(stage, ignore_errors=True)
+        write_priors(res, ds, out, stage=stage)
     if not args.quiet:
         lift = res.lift
         for note in ds.notes:
@@ -128,23 +151,18 @@ def _cmd_priors(args) -> int:
 def _cmd_fit(args) -> int:
     from dataclasses import replace
 
+    from gsplane_train.config import PRESETS
     from gsplane_train.data import load_dataset
     from gsplane_train.fit import fit
-    from gsplane_train.train import PRESETS
 
     data, out = Path(args.data), Path(args.output)
     if out.exists() and not out.is_dir():
-        raise _BadInput(f"{out}: exists and is not a folder")
+        raise BadInput(f"{out}: exists and is not a folder")
     if data.exists() and out.resolve() == (data if data.is_dir() else data.parent).resolve():
-        raise _BadInput(f"{out}: refusing to write into the dataset folder itself")
+        raise BadInput(f"{out}: refusing to write into the dataset folder itself")
     cfg = PRESETS[args.preset]
     if args.iterations and args.iterations != cfg.iterations:
-        s = cfg.schedule.scaled(args.iterations)
-        cfg = replace(
-            cfg, iterations=s.iterations, densify_from=s.densify_from, densify_until=s.densify_until,
-            densify_every=s.densify_every, reset_every=s.reset_every, dgr_window=s.dgr_window,
-            dgr_late_at=s.dgr_late_at, dgr_late_window=s.dgr_late_window,
-        )  # fmt: skip
+        cfg = cfg.with_iterations(args.iterations)
     over = {"backend": args.backend, "device": args.device, "depth_weight": args.depth_weight}
     cfg = replace(cfg, **{k: v for k, v in over.items() if v is not None})
     if args.no_planar:
@@ -155,14 +173,14 @@ def _cmd_fit(args) -> int:
         import torch
 
         if not torch.cuda.is_available():
-            raise _BadInput(
+            raise BadInput(
                 f"--preset {args.preset}: device {cfg.device} needs a CUDA GPU; use --device cpu --backend torch"
             )
     if cfg.backend == "gsplat":
         from gsplane_train.render import available_backends
 
         if "gsplat" not in available_backends():
-            raise _BadInput("--backend gsplat: gsplat with CUDA is not available (pip install gsplat on a GPU machine)")
+            raise BadInput("--backend gsplat: gsplat with CUDA is not available (pip install gsplat on a GPU machine)")
     ds = load_dataset(data, depth_scale=args.depth_scale)
     rep = fit(
         ds,

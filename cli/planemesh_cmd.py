@@ -1,76 +1,38 @@
 """``planemesh`` command line: thin front end over the planemesh API.
 
 Exit codes: 0 success, 2 bad input (one line on stderr naming the file and the
-field; no output file is written), 1 unexpected failure.
+field; no output file is written), 1 unexpected failure, 130 interrupted.
+Defaults are read from the library's config dataclasses, never restated here.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import sys
 import time
 from pathlib import Path
 
+from .common import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    BadInput,
+    add_common_options,
+    at_least_one,
+    check_outputs,
+    default_of,
+    non_negative,
+    positive,
+    run_command,
+    write_json,
+)
+
 __all__ = ["main", "build_parser"]
 
-EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
 
-
-class _BadInput(Exception):
-    pass
-
-
-def _number(text: str, *, lo: float, strict: bool) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value) or value < lo or (strict and value == lo):
-        raise argparse.ArgumentTypeError(f"expected a number {'>' if strict else '>='} {lo:g}, got {text!r}")
-    return value
-
-
-def _positive(text: str) -> float:
-    return _number(text, lo=0.0, strict=True)
-
-
-def _non_negative(text: str) -> float:
-    return _number(text, lo=0.0, strict=False)
-
-
-def _integer(text: str, *, lo: int) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < lo:
-        raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {text!r}")
-    return value
-
-
-def _count(text: str) -> int:
-    return _integer(text, lo=0)
-
-
-def _at_least_one(text: str) -> int:
-    return _integer(text, lo=1)
-
-
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
-    p.add_argument("-v", "--verbose", action="store_true", help="log details; show tracebacks")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="planemesh",
-        description="Clean, flat, light planar regions on any triangle mesh (GSPlane mesh layout refinement).",
-    )
-    parser.add_argument("--version", action="store_true", help="print the version and exit")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+def _add_refine(sub) -> None:
+    from planemesh import RefineConfig
 
     r = sub.add_parser(
         "refine",
@@ -88,33 +50,33 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", help="output mesh (default: <mesh>_refined<suffix>)")
     r.add_argument(
         "--voxel",
-        type=_positive,
+        type=positive,
         metavar="D",
         help="voxel size δ of the assignment rule (default: planes.json voxel_size, else the median edge length)",
     )
     r.add_argument(
         "--grid-spacing",
-        type=_non_negative,
+        type=non_negative,
         metavar="S",
         help="interior grid spacing; 0 = no interior points (default: per patch max(10δ, sqrt(area)/8))",
     )
     r.add_argument(
         "--open-boundary-tolerance",
-        type=_non_negative,
+        type=non_negative,
         metavar="F",
-        default=0.5,
+        default=default_of(RefineConfig, "open_boundary_tolerance_factor"),
         help="straighten open (hole, border) boundaries of planes within F x δ; 0 keeps every boundary vertex "
         "(default: %(default)s)",
     )
     r.add_argument(
         "--max-distance",
-        type=_positive,
+        type=positive,
         metavar="T",
         help="largest vertex-to-plane distance for assignment (default: from the noise)",
     )
     r.add_argument(
         "--workers",
-        type=_at_least_one,
+        type=at_least_one,
         metavar="N",
         help="processes for the patches (default: one per core, at most 8, for meshes of 1M faces or more)",
     )
@@ -137,7 +99,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--png", metavar="PNG", help="write a before/after picture (planes coloured, wireframe)")
     r.add_argument("--save-planes", metavar="JSON", help="with detection: also write the detected planes.json")
     r.add_argument("--strict", action="store_true", help="fail if any patch cannot be refined")
-    _common(r)
+    add_common_options(r)
+
+
+def _add_detect(sub) -> None:
+    from planemesh import DetectConfig
 
     d = sub.add_parser(
         "detect",
@@ -148,13 +114,21 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("mesh", help="input mesh (PLY, OBJ, OFF, GLB, STL)")
     d.add_argument("-o", "--output", help="planes.json to write (default: <mesh>.planes.json)")
     d.add_argument(
-        "--angle", type=_positive, default=20.0, metavar="DEG", help="largest normal deviation in a plane (20)"
+        "--angle",
+        type=positive,
+        default=default_of(DetectConfig, "angle_deg"),
+        metavar="DEG",
+        help="largest normal deviation in a plane (default: %(default)s)",
     )
     d.add_argument(
-        "--max-distance", type=_positive, metavar="T", help="largest vertex distance to its plane (3 x median edge)"
+        "--max-distance", type=positive, metavar="T", help="largest vertex distance to its plane (3 x median edge)"
     )
     d.add_argument(
-        "--min-area", type=_non_negative, default=0.05, metavar="A", help="smallest plane area kept (0.05 units²)"
+        "--min-area",
+        type=non_negative,
+        default=default_of(DetectConfig, "min_area"),
+        metavar="A",
+        help="smallest plane area kept, in square mesh units (default: %(default)s)",
     )
     d.add_argument(
         "--up",
@@ -164,7 +138,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="gravity-up direction (default: inferred from planes with objects on them)",
     )
     d.add_argument("--png", metavar="PNG", help="write a picture of the planes found")
-    _common(d)
+    add_common_options(d)
+
+
+def _add_evaluate(sub) -> None:
+    from planemesh.metrics import evaluate
 
     e = sub.add_parser(
         "evaluate",
@@ -178,13 +156,28 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("gt", help="ground-truth mesh")
     e.add_argument("--gt-planes", metavar="JSON", help="planes.json of the GT mesh")
     e.add_argument("--pred-planes", metavar="JSON", help="planes.json of the prediction (e.g. the refined mesh's)")
-    e.add_argument("--k", type=int, nargs="+", default=[20, 30], help="top-k GT planes (20 30)")
+    k_default = list(default_of(evaluate, "k"))
+    e.add_argument("--k", type=int, nargs="+", default=k_default, help=f"top-k GT planes (default: {k_default})")
     e.add_argument(
-        "--sampling", choices=["surface", "vertices"], default="surface", help="points for scene-wise metrics"
+        "--sampling",
+        choices=["surface", "vertices"],
+        default=default_of(evaluate, "sampling"),
+        help="points for scene-wise metrics (default: %(default)s)",
     )
-    e.add_argument("--plane-tol", type=_positive, default=0.01, metavar="T", help="face-to-plane tolerance (0.01)")
+    e.add_argument(
+        "--plane-tol",
+        type=positive,
+        default=default_of(evaluate, "plane_tol"),
+        metavar="T",
+        help="face-to-plane tolerance (default: %(default)s)",
+    )
     e.add_argument("--json", metavar="JSON", help="write all metrics as JSON")
-    _common(e)
+    add_common_options(e)
+
+
+def _add_support_correct(sub) -> None:
+    from planemesh.support import SupportConfig
+    from planemesh.support.types import EXTENTS
 
     s = sub.add_parser(
         "support-correct",
@@ -207,18 +200,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--extent",
-        choices=["region", "hull", "rectangle"],
-        default="hull",
-        help="outline of a completed plane: the patch's outer loop, its convex hull (default) or its minimum "
-        "enclosing rectangle; it only grows across open edges and object contacts",
+        choices=list(EXTENTS),
+        default=default_of(SupportConfig, "extent"),
+        help="outline of a completed plane: the patch's outer loop, its convex hull or its minimum enclosing "
+        "rectangle; it only grows across open edges and object contacts (default: %(default)s)",
     )
-    s.add_argument("--grid-spacing", type=_non_negative, metavar="S", help="grid spacing of the completed planes")
-    s.add_argument("--voxel", type=_positive, metavar="D", help="voxel size δ (as for refine)")
+    s.add_argument("--grid-spacing", type=non_negative, metavar="S", help="grid spacing of the completed planes")
+    s.add_argument("--voxel", type=positive, metavar="D", help="voxel size δ (as for refine)")
     s.add_argument(
         "--up", type=float, nargs=3, metavar=("X", "Y", "Z"), help="gravity up for auto mode (default: inferred)"
     )
-    _common(s)
+    add_common_options(s)
 
+
+def _add_export_planes(sub) -> None:
     x = sub.add_parser(
         "export-planes",
         help="write the planes-only mesh (one colour per plane), as the planar protocol needs",
@@ -228,34 +223,28 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("mesh", help="input mesh")
     x.add_argument("planes", help="planes.json")
     x.add_argument("-o", "--output", required=True, help="output mesh (PLY keeps the colours)")
-    x.add_argument("--tol", type=_positive, default=1e-6, metavar="T", help="face-to-plane tolerance (1e-6)")
-    _common(x)
+    x.add_argument("--tol", type=positive, default=1e-6, metavar="T", help="face-to-plane tolerance (1e-6)")
+    add_common_options(x)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="planemesh",
+        description="Clean, flat, light planar regions on any triangle mesh (GSPlane mesh layout refinement).",
+    )
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in (_add_refine, _add_detect, _add_evaluate, _add_support_correct, _add_export_planes):
+        add(sub)
     return parser
-
-
-def _check_outputs(inputs: list[Path], outputs: list[Path]) -> None:
-    from planemesh.io import same_file
-
-    for out in outputs:
-        for inp in inputs:
-            if same_file(out, inp):
-                raise _BadInput(f"{out}: refusing to overwrite an input file")
-        if out.exists() and out.is_dir():
-            raise _BadInput(f"{out}: is a directory")
 
 
 def _mesh_output(path: Path) -> Path:
     from planemesh.io import MESH_SUFFIXES
 
     if path.suffix.lower() not in MESH_SUFFIXES:
-        raise _BadInput(f"{path}: unsupported output format {path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+        raise BadInput(f"{path}: unsupported output format {path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
     return path
-
-
-def _write_json(path, doc) -> None:
-    from planemesh.io import atomic_write
-
-    atomic_write(path, lambda fh: fh.write(json.dumps(doc, indent=1).encode("utf-8")))
 
 
 def _up_direction(up) -> tuple | None:
@@ -263,7 +252,7 @@ def _up_direction(up) -> tuple | None:
     if up is None:
         return None
     if not (all(math.isfinite(x) for x in up) and any(up)):
-        raise _BadInput(f"--up: expected a finite non-zero direction, got {up}")
+        raise BadInput(f"--up: expected a finite non-zero direction, got {up}")
     return tuple(up)
 
 
@@ -274,12 +263,12 @@ def _mesh_and_planes(mesh_path: Path, planes_path: Path | None, *, quiet: bool):
     if planes_path is not None:
         planes = planemesh.read_planes(planes_path)
         if len(planes) == 0:
-            raise _BadInput(f"{planes_path}: planes: the file lists no planes")
+            raise BadInput(f"{planes_path}: planes: the file lists no planes")
     mesh = planemesh.load_mesh(mesh_path)
     if planes_path is None:
-        planes = planemesh.detect_planes(mesh, config=planemesh.DetectConfig(progress=not quiet)).planes
+        planes = planemesh.detect_planes(mesh, run=planemesh.RunOptions(progress=not quiet)).planes
         if len(planes) == 0:
-            raise _BadInput(f"{mesh_path}: no planes detected (try planemesh detect with a smaller --min-area)")
+            raise BadInput(f"{mesh_path}: no planes detected (try planemesh detect with a smaller --min-area)")
     return mesh, planes
 
 
@@ -292,9 +281,9 @@ def _cmd_refine(args) -> int:
         Path(args.output) if args.output else mesh_path.with_name(f"{mesh_path.stem}_refined{mesh_path.suffix}")
     )
     if args.save_planes and planes_path is not None:
-        raise _BadInput("--save-planes: only with plane detection (no planes.json given)")
+        raise BadInput("--save-planes: only with plane detection (no planes.json given)")
     outputs = [out_path] + [Path(p) for p in (args.report, args.png, args.save_planes) if p]
-    _check_outputs([mesh_path] + ([planes_path] if planes_path else []), outputs)
+    check_outputs([mesh_path] + ([planes_path] if planes_path else []), outputs)
 
     t0 = time.perf_counter()
     mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
@@ -311,18 +300,16 @@ def _cmd_refine(args) -> int:
         merge_seams=not args.keep_seams,
         snap_creases=not args.soft_creases,
         snap_flaps=not args.keep_flaps,
-        workers=args.workers,
-        strict=args.strict,
-        progress=not args.quiet,
     )
-    result = planemesh.refine(mesh, planes, config=config)
+    run = planemesh.RunOptions(workers=args.workers, strict=args.strict, progress=not args.quiet)
+    result = planemesh.refine(mesh, planes, config=config, run=run)
     colors = None if mesh.vertex_colors is None else mesh.vertex_colors[result.attribute_source]
     planemesh.save_mesh(out_path, result.vertices, result.faces, vertex_colors=colors)
     if args.report:
         doc = result.report()
         doc["input"] = {"mesh": str(mesh_path), "planes": str(planes_path) if planes_path else "detected"}
         doc["output"] = str(out_path)
-        _write_json(args.report, doc)
+        write_json(args.report, doc)
     if args.png:
         from planemesh.render import write_png
 
@@ -353,7 +340,7 @@ def _cmd_detect(args) -> int:
 
     mesh_path = Path(args.mesh)
     out_path = Path(args.output) if args.output else mesh_path.with_name(f"{mesh_path.stem}.planes.json")
-    _check_outputs([mesh_path], [out_path] + ([Path(args.png)] if args.png else []))
+    check_outputs([mesh_path], [out_path] + ([Path(args.png)] if args.png else []))
     up = _up_direction(args.up)
     t0 = time.perf_counter()
     mesh = planemesh.load_mesh(mesh_path)
@@ -362,9 +349,8 @@ def _cmd_detect(args) -> int:
         max_distance=args.max_distance,
         min_area=args.min_area,
         up=up,
-        progress=not args.quiet,
     )
-    found = planemesh.detect_planes(mesh, config=config)
+    found = planemesh.detect_planes(mesh, config=config, run=planemesh.RunOptions(progress=not args.quiet))
     planemesh.write_planes(found.planes, out_path)
     if args.png:
         from planemesh.render import plane_colors, render_meshes, write_png
@@ -385,10 +371,10 @@ def _cmd_evaluate(args) -> int:
     from planemesh.metrics import evaluate
 
     if any(k <= 0 for k in args.k):
-        raise _BadInput(f"--k: expected positive integers, got {args.k}")
+        raise BadInput(f"--k: expected positive integers, got {args.k}")
     outputs = [Path(args.json)] if args.json else []
     inputs = [Path(p) for p in (args.pred, args.gt, args.gt_planes, args.pred_planes) if p]
-    _check_outputs(inputs, outputs)
+    check_outputs(inputs, outputs)
     gt_planes = planemesh.read_planes(args.gt_planes) if args.gt_planes else None
     pred_planes = planemesh.read_planes(args.pred_planes) if args.pred_planes else None
     pred = planemesh.load_mesh(args.pred)
@@ -404,7 +390,7 @@ def _cmd_evaluate(args) -> int:
     )
     res["input"] = {"pred": args.pred, "gt": args.gt, "gt_planes": args.gt_planes, "pred_planes": args.pred_planes}
     if args.json:
-        _write_json(args.json, res)
+        write_json(args.json, res)
     if not args.quiet:
         sc = res["scene"]
         print(f"{args.pred} vs {args.gt}")
@@ -437,9 +423,9 @@ def _parse_ids(text: str):
     try:
         ids = [int(t) for t in text.split(",") if t.strip()]
     except ValueError:
-        raise _BadInput(f"--planes: expected comma-separated integer plane ids or auto, got {text!r}") from None
+        raise BadInput(f"--planes: expected comma-separated integer plane ids or auto, got {text!r}") from None
     if not ids:
-        raise _BadInput(f"--planes: expected comma-separated integer plane ids or auto, got {text!r}")
+        raise BadInput(f"--planes: expected comma-separated integer plane ids or auto, got {text!r}")
     return ids
 
 
@@ -451,35 +437,37 @@ def _cmd_support_correct(args) -> int:
     planes_path = Path(args.planes) if args.planes else None
     outdir = Path(args.output)
     if outdir.exists() and not outdir.is_dir():
-        raise _BadInput(f"{outdir}: exists and is not a folder")
+        raise BadInput(f"{outdir}: exists and is not a folder")
     out_root = outdir.resolve()
     for inp in [mesh_path] + ([planes_path] if planes_path else []):
         rp = inp.resolve()
         if (rp.parent == out_root and rp.name in ("scene.glb", "scene.ply", "report.json")) or (
             rp.parent == out_root / "objects"
         ):
-            raise _BadInput(f"{inp}: refusing to overwrite an input file (choose another OUTDIR)")
+            raise BadInput(f"{inp}: refusing to overwrite an input file (choose another OUTDIR)")
     ids = _parse_ids(args.plane_ids)
     up = _up_direction(args.up)
     t0 = time.perf_counter()
     mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
     config = SupportConfig(
         extent=args.extent,
-        refine=planemesh.RefineConfig(voxel_size=args.voxel, grid_spacing=args.grid_spacing, progress=not args.quiet),
+        refine=planemesh.RefineConfig(voxel_size=args.voxel, grid_spacing=args.grid_spacing),
         up=up,
     )
     where = planes_path or mesh_path
     try:
-        result = support_correct(mesh, planes, plane_ids=ids, config=config)
+        result = support_correct(
+            mesh, planes, plane_ids=ids, config=config, run=planemesh.RunOptions(progress=not args.quiet)
+        )
     except planemesh.PlaneMeshError as exc:
-        raise _BadInput(f"{where}: {exc}") from None
+        raise BadInput(f"{where}: {exc}") from None
     result.write(outdir)
     if not args.quiet:
         print(f"{mesh_path} -> {outdir}/ in {time.perf_counter() - t0:.2f} s")
         for r in result.plane_reports:
             print(
-                f"  plane {r['plane_id']:>3} {r['label'] or '':<10} area {r['area_before']:.4g} -> {r['area_after']:.4g}"
-                f"  objects {', '.join(map(str, r['objects'])) or '-'}"
+                f"  plane {r.plane_id:>3} {r.label or '':<10} area {r.area_before:.4g} -> {r.area_after:.4g}"
+                f"  objects {', '.join(map(str, r.objects)) or '-'}"
             )
         for o in result.objects:
             state = "closed" if o.closed else ("sealed" if not o.unsealed else "open: " + "; ".join(o.unsealed))
@@ -492,13 +480,13 @@ def _cmd_export_planes(args) -> int:
     from planemesh.metrics import face_plane_labels, planes_only_mesh
 
     out = _mesh_output(Path(args.output))
-    _check_outputs([Path(args.mesh), Path(args.planes)], [out])
+    check_outputs([Path(args.mesh), Path(args.planes)], [out])
     planes = planemesh.read_planes(args.planes)
     mesh = planemesh.load_mesh(args.mesh)
     labels = face_plane_labels(mesh.vertices, mesh.faces, planes, tol=args.tol)
     v, f, colors, _ = planes_only_mesh(mesh.vertices, mesh.faces, labels)
     if len(f) == 0:
-        raise _BadInput(f"{args.mesh}: no face lies within {args.tol:g} of any plane of {args.planes}")
+        raise BadInput(f"{args.mesh}: no face lies within {args.tol:g} of any plane of {args.planes}")
     planemesh.save_mesh(out, v, f, vertex_colors=colors)
     if not args.quiet:
         n = len(set(labels[labels >= 0].tolist()))
@@ -527,48 +515,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
     return run_command("planemesh", args, _COMMANDS, ("planemesh",))
-
-
-def run_command(prog: str, args, commands: dict, loggers: tuple) -> int:
-    """Run ``commands[args.command](args)`` with the libraries' logging on stderr and the exit-code rules.
-
-    Bad input (``_BadInput``, any ``PlaneMeshError``) gives one stderr line and exit 2; anything
-    unexpected a short message and exit 1; ``-v`` re-raises.  The loggers are restored afterwards
-    (``main()`` is also called in-process).
-    """
-    from planemesh.errors import PlaneMeshError
-
-    level = logging.INFO if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter(f"{prog}: %(levelname)s: %(message)s"))
-    logs = [logging.getLogger(name) for name in loggers]
-    saved = [(lg.handlers[:], lg.level, lg.propagate) for lg in logs]
-    for lg in logs:
-        lg.handlers[:] = [handler]
-        lg.setLevel(level)
-        lg.propagate = False
-    try:
-        return commands[args.command](args)
-    except (_BadInput, PlaneMeshError) as exc:
-        if args.verbose:
-            raise
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"{prog} {args.command}: error: {msg}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # unexpected: short message unless -v
-        if args.verbose:
-            raise
-        print(
-            f"{prog} {args.command}: internal error: {type(exc).__name__}: {exc} (run with -v for details)",
-            file=sys.stderr,
-        )
-        return EXIT_FAILURE
-    finally:
-        for lg, (h, lv, pr) in zip(logs, saved):
-            lg.handlers[:], lg.level, lg.propagate = h, lv, pr
 
 
 if __name__ == "__main__":

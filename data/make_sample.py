@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 
 from planemesh import save_mesh, write_planes
-from planemesh.synthetic import room_scene, scene_planes
+from planemesh.synth import room_scene, scene_planes
 
 
 def main() -> None:

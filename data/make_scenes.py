@@ -15,7 +15,7 @@ import argparse
 import time
 from pathlib import Path
 
-from planemesh.scenes import SCENE_SIZES, build_scene, random_room
+from planemesh.synth import SCENE_SIZES, build_scene, random_room
 
 
 def main() -> None:

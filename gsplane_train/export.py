@@ -23,10 +23,11 @@ import torch
 
 from planemesh.io import atomic_write
 from planemesh.planes import Plane, PlaneSet
+from planemesh.topology import compact_vertices
 
 from .errors import MissingDependencyError
 
-__all__ = ["tsdf_mesh", "export_planes", "write_gaussians_ply", "read_gaussians_ply"]
+__all__ = ["extract_mesh", "export_planes", "write_gaussians_ply", "read_gaussians_ply"]
 
 log = logging.getLogger(__name__)
 
@@ -42,10 +43,16 @@ def _open3d():
 
 
 @torch.no_grad()
-def tsdf_mesh(
+def extract_mesh(
     trainer, *, voxel: float = 0.0, trunc_voxels: float = 4.0, min_component: float = 0.05, max_resolution: int = 384
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Fuse the trainer's rendered depths of all views; returns ``vertices [V, 3]``, ``faces [F, 3]``."""
+    """The trained model's mesh: its rendered depths of all views fused by open3d's voxel-projection TSDF.
+
+    (The synthetic rooms' reconstructions use ``planemesh.synth.tsdf.fuse_depths``, which splats along
+    pixel rays: fine for their ray-cast depth at 320 px, while rendered depth at the trainer's reduced
+    resolution needs every voxel of the band projected into the images.)  Returns
+    ``vertices [V, 3]``, ``faces [F, 3]``.
+    """
     o3d = _open3d()
     means = trainer.model.means().detach().cpu().numpy().astype(np.float64)
     lo = np.percentile(means, 1, axis=0)
@@ -82,11 +89,8 @@ def tsdf_mesh(
     cluster, n_tri, _ = mesh.cluster_connected_triangles()
     cluster, n_tri = np.asarray(cluster), np.asarray(n_tri)
     keep = n_tri[cluster] >= min_component * n_tri.max()
-    f = f[keep]
-    used = np.unique(f)
-    remap = np.full(len(v), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return v[used], remap[f]
+    v, f, _ = compact_vertices(v, f[keep])
+    return v, f
 
 
 def export_planes(model, priors: PlaneSet | None, *, voxel_size: float | None = None) -> PlaneSet:

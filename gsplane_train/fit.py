@@ -19,10 +19,11 @@ import numpy as np
 from planemesh.io import atomic_write, save_mesh
 from planemesh.planes import read_planes, write_planes
 
+from .config import TrainConfig
 from .data import Dataset
 from .errors import DatasetError
-from .export import export_planes, tsdf_mesh, write_gaussians_ply
-from .train import TrainConfig, Trainer, init_model
+from .export import export_planes, extract_mesh, write_gaussians_ply
+from .train import Trainer, init_model
 
 __all__ = ["fit"]
 
@@ -40,7 +41,7 @@ def fit(
     progress: bool = False,
 ) -> dict:
     """Run the whole training pipeline on a dataset; returns the report written to ``OUT/fit.json``."""
-    from .pipeline import compute_priors, write_priors
+    from .priors import compute_priors, write_priors
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -74,7 +75,7 @@ def fit(
     metrics = trainer.evaluate()
     train_metrics = trainer.evaluate(trainer.train_ids)
     t2 = time.perf_counter()
-    v, f = tsdf_mesh(trainer)
+    v, f = extract_mesh(trainer)
     if len(f) == 0:
         raise DatasetError(f"{ds.root}: TSDF fusion of the rendered depths gave an empty mesh")
     save_mesh(out / "mesh.ply", v, f)
@@ -94,7 +95,7 @@ def fit(
         use = opt_planes if opt_planes is not None and len(opt_planes) else planes
         if use is None or not len(use):
             use = planemesh.detect_planes(mesh).planes
-        result = planemesh.refine(mesh, use, config=planemesh.RefineConfig(progress=progress))
+        result = planemesh.refine(mesh, use, run=planemesh.RunOptions(progress=progress))
         save_mesh(out / "mesh_refined.ply", result.vertices, result.faces)
         refine_report = {
             "vertices": [int(len(mesh.vertices)), int(len(result.vertices))],

@@ -34,7 +34,7 @@ from planemesh.fitting import fit_plane_lstsq, fit_plane_ransac
 from planemesh.planes import Plane, PlaneSet, spread_basis
 
 from .errors import DatasetError, MissingDependencyError
-from .priors import PlaneMasks, kmeans2
+from .masks import PlaneMasks, kmeans2
 
 __all__ = [
     "LiftConfig",

@@ -1,541 +1,209 @@
-"""2D planar priors: normal maps, mask proposals and the paper's 2D Planar Perception (Alg. 1).
+"""From a posed-image dataset to planes.json: per-view planar priors, then lifting (Sec. 3.1).
 
-Per view, a set of mask proposals (SAM automatic masks in the paper; here files a user provides
-or a built-in classical default) is tested against the normal map (Metric3D in the paper; here
-files a user provides or normals computed from depth maps):
-
-1. per proposal, the cosine similarity ``d`` of each pixel normal to the proposal's mean normal;
-   a plane when at least ``ratio`` (70%) of the pixels have ``d > alpha`` (0.98).  The algorithm
-   box writes the same rule for the complement (``ratio(d > alpha) < 0.3`` of the rejected
-   pixels).  The agreeing pixels' largest connected region is the plane proposal.
-2. otherwise, for proposals larger than ``sigma`` pixels (200), K-means(2) on the normals and the
-   rule on each cluster.
-3. plane proposals whose mean normals agree (cosine > alpha) and that overlap are merged; the
-   result is a per-view instance map with mutually exclusive planes.
-
-Beyond the paper, when a depth map is known (always, with computed normals) each pixel's plane
-offset ``-n . p`` must also agree with the proposal's (within ``offset_tol + offset_rel * z``),
-K-means clusters on normals and offsets together, and touching proposals merge too.  Parallel
-planes (a table top over the floor) that one proposal covers are then told apart, and the
-fragments a texture splits a wall into are joined.
-
-The classical default proposals (no network weights needed) are two graph-based segmentations
-(Felzenszwalb & Huttenlocher 2004, scikit-image): one of the RGB image, one of the normal map.
-They overlap, as SAM's multi-granularity masks do, and step 3 resolves the overlaps.
+Only this module knows the order of the stages.  Per view it takes the normals (a user's normal
+maps, the dataset's ``normals/``, or normals computed from its depth), the mask proposals (a
+user's files or the classical default), runs Algorithm 1, writes the view's PNGs and keeps only
+the points' instance labels, so memory does not grow with the number of views times pixels.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage
 
-from .errors import PriorsError
+from planemesh.io import StagedFolder
+from planemesh.planes import write_planes
+from planemesh.progress import progress_bar
 
-__all__ = [
-    "PriorsConfig",
-    "PlaneMasks",
-    "normals_from_depth",
-    "classical_proposals",
-    "load_mask_proposals",
-    "planar_masks",
-    "kmeans2",
-    "overlay",
-]
+from .data import Dataset, find_map
+from .errors import DatasetError
+from .lift import LiftConfig, LiftResult, instance_labels, lift_from_labels
+from .masks import (
+    PlaneMasks,
+    PriorsConfig,
+    classical_proposals,
+    load_mask_proposals,
+    normals_from_depth,
+    overlay,
+    planar_masks,
+)
+
+__all__ = ["PriorsResult", "compute_priors", "write_priors"]
 
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class PriorsConfig:
-    """Options of the 2D planar perception.
+@dataclass(eq=False)
+class PriorsResult:
+    """What :func:`compute_priors` found.
 
     Attributes:
-        alpha: cosine similarity a pixel normal needs to the mean normal (paper: 0.98).
-        ratio: fraction of a proposal's pixels that must agree for it to be a plane (paper: 0.7).
-        sigma: proposals larger than this many pixels that fail the rule are split by K-means(2) (paper: 200).
-        min_pixels: smallest plane instance kept, in pixels; 0 = 0.1% of the image.
-        offset_tol: metres a pixel's plane offset may differ from the proposal's (with depth only).
-        offset_rel: plus this fraction of the pixel's depth.
-        normal_window: window (pixels) of the depth-to-normal fit; 0 = image height / 32, at least 5.
-        felzenszwalb_scale: scale of the RGB segmentation (larger = fewer, larger segments).
-        normal_scale: scale of the normal-map segmentation.
+        lift: 3D planes and per-point labels.
+        view_stats: per view: name, planes found, planar pixel fraction, normal and mask sources.
+        seconds: wall time of the priors and of the lifting.
+        masks: every view's plane instances, kept only when asked (``keep_masks``).
     """
 
-    alpha: float = 0.98
-    ratio: float = 0.7
-    sigma: int = 200
-    min_pixels: int = 0
-    offset_tol: float = 0.02
-    offset_rel: float = 0.01
-    normal_window: int = 0
-    felzenszwalb_scale: float = 200.0
-    normal_scale: float = 300.0
-
-    def __post_init__(self) -> None:
-        if not 0 < self.alpha < 1:
-            raise PriorsError(f"alpha: expected a value in (0, 1), got {self.alpha}")
-        if not 0 < self.ratio <= 1:
-            raise PriorsError(f"ratio: expected a value in (0, 1], got {self.ratio}")
-        if self.sigma < 0 or self.min_pixels < 0:
-            raise PriorsError("sigma, min_pixels: expected non-negative pixel counts")
+    lift: LiftResult
+    view_stats: list[dict]
+    seconds: dict
+    masks: list[PlaneMasks] = field(default_factory=list)
 
 
-@dataclass(frozen=True, eq=False)
-class PlaneMasks:
-    """Plane instances of one view.
-
-    Attributes:
-        instance: ``[H, W]`` int32 instance id per pixel, -1 = not planar.
-        normals: ``[K, 3]`` camera-frame unit normals facing the camera.
-        offsets: ``[K]`` plane offsets ``d`` (``n . x + d = 0`` in the camera frame), NaN without depth.
-        n_proposals: proposals examined.
-    """
-
-    instance: np.ndarray
-    normals: np.ndarray
-    offsets: np.ndarray
-    n_proposals: int = 0
-
-    @property
-    def n_planes(self) -> int:
-        return len(self.normals)
+def _by_stem(folder: Path, name: str, exts) -> Path | None:
+    """The file for image ``name`` in ``folder``: by its stem with sub-folders, else by the bare stem."""
+    stem = Path(name).with_suffix("")
+    return find_map(folder, str(stem), exts) or find_map(folder, stem.name, exts)
 
 
-# ---------------------------------------------------------------------------------------------
-# normals
+def _view_normals(ds: Dataset, k: int, depth, normals_dir: Path | None, cfg: PriorsConfig):
+    view = ds.views[k]
+    if normals_dir == "depth":
+        if depth is None:
+            raise DatasetError(f"{ds.root}: view {view.name} has no depth map to compute normals from")
+        return normals_from_depth(depth, view.rays(), window=cfg.normal_window), "depth"
+    if normals_dir is not None:
+        p = _by_stem(normals_dir, view.name, (".npy", ".png"))
+        if p is None:
+            raise DatasetError(f"{normals_dir}: no normal map for image {view.name} (.npy or .png by its stem)")
+        from .data import orient_normals, read_normal_map
+
+        n = read_normal_map(p)
+        if n.shape != (view.camera.height, view.camera.width, 3):
+            raise DatasetError(
+                f"{p}: normal map is {n.shape}, image {view.name} is {view.camera.height}x{view.camera.width}"
+            )
+        return orient_normals(n, view.rays()), "file"
+    n = ds.normals(k)
+    if n is not None:
+        return n, "dataset"
+    if depth is not None:
+        return normals_from_depth(depth, view.rays(), window=cfg.normal_window), "depth"
+    raise DatasetError(
+        f"{ds.root}: view {view.name} has neither a normal map nor a depth map; pass --normals DIR "
+        "(e.g. Metric3D outputs) or add depths/"
+    )
 
 
-def normals_from_depth(depth: np.ndarray, rays: np.ndarray, *, window: int = 0) -> np.ndarray:
-    """Camera-frame unit normals ``[H, W, 3]`` from a depth map by a windowed plane fit (PCA).
-
-    Args:
-        depth: ``[H, W]`` depth along z in metres, 0 = unknown.
-        rays: ``[H, W, 3]`` camera rays with z = 1 (``View.rays()``).
-        window: fit window in pixels; 0 = ``max(5, H // 32)``.
-
-    Returns:
-        Normals facing the camera; 0 where the depth is unknown, the window is mostly empty or its
-        points are not a plane within 0.5% of the depth + 2 mm (RMS) (depth jumps, creases).
-    """
-    depth = np.asarray(depth, dtype=np.float64)
-    h, w = depth.shape
-    if rays.shape[:2] != (h, w):
-        raise PriorsError(f"depth: shape {depth.shape} does not match the camera's {rays.shape[:2]}")
-    win = window or max(5, h // 32)
-    valid = (depth > 0).astype(np.float64)
-    p = rays * depth[..., None]
-
-    def box(a):
-        return ndimage.uniform_filter(a, size=win, mode="nearest")
-
-    s0 = box(valid)
-    mean = np.stack([box(p[..., i] * valid) for i in range(3)], axis=-1) / np.maximum(s0, 1e-12)[..., None]
-    cov = np.empty((h, w, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            c = box(p[..., i] * p[..., j] * valid) / np.maximum(s0, 1e-12) - mean[..., i] * mean[..., j]
-            cov[..., i, j] = cov[..., j, i] = c
-    # smallest eigenvector of each window's covariance: start from the cross product of the mean
-    # surface's image gradients, then power iterations on (trace I - C), whose top eigenvector it is
-    # (a batched eigh costs several times more)
-    du = np.gradient(mean, axis=1)
-    dv = np.gradient(mean, axis=0)
-    n = np.cross(du, dv)
-    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
-    shifted = -cov
-    tr = np.trace(cov, axis1=2, axis2=3)
-    for i in range(3):
-        shifted[..., i, i] += tr
-    for _ in range(4):
-        n = np.einsum("hwij,hwj->hwi", shifted, n)
-        n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
-    resid = np.sqrt(np.maximum(np.einsum("hwi,hwij,hwj->hw", n, cov, n), 0.0))
-    ok = (depth > 0) & (s0 > 0.5) & (resid < 0.005 * depth + 0.002)
-    n[~ok] = 0.0
-    flip = np.einsum("hwc,hwc->hw", n, rays) > 0
-    n[flip] *= -1
-    # one mask-aware smoothing pass over the valid normals (sensor noise; creases are already invalid)
-    okf = ok.astype(np.float64)
-    sm = np.stack([box(n[..., i]) for i in range(3)], axis=-1) / np.maximum(box(okf), 1e-12)[..., None]
-    length = np.linalg.norm(sm, axis=-1, keepdims=True)
-    n = np.where(ok[..., None] & (length > 0.5), sm / np.maximum(length, 1e-12), 0.0)
-    return n
-
-
-# ---------------------------------------------------------------------------------------------
-# proposals: a proposal is (y0, x0, crop bool mask)
-
-Proposal = tuple[int, int, np.ndarray]
-
-
-def _from_labels(labels: np.ndarray, min_pixels: int) -> list[Proposal]:
-    """Proposals of a label map whose labels are >= 1 (0 and below: no proposal)."""
-    lab = np.maximum(np.asarray(labels, dtype=np.int64), 0)
-    out = []
-    for k, sl in enumerate(ndimage.find_objects(lab), 1):
-        if sl is None:
-            continue
-        crop = lab[sl] == k
-        if crop.sum() >= min_pixels:
-            out.append((sl[0].start, sl[1].start, crop))
-    return out
-
-
-def _from_stack(masks: np.ndarray, min_pixels: int) -> list[Proposal]:
-    out = []
-    for m in masks:
-        ys, xs = np.nonzero(m)
-        if len(ys) < min_pixels:
-            continue
-        y0, x0 = ys.min(), xs.min()
-        out.append((int(y0), int(x0), np.asarray(m[y0 : ys.max() + 1, x0 : xs.max() + 1], dtype=bool)))
-    return out
-
-
-def classical_proposals(
-    rgb: np.ndarray, normals: np.ndarray | None = None, *, config: PriorsConfig | None = None
-) -> list[Proposal]:
-    """Mask proposals without network weights: graph-based segmentations of the RGB image and of the normals."""
-    try:
-        from skimage.segmentation import felzenszwalb
-    except ImportError:  # pragma: no cover - scikit-image comes with the train extra
-        from planemesh.errors import MissingDependencyError
-
-        raise MissingDependencyError(
-            'classical mask proposals need scikit-image: pip install "gsplane[train]"'
-        ) from None
-    cfg = config or PriorsConfig()
-    h, w = rgb.shape[:2]
-    # images over 200 px are segmented at half resolution (4x faster; proposals need no fine detail)
-    f = 2 if max(h, w) > 200 else 1
-
-    def segment(img, scale):
-        small = img[: h - h % f, : w - w % f].reshape(h // f, f, w // f, f, -1).mean(axis=(1, 3))
-        lab = felzenszwalb(small, scale=scale, sigma=0.8, min_size=max(20, h * w // (2000 * f * f)))
-        full = np.repeat(np.repeat(lab, f, axis=0), f, axis=1)
-        return np.pad(full, ((0, h - full.shape[0]), (0, w - full.shape[1])), mode="edge") + 1
-
-    min_size = max(20, h * w // 2000)
-    out = _from_labels(segment(np.asarray(rgb, dtype=np.float64) / 255.0, cfg.felzenszwalb_scale), min_size)
-    if normals is not None:
-        lab = segment((np.asarray(normals, dtype=np.float64) + 1.0) * 127.5, cfg.normal_scale)
-        lab = np.where(np.any(normals != 0, axis=-1), lab, 0)
-        out += _from_labels(lab, min_size)
-    return out
-
-
-def load_mask_proposals(path: str | Path, shape: tuple[int, int]) -> list[Proposal]:
-    """Mask proposals from a file.
-
-    Accepted: ``.npz`` with ``masks`` (or ``segmentation``) ``[M, H, W]`` bool (SAM's automatic
-    masks stacked), or ``labels`` ``[H, W]`` int; ``.npy`` of either shape; a PNG label map
-    (8/16-bit, 0 = no proposal).
-    """
-    from .data import read_image
-
-    path = Path(path)
-    try:
-        if path.suffix == ".npz":
-            with np.load(path) as z:
-                key = next((k for k in ("masks", "segmentation", "labels") if k in z.files), None)
-                if key is None:
-                    raise PriorsError(f"{path}: expected an array named masks, segmentation or labels; got {z.files}")
-                arr = z[key]
-        elif path.suffix == ".npy":
-            arr = np.load(path)
-        else:
-            arr = read_image(path)
-            arr = arr.astype(np.int64)
-            if arr.ndim == 3:
-                arr = arr[..., 0] * 65536 + arr[..., 1] * 256 + arr[..., 2]
-            arr = np.where(arr > 0, arr, -1)
-    except (OSError, ValueError) as exc:
-        if isinstance(exc, PriorsError):
-            raise
-        raise PriorsError(f"{path}: cannot read mask proposals: {exc}") from None
-    if arr.shape[-2:] != tuple(shape):
-        raise PriorsError(f"{path}: masks are {arr.shape[-1]}x{arr.shape[-2]}, the image is {shape[1]}x{shape[0]}")
-    if arr.ndim == 3:
-        return _from_stack(arr.astype(bool), 1)
-    if arr.ndim == 2:
-        lab = np.asarray(arr, dtype=np.int64)
-        return _from_labels(np.where(lab >= 0, lab + 1, 0), 1)
-    raise PriorsError(f"{path}: expected [M, H, W] masks or an [H, W] label map, got shape {arr.shape}")
-
-
-# ---------------------------------------------------------------------------------------------
-# Algorithm 1
-
-
-def kmeans2(x: np.ndarray, *, iterations: int = 20) -> np.ndarray:
-    """Deterministic K-means with K = 2 on ``[N, D]`` rows; returns ``[N]`` labels 0/1."""
-    x = np.asarray(x, dtype=np.float64)
-    if len(x) < 2:
-        return np.zeros(len(x), dtype=np.int64)
-    a = x[np.argmax(np.linalg.norm(x - x.mean(axis=0), axis=1))]
-    b = x[np.argmax(np.linalg.norm(x - a, axis=1))]
-    c = np.stack([a, b])
-    lab = np.zeros(len(x), dtype=np.int64)
-    for _ in range(iterations):
-        d = ((x[:, None, :] - c[None]) ** 2).sum(axis=2)
-        new = np.argmin(d, axis=1)
-        if (new == lab).all() and _ > 0:
-            break
-        lab = new
-        for k in range(2):
-            if (lab == k).any():
-                c[k] = x[lab == k].mean(axis=0)
-    return lab
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / max(float(np.linalg.norm(v)), 1e-12)
-
-
-@dataclass
-class _Cand:
-    y0: int
-    x0: int
-    mask: np.ndarray  # crop, bool
-    normal: np.ndarray
-    offset: float
-    depth: float
-    centroid: np.ndarray  # camera-frame mean point (NaN without depth)
-    count: int = field(init=False)
-
-    def __post_init__(self):
-        self.count = int(self.mask.sum())
-
-    @property
-    def box(self):
-        return self.y0, self.x0, self.y0 + self.mask.shape[0], self.x0 + self.mask.shape[1]
-
-
-def _largest_component(mask: np.ndarray) -> np.ndarray:
-    lab, n = ndimage.label(mask)
-    if n <= 1:
-        return mask
-    sizes = np.bincount(lab.ravel())
-    sizes[0] = 0
-    return lab == int(np.argmax(sizes))
-
-
-def planar_masks(
-    normals: np.ndarray,
-    proposals: list[Proposal],
+def compute_priors(
+    ds: Dataset,
     *,
-    depth: np.ndarray | None = None,
-    rays: np.ndarray | None = None,
-    config: PriorsConfig | None = None,
-) -> PlaneMasks:
-    """The paper's Algorithm 1 on one view.
+    normals_dir: str | Path | None = None,
+    masks_dir: str | Path | None = None,
+    priors: PriorsConfig | None = None,
+    lift: LiftConfig | None = None,
+    progress: bool = False,
+    stage_dir: str | Path | None = None,
+    keep_masks: bool = False,
+) -> PriorsResult:
+    """Planar priors of every view, lifted to 3D planes.
 
     Args:
-        normals: ``[H, W, 3]`` camera-frame unit normals (0 = unknown).
-        proposals: mask proposals (:func:`classical_proposals`, :func:`load_mask_proposals`).
-        depth: optional ``[H, W]`` depth (metres, 0 = unknown), with ``rays``, for the offset test.
-        rays: ``[H, W, 3]`` camera rays with z = 1.
-        config: thresholds.
-
-    Returns:
-        The view's mutually exclusive plane instances.
+        ds: the dataset (``data.load_dataset``).
+        normals_dir: normal maps by image stem (``.npy`` or PNG), camera frame; ``"depth"``: always
+            computed from the depth maps; default: the dataset's ``normals/``, else from its depth maps.
+        masks_dir: mask proposals by image stem (``.npz``/``.npy``/PNG, see ``load_mask_proposals``);
+            default: the classical proposals.
+        priors: Algorithm 1 options.
+        lift: lifting options.
+        progress: show a progress bar.
+        stage_dir: when given, per-view ``plane_masks/`` and ``overlays/`` PNGs are written there.
+        keep_masks: keep every view's :class:`PlaneMasks` in the result (tests, small datasets).
     """
-    cfg = config or PriorsConfig()
-    normals = np.asarray(normals, dtype=np.float64)
-    h, w = normals.shape[:2]
-    min_px = cfg.min_pixels or max(20, h * w // 1000)
-    nvalid = np.any(normals != 0, axis=-1)
-    use_depth = depth is not None and rays is not None
-    if use_depth:
-        if depth.shape != (h, w):
-            raise PriorsError(f"depth: shape {depth.shape} does not match the normals' {(h, w)}")
-        pts = rays * depth[..., None]
-        nvalid &= depth > 0
-
-    def _features(sel, width, y0, x0):
-        """K-means features: normals in units of the alpha cone, with depth also offsets in units of the tolerance."""
-        ys, xs = np.divmod(sel, width)
-        feat = normals[ys + y0, xs + x0]
-        if not use_depth:
-            return feat
-        p = pts[ys + y0, xs + x0]
-        o = -(p @ _unit(feat.mean(axis=0)))
-        tol = cfg.offset_tol + cfg.offset_rel * np.median(p[:, 2])
-        return np.c_[feat / np.sqrt(2 * (1 - cfg.alpha)), (o - np.median(o)) / tol]
-
-    def test(y0, x0, crop, sel):
-        """Alg. 1 steps 2-5 on the pixels ``sel`` (flat indices into the crop); a _Cand or None."""
-        ys, xs = np.divmod(sel, crop.shape[1])
-        n = normals[ys + y0, xs + x0]
-        mean = _unit(n.mean(axis=0))
-        ok = n @ mean > cfg.alpha
-        off, z = np.nan, np.nan
-        if use_depth:
-            p = pts[ys + y0, xs + x0]
-            o = -(p @ mean)
-            if ok.any():
-                off = float(np.median(o[ok]))
-                z = float(np.median(p[ok, 2]))
-                ok &= np.abs(o - off) < cfg.offset_tol + cfg.offset_rel * p[:, 2]
-        if ok.mean() < cfg.ratio or ok.sum() < min_px:
-            return None
-        m = np.zeros(crop.shape, dtype=bool)
-        m[ys[ok], xs[ok]] = True
-        m = _largest_component(m)
-        if m.sum() < min_px:
-            return None
-        yy, xx = np.nonzero(m)
-        mean = _unit(normals[yy + y0, xx + x0].mean(axis=0))
-        cen = np.full(3, np.nan)
-        if use_depth:
-            p = pts[yy + y0, xx + x0]
-            off, z, cen = float(np.median(-(p @ mean))), float(np.median(p[:, 2])), p.mean(axis=0)
-        crop = m[yy.min() : yy.max() + 1, xx.min() : xx.max() + 1]
-        return _Cand(y0 + yy.min(), x0 + xx.min(), crop, mean, off, z, cen)
-
-    cands: list[_Cand] = []
-    for y0, x0, crop in proposals:
-        valid = crop & nvalid[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]]
-        sel = np.flatnonzero(valid)
-        if len(sel) < min_px:
-            continue
-        # the rule on the mask; if it fails and the mask is large, on its two K-means clusters.
-        # Beyond the paper: pixels an accepted plane leaves over are tested again when there are
-        # more than sigma of them (a table top inside a floor proposal), a few rounds at most.
-        queue = [sel]
-        for _ in range(6):
-            if not queue:
-                break
-            part = queue.pop(0)
-            c = test(y0, x0, valid, part)
-            if c is None and len(part) > cfg.sigma:
-                lab = kmeans2(_features(part, valid.shape[1], y0, x0))
-                for k in (0, 1):
-                    ck = test(y0, x0, valid, part[lab == k])
-                    if ck is not None:
-                        cands.append(ck)
-                continue
-            if c is None:
-                continue
-            cands.append(c)
-            taken = np.zeros(valid.shape, dtype=bool)
-            cy0, cx0, cy1, cx1 = c.box
-            taken[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0] = c.mask
-            rest = part[~taken.ravel()[part]]
-            if len(rest) > max(cfg.sigma, min_px):
-                queue.append(rest)
-    merged = _merge(cands, cfg, use_depth, max(2, h // 80))
-    return _exclusive(merged, normals, nvalid, pts if use_depth else None, cfg, (h, w), min_px, len(proposals))
+    pcfg = priors or PriorsConfig()
+    lcfg = lift or LiftConfig()
+    normals_dir = "depth" if normals_dir == "depth" else (Path(normals_dir) if normals_dir else None)
+    masks_dir = Path(masks_dir) if masks_dir else None
+    for d, what in ((normals_dir, "--normals"), (masks_dir, "--masks")):
+        if isinstance(d, Path) and not d.is_dir():
+            raise DatasetError(f"{d}: {what} folder does not exist")
+    t0 = time.perf_counter()
+    labels = np.full((len(ds.points), len(ds)), -1, dtype=np.int32)
+    stats, kept = [], []
+    bar = progress_bar(enabled=progress, total=len(ds), desc="planar priors", unit="view")
+    try:
+        for k, view in enumerate(ds.views):
+            rgb = ds.image(k)
+            depth = ds.depth(k)
+            normals, nsrc = _view_normals(ds, k, depth, normals_dir, pcfg)
+            if masks_dir is not None:
+                mp = _by_stem(masks_dir, view.name, (".npz", ".npy", ".png"))
+                if mp is None:
+                    raise DatasetError(f"{masks_dir}: no mask proposals for image {view.name}")
+                props, msrc = load_mask_proposals(mp, rgb.shape[:2]), "file"
+            else:
+                props, msrc = classical_proposals(rgb, normals, config=pcfg), "classical"
+            rays = view.rays()
+            pm = planar_masks(normals, props, depth=depth, rays=rays if depth is not None else None, config=pcfg)
+            labels[:, k] = instance_labels(ds.points, [view], [pm], depths=[depth], config=lcfg)[:, 0]
+            if stage_dir is not None:
+                _write_view_pngs(Path(stage_dir), view.name, rgb, pm)
+            if keep_masks:
+                kept.append(pm)
+            stats.append(
+                {
+                    "view": view.name,
+                    "planes": pm.n_planes,
+                    "proposals": pm.n_proposals,
+                    "planar_fraction": round(float((pm.instance >= 0).mean()), 4),
+                    "normals": nsrc,
+                    "masks": msrc,
+                }
+            )
+            bar.update()
+    finally:
+        bar.close()
+    t1 = time.perf_counter()
+    res = lift_from_labels(ds.points, ds.views, labels, config=lcfg)
+    t2 = time.perf_counter()
+    return PriorsResult(res, stats, {"priors": t1 - t0, "lift": t2 - t1}, kept)
 
 
-def _full(c: _Cand, shape) -> np.ndarray:
-    m = np.zeros(shape, dtype=bool)
-    y0, x0, y1, x1 = c.box
-    m[y0:y1, x0:x1] = c.mask
-    return m
+def _write_view_pngs(stage: Path, name: str, rgb: np.ndarray, pm: PlaneMasks) -> None:
+    from planemesh.render import write_png
+
+    stem = str(Path(name).with_suffix(""))
+    inst = np.clip(pm.instance.astype(np.int64) + 1, 0, 65535).astype(np.uint16)
+    write_png(stage / "plane_masks" / f"{stem}.png", inst)
+    write_png(stage / "overlays" / f"{stem}.png", np.concatenate([rgb, overlay(rgb, pm.instance)], axis=1))
 
 
-def _agree(a: _Cand, b: _Cand, cfg: PriorsConfig, use_depth: bool) -> bool:
-    if float(a.normal @ b.normal) <= cfg.alpha:
-        return False
-    if use_depth:  # each one's centroid on the other's plane
-        for p, q in ((a, b), (b, a)):
-            if abs(p.normal @ q.centroid + p.offset) >= cfg.offset_tol + cfg.offset_rel * q.depth:
-                return False
-    return True
+def write_priors(result: PriorsResult, ds: Dataset, out: str | Path, *, stage: StagedFolder | None = None) -> Path:
+    """Write ``planes.json`` (+ points npz), ``point_labels.npy``, ``points.npy``, ``priors.json`` into ``out``.
 
-
-def _merge(cands: list[_Cand], cfg: PriorsConfig, use_depth: bool, gap: int) -> list[_Cand]:
-    """Alg. 1 lines 12-24: merge overlapping (with depth: also within ``gap`` pixels) proposals whose planes agree."""
-    cands = sorted(cands, key=lambda c: -c.count)
-    g = gap if use_depth else 0
-    grown: dict[int, np.ndarray] = {}  # id(c) -> c's mask padded by g and dilated g times
-
-    def reach(c):
-        if id(c) not in grown:
-            m = np.pad(c.mask, g)
-            grown[id(c)] = ndimage.binary_dilation(m, iterations=g) if g else m
-        return grown[id(c)]
-
-    def touches(k, c):
-        ky0, kx0, ky1, kx1 = k.box
-        y0, x0, y1, x1 = c.box
-        y0, x0, y1, x1 = y0 - g, x0 - g, y1 + g, x1 + g
-        iy0, ix0, iy1, ix1 = max(y0, ky0), max(x0, kx0), min(y1, ky1), min(x1, kx1)
-        if iy0 >= iy1 or ix0 >= ix1:
-            return False
-        a = k.mask[iy0 - ky0 : iy1 - ky0, ix0 - kx0 : ix1 - kx0]
-        b = reach(c)[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
-        return bool((a & b).any())
-
-    out = []
-    while cands:
-        k = cands.pop(0)
-        changed = True
-        while changed:
-            changed = False
-            rest = []
-            for c in cands:
-                if not (_agree(k, c, cfg, use_depth) and touches(k, c)):
-                    rest.append(c)
-                    continue
-                ky0, kx0, ky1, kx1 = k.box
-                y0, x0, y1, x1 = c.box
-                uy0, ux0, uy1, ux1 = min(y0, ky0), min(x0, kx0), max(y1, ky1), max(x1, kx1)
-                u = np.zeros((uy1 - uy0, ux1 - ux0), dtype=bool)
-                u[ky0 - uy0 : ky1 - uy0, kx0 - ux0 : kx1 - ux0] = k.mask
-                u[y0 - uy0 : y1 - uy0, x0 - ux0 : x1 - ux0] |= c.mask
-                wk, wc = k.count, c.count
-                normal = _unit(wk * k.normal + wc * c.normal)
-                dep = (wk * k.depth + wc * c.depth) / (wk + wc) if use_depth else np.nan
-                cen = (wk * k.centroid + wc * c.centroid) / (wk + wc)
-                off = -float(normal @ cen) if use_depth else np.nan
-                k = _Cand(uy0, ux0, u, normal, off, dep, cen)
-                changed = True
-            cands = rest
-        out.append(k)
+    Everything is written into ``stage`` (a :class:`planemesh.io.StagedFolder` of ``out``, holding the
+    per-view PNGs when :func:`compute_priors` staged them there; a new one by default) and moved into
+    ``out`` at the end, file by file, so an interrupted run leaves no partial outputs and nothing else
+    in ``out`` is touched.
+    """
+    out = Path(out)
+    if stage is None:
+        with StagedFolder(out) as own:
+            return write_priors(result, ds, out, stage=own)
+    lift = result.lift
+    write_planes(lift.planes, stage.path / "planes.json")
+    np.save(stage.path / "point_labels.npy", lift.point_labels)
+    np.save(stage.path / "points.npy", ds.points)
+    report = {
+        "dataset": str(ds.root),
+        "source": ds.source,
+        "notes": ds.notes,
+        "views": len(ds),
+        "points": int(len(ds.points)),
+        "planes": len(lift.planes),
+        "labelled_points": int((lift.point_labels >= 0).sum()),
+        "graph_edges": int(lift.n_edges),
+        "up": None if lift.up is None else [round(float(x), 6) for x in lift.up],
+        "seconds": {k: round(v, 3) for k, v in result.seconds.items()},
+        "per_view": result.view_stats,
+        "point_labels": "point_labels.npy: plane id per point of points.npy (the dataset's points, in order), -1 none",
+        "plane_masks": "plane_masks/<image>.png: 16-bit, 0 = not planar, k = the view's instance k-1",
+    }
+    (stage.path / "priors.json").write_text(json.dumps(report, indent=1) + "\n")
+    stage.commit()
     return out
-
-
-def _exclusive(cands, normals, nvalid, pts, cfg, shape, min_px, n_prop) -> PlaneMasks:
-    """Each pixel goes to the covering plane that fits it best; small leftovers are dropped."""
-    best = np.full(shape, -np.inf)
-    inst = np.full(shape, -1, dtype=np.int64)
-    for i, c in enumerate(cands):
-        y0, x0, y1, x1 = c.box
-        score = normals[y0:y1, x0:x1] @ c.normal
-        if pts is not None:
-            o = -(pts[y0:y1, x0:x1] @ c.normal)
-            score = score - 0.01 * np.abs(o - c.offset) / (cfg.offset_tol + cfg.offset_rel * pts[y0:y1, x0:x1, 2])
-        score = np.where(c.mask & nvalid[y0:y1, x0:x1], score, -np.inf)
-        sub_best = best[y0:y1, x0:x1]
-        better = score > sub_best
-        sub_best[better] = score[better]
-        inst[y0:y1, x0:x1][better] = i
-    counts = np.bincount(inst[inst >= 0], minlength=len(cands))
-    keep = np.flatnonzero(counts >= min_px)
-    remap = np.full(len(cands) + 1, -1, dtype=np.int64)
-    remap[keep] = np.arange(len(keep))
-    inst = remap[inst]  # -1 maps through remap[-1] = -1
-    normals_k = np.array([cands[i].normal for i in keep]).reshape(-1, 3)
-    offsets_k = np.array([cands[i].offset for i in keep], dtype=np.float64)
-    return PlaneMasks(inst.astype(np.int32), normals_k, offsets_k, n_prop)
-
-
-def overlay(rgb: np.ndarray, instance: np.ndarray, *, alpha: float = 0.55) -> np.ndarray:
-    """``[H, W, 3]`` uint8: the image with one colour per plane instance and dark instance borders."""
-    from planemesh.render import plane_colors
-
-    col = plane_colors(instance.ravel()).reshape(*instance.shape, 3).astype(np.float64)
-    out = np.asarray(rgb, dtype=np.float64).copy()
-    m = instance >= 0
-    out[m] = (1 - alpha) * out[m] + alpha * col[m]
-    edge = np.zeros_like(m)
-    edge[:, 1:] |= instance[:, 1:] != instance[:, :-1]
-    edge[1:, :] |= instance[1:, :] != instance[:-1, :]
-    out[edge] *= 0.3
-    return np.clip(out, 0, 255).astype(np.uint8)

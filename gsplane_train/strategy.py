@@ -24,64 +24,12 @@ from dataclasses import dataclass, field
 
 import torch
 
+from .config import Schedule
 from .model import PARAMS, GaussianModel, affine_weights
 
-__all__ = ["Strategy", "Schedule", "carry_optimizer_state", "dgr_select"]
+__all__ = ["Strategy", "carry_optimizer_state", "dgr_select"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """Iteration schedule (the paper's for 30k iterations; :meth:`scaled` for other lengths).
-
-    Attributes:
-        iterations: total iterations.
-        densify_from: first densification step.
-        densify_until: last densification step.
-        densify_every: densify every this many iterations.
-        reset_every: opacity reset period (within the densification range).
-        dgr_window: DGR phase length before each densification step (paper: 50 of every 100).
-        dgr_late_at: start of the late DGR phase (paper: 20k).
-        dgr_late_window: its length (paper: 100).
-    """
-
-    iterations: int = 30_000
-    densify_from: int = 500
-    densify_until: int = 15_000
-    densify_every: int = 100
-    reset_every: int = 3_000
-    dgr_window: int = 50
-    dgr_late_at: int = 20_000
-    dgr_late_window: int = 100
-
-    def scaled(self, iterations: int) -> Schedule:
-        """The same schedule stretched to ``iterations`` (periods kept at 10 iterations or more)."""
-        f = iterations / self.iterations
-        every = max(10, round(self.densify_every * f))
-        return Schedule(
-            iterations,
-            max(1, round(self.densify_from * f)),
-            max(2, round(self.densify_until * f)),
-            every,
-            max(every * 3, round(self.reset_every * f)),
-            max(1, min(every, round(self.dgr_window * f))),
-            round(self.dgr_late_at * f),
-            max(1, round(self.dgr_late_window * f)),
-        )
-
-    def densify_now(self, step: int) -> bool:
-        return self.densify_from <= step <= self.densify_until and step % self.densify_every == 0
-
-    def dgr_active(self, step: int) -> bool:
-        """True inside a DGR phase: the window before a densification step, or the late window."""
-        nxt = ((step + self.densify_every - 1) // self.densify_every) * self.densify_every
-        if self.densify_from <= nxt <= self.densify_until and nxt - step < self.dgr_window:
-            return True
-        return self.dgr_late_at <= step < self.dgr_late_at + self.dgr_late_window
-
-    def dgr_ends(self, step: int) -> bool:
-        return self.densify_now(step) or step == self.dgr_late_at + self.dgr_late_window - 1
 
 
 def carry_optimizer_state(optimizer: torch.optim.Optimizer, model: GaussianModel, src: torch.Tensor) -> None:

@@ -4,9 +4,7 @@ Loss: (1 - λ) L1 + λ D-SSIM (λ = 0.2, as 3DGS), plus ``depth_weight`` × L1 o
 depth where the dataset has depth maps (0 turns it off).  Held-out views: every ``test_every``-th
 view (the usual 1-in-8 split), never trained on, scored by PSNR and SSIM.
 
-Presets: ``cpu-small`` (this machine, minutes: images downscaled to at most 160 px wide, 1300
-iterations, at most 25k Gaussians) and ``paper`` (a GPU: 30k iterations, densification from 500
-to 15k every 100, DGR 50 iterations before each densification and 100 at 20k).
+Options and presets: :mod:`gsplane_train.config`.
 """
 
 from __future__ import annotations
@@ -21,110 +19,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from planemesh._progress import progress_bar
+from planemesh.progress import progress_bar
 
+from .config import TrainConfig
 from .data import Dataset
 from .model import GaussianModel
 from .render import RenderCamera, render
-from .strategy import Schedule, Strategy
+from .strategy import Strategy
 
-__all__ = ["TrainConfig", "PRESETS", "Trainer", "ssim", "psnr", "init_model"]
+__all__ = ["Trainer", "ssim", "psnr", "init_model"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Training options.
-
-    Attributes:
-        iterations: optimisation steps.
-        max_width: images are downscaled to at most this width (0 = full resolution).
-        lr_xyz: initial learning rate of free centres, times the scene extent (decays to 1% at the end).
-        lr_basis: basis points' learning rate relative to the centres' (the paper: lower).
-        lr_scale, lr_quat, lr_opacity, lr_color: as 3DGS.
-        lambda_dssim: weight of D-SSIM.
-        depth_weight: weight of the depth L1 when depth maps exist (0 = photometric only).
-        planar: use the structured planar representation (False: every Gaussian free; the ablation).
-        dgr: run the Dynamic Gaussian Re-classifier.
-        densify_from, densify_until, densify_every, reset_every: densification schedule.
-        dgr_window, dgr_late_at, dgr_late_window: DGR schedule.
-        grad_threshold: densification gradient threshold.
-        max_gaussians: densification cap.
-        test_every: every n-th view is held out (0 = train on all).
-        checkpoint_every: save a checkpoint every n iterations (0 = only at the end).
-        backend: renderer, ``"torch"`` or ``"gsplat"``.
-        device: torch device.
-        seed: random seed.
-    """
-
-    iterations: int = 1300
-    max_width: int = 160
-    lr_xyz: float = 1.6e-4
-    lr_basis: float = 0.1
-    lr_scale: float = 5e-3
-    lr_quat: float = 1e-3
-    lr_opacity: float = 5e-2
-    lr_color: float = 2.5e-3
-    lambda_dssim: float = 0.2
-    depth_weight: float = 0.1
-    planar: bool = True
-    dgr: bool = True
-    densify_from: int = 100
-    densify_until: int = 850
-    densify_every: int = 50
-    reset_every: int = 500
-    dgr_window: int = 25
-    dgr_late_at: int = 950
-    dgr_late_window: int = 50
-    grad_threshold: float = 0.0002
-    max_gaussians: int = 25_000
-    test_every: int = 8
-    checkpoint_every: int = 500
-    backend: str = "torch"
-    device: str = "cpu"
-    seed: int = 0
-
-    @property
-    def schedule(self) -> Schedule:
-        return Schedule(
-            self.iterations, self.densify_from, self.densify_until, self.densify_every, self.reset_every,
-            self.dgr_window, self.dgr_late_at, self.dgr_late_window,
-        )  # fmt: skip
-
-
-PRESETS = {
-    "cpu-small": TrainConfig(),
-    "paper": TrainConfig(
-        iterations=30_000,
-        max_width=0,
-        densify_from=500,
-        densify_until=15_000,
-        densify_every=100,
-        reset_every=3_000,
-        dgr_window=50,
-        dgr_late_at=20_000,
-        dgr_late_window=100,
-        max_gaussians=6_000_000,
-        checkpoint_every=5_000,
-        backend="gsplat",
-        device="cuda",
-        depth_weight=0.0,
-    ),
-    "smoke": TrainConfig(
-        iterations=12,
-        max_width=64,
-        densify_from=4,
-        densify_until=8,
-        densify_every=4,
-        reset_every=12,
-        dgr_window=2,
-        dgr_late_at=9,
-        dgr_late_window=2,
-        checkpoint_every=6,
-        max_gaussians=20_000,
-    ),  # fmt: skip
-}
 
 
 def _gauss_window(size=11, sigma=1.5, channels=3, dtype=torch.float32):

@@ -10,13 +10,15 @@ The Mesh Layout Refinement of GSPlane (ICLR 2026) as a standalone toolkit::
 """
 
 from .assign import Assignment, assign_vertices_to_planes
-from .config import RefineConfig
+from .camera import Camera, PosedCamera
+from .config import RefineConfig, RunOptions
 from .detect import DetectConfig, DetectedPlane, DetectResult, detect_planes
 from .errors import InvalidMeshError, MissingDependencyError, PatchError, PlaneMeshError, PlanesSchemaError
 from .io import MeshData, load_mesh, save_mesh
-from .pipeline import PatchReport, RefineResult, refine
+from .pipeline import refine
 from .planes import Plane, PlaneSet, read_planes, write_planes
 from .regions import PatchProblem, PatchTopology, patch_topology, split_patches
+from .result import PatchReport, RefineResult
 from .retriangulate import PatchTriangulation, retriangulate_patch
 from .stitch import StitchedMesh, stitch_patches
 from .support import NoSupportivePlaneError, SupportConfig, SupportObject, SupportResult, support_correct
@@ -26,6 +28,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Assignment",
+    "Camera",
     "DetectConfig",
     "DetectResult",
     "DetectedPlane",
@@ -43,8 +46,10 @@ __all__ = [
     "PlaneMeshError",
     "PlaneSet",
     "PlanesSchemaError",
+    "PosedCamera",
     "RefineConfig",
     "RefineResult",
+    "RunOptions",
     "StitchedMesh",
     "SupportConfig",
     "SupportObject",

@@ -38,13 +38,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .config import RefineConfig
+from .fitting import robust_sigma
+from .islands import absorb_islands
 from .planes import PlaneSet
-from .topology import MeshTopology, face_normals, gather_rows, subgraph_components, vertex_normals
+from .slabs import SlabIndex
+from .topology import MeshTopology, gather_rows, subgraph_components, vertex_normals
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
@@ -85,7 +87,7 @@ def _robust_tolerance(residuals: np.ndarray, delta: float, config: RefineConfig)
     lo, hi = delta, max(config.max_distance_factor, 1.0) * delta
     if residuals.size < 8:
         return lo
-    sigma = 1.4826 * float(np.median(np.abs(residuals - np.median(residuals))))
+    sigma = robust_sigma(residuals)
     return float(np.clip(3.0 * sigma, lo, hi))
 
 
@@ -147,93 +149,6 @@ def _ids_by_label(label: np.ndarray, k: int) -> list[np.ndarray]:
     return [order[bounds[i] : bounds[i + 1]] for i in range(k)]
 
 
-class _SlabIndex:
-    """Vertices bucketed in a coarse grid, to find those within a distance of a plane without
-    measuring all of them: only cells whose centre is within that distance plus half a cell
-    diagonal are opened, then their vertices are measured exactly.
-
-    With ``edges``, a band can also be cut down to the cells connected (through band cells) to
-    given vertices: a path of mesh edges between vertices of the band only steps between
-    neighbouring band cells, or between the cells of an edge longer than a cell (those cell pairs
-    are linked explicitly), so vertices of the other cells cannot be reached from them.  Coplanar
-    planes apart from each other (tables at one height, the floors of a building's rooms) then
-    each measure their own part of the slab, not all of it.
-    """
-
-    def __init__(self, vertices: np.ndarray, edges: np.ndarray | None = None, cells: int = 64):
-        self.vertices = vertices
-        lo = vertices.min(axis=0)
-        size = float(np.ptp(vertices, axis=0).max()) / cells or 1.0
-        ijk = np.floor((vertices - lo) / size).astype(np.int64)
-        dims = ijk.max(axis=0) + 1
-        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-        self.order = np.argsort(key, kind="stable")
-        ks = key[self.order]
-        first = np.r_[True, ks[1:] != ks[:-1]]
-        self.starts = np.flatnonzero(first)
-        self.cell_of = np.empty(len(key), dtype=np.int64)  # each vertex's occupied cell
-        self.cell_of[self.order] = np.cumsum(first) - 1
-        self.counts = np.diff(np.r_[self.starts, ks.size])
-        cell = ks[self.starts]
-        cijk = np.stack([cell // (dims[1] * dims[2]), (cell // dims[2]) % dims[1], cell % dims[2]], axis=1)
-        self.centres = lo + (cijk + 0.5) * size
-        self.reach = 0.5 * np.sqrt(3.0) * size
-        self.cijk = cijk
-        self.links = None
-        if edges is not None:
-            self.links = self._long_edge_links(cell, ijk, key, edges)
-
-    @staticmethod
-    def _long_edge_links(cell, ijk, key, edges) -> np.ndarray:
-        """(P, 2) pairs of occupied cells joined by an edge but not neighbours (edges longer than a cell)."""
-        if len(edges) == 0:
-            return np.zeros((0, 2), dtype=np.int64)
-        a, b = edges[:, 0], edges[:, 1]
-        far = np.zeros(len(edges), dtype=bool)
-        for axis in range(3):  # 1-D gathers of small ints: cheap over all edges
-            c = ijk[:, axis].astype(np.int16)
-            far |= np.abs(c[a] - c[b]) > 1
-        return np.searchsorted(cell, key[edges[far]]).reshape(-1, 2)
-
-    def _cells(self, equation: np.ndarray, r: float, near: np.ndarray | None) -> np.ndarray:
-        dc = self.centres @ equation[:3] + equation[3]
-        cells = np.flatnonzero(np.abs(dc) <= r + self.reach)
-        if near is None or self.links is None or cells.size < 2:
-            return cells
-        # components of the band cells (26-connected in the grid, plus the long-edge links)
-        c = self.cijk[cells]
-        lo = c.min(axis=0)
-        grid = np.zeros(tuple(c.max(axis=0) - lo + 1), dtype=bool)
-        at = tuple((c - lo).T)
-        grid[at] = True
-        lab, n = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
-        comp = lab[at] - 1
-        if len(self.links):
-            local = np.full(len(self.centres), -1, dtype=np.int64)
-            local[cells] = comp
-            la, lb = local[self.links[:, 0]], local[self.links[:, 1]]
-            both = (la >= 0) & (lb >= 0) & (la != lb)
-            if both.any():
-                g = sp.coo_matrix((np.ones(int(both.sum()), dtype=bool), (la[both], lb[both])), shape=(n, n))
-                comp = connected_components(g, directed=False)[1][comp]
-        held = np.zeros(n, dtype=bool)
-        mine = np.zeros(len(self.centres), dtype=bool)
-        mine[self.cell_of[near]] = True
-        held[comp[mine[cells]]] = True
-        return cells[held[comp]]
-
-    def band(self, equation: np.ndarray, r: float, near: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """``(ids, signed distances)`` of the vertices within ``r`` of the plane ``equation``;
-        with ``near`` (vertex ids), only those in cells the band connects to theirs."""
-        cells = self._cells(equation, r, near)
-        counts = self.counts[cells]
-        at = np.repeat(self.starts[cells] - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
-        ids = np.sort(self.order[at])
-        dist = self.vertices[ids] @ equation[:3] + equation[3]
-        keep = np.abs(dist) <= r
-        return ids[keep], dist[keep]
-
-
 def assign_vertices_to_planes(
     vertices: np.ndarray,
     topology: MeshTopology,
@@ -279,7 +194,7 @@ def assign_vertices_to_planes(
     seed_mask = np.zeros(n, dtype=bool)
     tolerance = np.zeros(k_planes)
     has_faces = topology.vertex_face_count > 0
-    slabs = _SlabIndex(vertices, topology.edges)
+    slabs = SlabIndex(vertices, topology.edges)
     by_seed = _ids_by_label(seed_label, k_planes)
     for k in range(k_planes):
         plane = planes.planes[k]
@@ -299,48 +214,58 @@ def assign_vertices_to_planes(
         label[seeds[label[seeds] < 0]] = k
 
     if config.grow:
-        best = np.full(n, np.inf)
-        grown = np.full(n, -1, dtype=np.int64)
-        open_label = (label < 0) & ~blocked
-        by_label = _ids_by_label(label, k_planes)
-        group = _twin_groups(vertices, eq, tolerance, by_label)
-        contested = np.zeros(n, dtype=bool)
-        for k in range(k_planes):
-            # each plane looks only at the vertices within its tolerance (a slab of the mesh), not at all
-            # of them: the cost follows the planes' sizes, not planes x vertices
-            cand, dist = slabs.band(eq[k], tolerance[k], near=by_label[k])
-            ok = open_label[cand] & (np.abs(normals[cand] @ eq[k, :3]) >= cos_min)
-            cand, dist = cand[ok], np.abs(dist[ok])
-            # ``cand`` holds unlabelled vertices only, so it is disjoint from the plane's labelled ones
-            ids, comp, n_comp = subgraph_components(topology, np.sort(np.r_[by_label[k], cand]))
-            if n_comp == 0:
-                continue
-            has_seed = np.zeros(n_comp, dtype=bool)
-            has_seed[comp[label[ids] == k]] = True
-            reach = ids[has_seed[comp] & (label[ids] < 0)]
-            d = dist[np.searchsorted(cand, reach)]  # every reached vertex comes from ``cand`` (sorted)
-            held = grown[reach]
-            twin = held >= 0
-            twin[twin] = group[held[twin]] == group[k]
-            contested[reach[twin]] = True
-            closer = d < best[reach]
-            best[reach[closer]] = d[closer]
-            grown[reach[closer]] = k
-        _split_twins(vertices, grown, contested, group, by_label)
-        take = grown >= 0
-        label[take] = grown[take]
+        label = _grow(vertices, topology, label, blocked, eq, tolerance, normals, cos_min, slabs)
         label = _join_ring(vertices, topology, label, eq, tolerance, blocked)
 
     if config.max_island_vertices > 0:
-        label = _absorb_islands(vertices, topology, label, eq, tolerance, config)
+        label = absorb_islands(vertices, topology, label, eq, tolerance, config)
     if config.open_regions:
         label = _open_regions(topology, label)
         if config.max_island_vertices > 0:
             # what the opening dropped inside one plane's region (a few vertices a nearly coplanar
             # plane had taken) is now an island of that region: give it back
-            label = _absorb_islands(vertices, topology, label, eq, tolerance, config)
+            label = absorb_islands(vertices, topology, label, eq, tolerance, config)
     label[~has_faces] = -1  # vertices no face uses are not part of any surface
     return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta)
+
+
+def _grow(vertices, topology, label, blocked, eq, tolerance, normals, cos_min, slabs):
+    """Step 2: from each plane's seeds over mesh edges to the open vertices within its tolerance whose
+    normal agrees; a vertex reached by several planes goes to the nearest, between twins to the twin
+    with the nearest seed.  Returns the new labels."""
+    n, k_planes = len(vertices), len(eq)
+    label = label.copy()
+    best = np.full(n, np.inf)
+    grown = np.full(n, -1, dtype=np.int64)
+    open_label = (label < 0) & ~blocked
+    by_label = _ids_by_label(label, k_planes)
+    group = _twin_groups(vertices, eq, tolerance, by_label)
+    contested = np.zeros(n, dtype=bool)
+    for k in range(k_planes):
+        # each plane looks only at the vertices within its tolerance (a slab of the mesh), not at all
+        # of them: the cost follows the planes' sizes, not planes x vertices
+        cand, dist = slabs.band(eq[k], tolerance[k], near=by_label[k])
+        ok = open_label[cand] & (np.abs(normals[cand] @ eq[k, :3]) >= cos_min)
+        cand, dist = cand[ok], np.abs(dist[ok])
+        # ``cand`` holds unlabelled vertices only, so it is disjoint from the plane's labelled ones
+        ids, comp, n_comp = subgraph_components(topology, np.sort(np.r_[by_label[k], cand]))
+        if n_comp == 0:
+            continue
+        has_seed = np.zeros(n_comp, dtype=bool)
+        has_seed[comp[label[ids] == k]] = True
+        reach = ids[has_seed[comp] & (label[ids] < 0)]
+        d = dist[np.searchsorted(cand, reach)]  # every reached vertex comes from ``cand`` (sorted)
+        held = grown[reach]
+        twin = held >= 0
+        twin[twin] = group[held[twin]] == group[k]
+        contested[reach[twin]] = True
+        closer = d < best[reach]
+        best[reach[closer]] = d[closer]
+        grown[reach[closer]] = k
+    _split_twins(vertices, grown, contested, group, by_label)
+    take = grown >= 0
+    label[take] = grown[take]
+    return label
 
 
 def _join_ring(vertices, topology, label, eq, tolerance, blocked, reach: float = 0.5):
@@ -440,70 +365,3 @@ def _open_regions(topology, label):
     out = label.copy()
     out[(label >= 0) & ~keep] = -1
     return out
-
-
-def _absorb_islands(vertices, topology, label, eq, tolerance, config):
-    """Step 3: give small enclosed unassigned islands to the single plane around them."""
-    ids, plane = _island_planes(vertices, topology, label, eq, tolerance, config)
-    out = label.copy()
-    out[ids] = plane
-    return out
-
-
-def _island_planes(vertices, topology, label, eq, tolerance, config, *, open_border: bool = False, reach: float = 2.0):
-    """Small unassigned islands bordered by one plane only, within ``reach`` times its tolerance of
-    it: ``(vertex ids, plane of each)``.  Small: at most ``config.max_island_vertices`` vertices, or
-    an area of at most ``config.max_island_area_factor`` times the plane's tolerance squared.
-
-    ``open_border=False``: the islands enclosed by their plane (none of their vertices on an open
-    boundary of the mesh), which :func:`assign_vertices_to_planes` gives to it.  True: only those that
-    touch an open boundary instead, the curled flaps at the edge of a scan that the refinement snaps
-    onto the plane without labelling them.
-    """
-    free = label < 0
-    none = np.zeros(0, dtype=np.int64)
-    ids, comp, n_comp = subgraph_components(topology, free)
-    if n_comp == 0:
-        return none, none
-    size = np.bincount(comp, minlength=n_comp)
-    comp_of = np.full(len(label), -1, dtype=np.int64)
-    comp_of[ids] = comp
-    e = topology.edges
-    # edges between an island vertex and an assigned vertex, both directions
-    a = np.r_[e[:, 0], e[:, 1]]
-    b = np.r_[e[:, 1], e[:, 0]]
-    cross = (comp_of[a] >= 0) & (label[b] >= 0)
-    ca, lb = comp_of[a[cross]], label[b[cross]]
-    lo = np.full(n_comp, np.iinfo(np.int64).max)
-    hi = np.full(n_comp, -1)
-    np.minimum.at(lo, ca, lb)
-    np.maximum.at(hi, ca, lb)
-    touches_open = np.zeros(n_comp, dtype=bool)
-    open_v = topology.open_vertex_mask
-    touches_open[comp[open_v[ids]]] = True
-    cand = (hi >= 0) & (lo == hi) & (touches_open == open_border)
-    plane = np.where(cand, hi, 0)
-    small = size <= config.max_island_vertices
-    big = cand & ~small
-    area_factor = config.max_island_area_factor
-    if area_factor > 0 and big.any():
-        # a bump of a given size has more vertices on a denser mesh: by area, in units of τ²; a third
-        # of each face's area goes to each of its corners in a big candidate island
-        in_big = np.zeros(len(label), dtype=bool)
-        in_big[ids[big[comp]]] = True
-        f = topology.faces[in_big[topology.faces].any(axis=1)]
-        fa = 0.5 * np.linalg.norm(face_normals(vertices, f), axis=1)
-        corner = f.ravel()
-        inside = in_big[corner]
-        area = np.bincount(comp_of[corner[inside]], weights=np.repeat(fa / 3, 3)[inside], minlength=n_comp)
-        small |= area <= area_factor * tolerance[plane] ** 2
-    cand &= small
-    if not cand.any():
-        return none, none
-    vplane = plane[comp]
-    dist = np.abs(np.einsum("ij,ij->i", vertices[ids], eq[vplane, :3]) + eq[vplane, 3])
-    worst = np.zeros(n_comp)
-    np.maximum.at(worst, comp, dist)
-    cand &= worst <= reach * tolerance[plane]
-    take = cand[comp]
-    return ids[take], plane[comp[take]]

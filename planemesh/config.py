@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["RefineConfig"]
+__all__ = ["RefineConfig", "RunOptions"]
 
 
 @dataclass(frozen=True)
@@ -114,14 +114,9 @@ class RefineConfig:
         first of each group of duplicates.  None (default): only when at least 1% of
         the vertices are duplicates, so a few stray coincident vertices of a surface
         mesh are not welded into a non-manifold edge.
-    workers : int or None
-        Processes that work the queue of patches (forked; Linux and other systems with
-        ``fork``).  None: one per core, at most 8, for meshes of 1M faces or more, else 1.
-        The result does not depend on it.
-    strict : bool
-        Raise :class:`planemesh.errors.PatchError` instead of skipping a patch.
-    progress : bool
-        Show a tqdm progress bar over patches.
+
+    How the work runs (processes, strictness, progress bars) is not an algorithm setting:
+    see :class:`RunOptions`.
     """
 
     voxel_size: float | None = None
@@ -153,17 +148,11 @@ class RefineConfig:
     snap_flaps: bool = True
     merge_seams: bool = True
     weld_duplicates: bool | None = None
-    workers: int | None = None
-    strict: bool = False
-    progress: bool = False
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "workers":
-                if value is not None and not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-                    raise ValueError(f"RefineConfig.workers: expected an integer >= 1 or None, got {value!r}")
-            elif f.name in ("voxel_size", "max_distance"):
+            if f.name in ("voxel_size", "max_distance"):
                 if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                     raise ValueError(f"RefineConfig.{f.name}: expected a positive number or None, got {value!r}")
             elif f.name == "grid_spacing":
@@ -178,3 +167,31 @@ class RefineConfig:
             raise ValueError("RefineConfig.exclusion_radius_factor: must not exceed seed_radius_factor")
         if not 0 <= self.normal_angle_deg <= 90:
             raise ValueError(f"RefineConfig.normal_angle_deg: expected 0..90, got {self.normal_angle_deg}")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How a job runs, apart from what it computes (the result never depends on these).
+
+    Attributes
+    ----------
+    workers : int or None
+        Processes that work the queue of patches (forked; Linux and other systems with
+        ``fork``).  None: one per core, at most 8, for meshes of 1M faces or more, else 1.
+    strict : bool
+        Raise :class:`planemesh.errors.PatchError` instead of skipping a patch.
+    progress : bool
+        Show tqdm progress bars (on stderr, and only when it is a terminal).
+    """
+
+    workers: int | None = None
+    strict: bool = False
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        w = self.workers
+        if w is not None and not (isinstance(w, int) and not isinstance(w, bool) and w >= 1):
+            raise ValueError(f"RunOptions.workers: expected an integer >= 1 or None, got {w!r}")
+        for name in ("strict", "progress"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"RunOptions.{name}: expected True or False, got {getattr(self, name)!r}")

@@ -34,10 +34,11 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ._alloc import heap_allocation
-from ._progress import progress_bar
-from .fitting import fit_plane_lstsq
+from .config import RunOptions
+from .fitting import fit_plane_lstsq, robust_sigma
 from .io import as_mesh_arrays
 from .planes import Plane, PlaneSet, spread_basis
+from .progress import progress_bar
 from .topology import (
     build_topology,
     exact_duplicate_map,
@@ -78,7 +79,6 @@ class DetectConfig:
     object_height : float or None
         Geometry rising this far above a hole marks an object standing on the plane.
         None: 5 x median edge length.
-    progress : bool
     """
 
     angle_deg: float = 20.0
@@ -90,7 +90,6 @@ class DetectConfig:
     up: tuple | None = None
     horizontal_deg: float = 20.0
     object_height: float | None = None
-    progress: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,7 +175,7 @@ def _grow(seed, adj, fn, cent, tri, area, free, cos_min, tau, in_region, scratch
             plane = _fit(cent[region], area[region], plane)
             # noisier surfaces (far from a depth sensor) get a wider band, up to 4x the base
             res = np.abs(tri[region] @ plane[:3] + plane[3])
-            tau_eff = float(np.clip(3.0 * 1.4826 * np.median(res), tau, 4.0 * tau))
+            tau_eff = float(np.clip(3.0 * robust_sigma(res, about=0.0), tau, 4.0 * tau))
     in_region[region] = False
     return region, plane
 
@@ -232,7 +231,7 @@ def _robust_refit(vertices, faces_region, plane, tau):
     p = plane
     for _ in range(2):
         d = pts @ p[:3] + p[3]
-        sigma = max(1.4826 * float(np.median(np.abs(d))), 1e-12)
+        sigma = max(robust_sigma(d, about=0.0), 1e-12)
         keep = np.abs(d) <= max(2.5 * sigma, 1e-9)
         if keep.sum() < 3:
             break
@@ -242,13 +241,15 @@ def _robust_refit(vertices, faces_region, plane, tau):
 
 
 @heap_allocation()
-def detect_planes(mesh, *, config: DetectConfig | None = None) -> DetectResult:
+def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions | None = None) -> DetectResult:
     """Detect planes on a triangle mesh.
 
     Parameters
     ----------
     mesh : trimesh.Trimesh, MeshData or (vertices (N,3), faces (M,3))
     config : DetectConfig, optional
+    run : RunOptions, optional
+        Only ``progress`` applies.
 
     Returns
     -------
@@ -256,6 +257,7 @@ def detect_planes(mesh, *, config: DetectConfig | None = None) -> DetectResult:
         ``.planes`` is ready for :func:`planemesh.refine` or :func:`planemesh.write_planes`.
     """
     config = config or DetectConfig()
+    run = run or RunOptions()
     vertices, faces = as_mesh_arrays(mesh)
     canonical = exact_duplicate_map(vertices, faces) if len(faces) else None
     if canonical is not None:
@@ -289,7 +291,7 @@ def detect_planes(mesh, *, config: DetectConfig | None = None) -> DetectResult:
     seeds = seeds[flatness[seeds] >= math.cos(math.radians(config.angle_deg / 2))]
     regions = []
     min_area = max(config.min_area, 0.0)
-    bar = progress_bar(enabled=config.progress, total=len(seeds), desc="detect planes", unit="seed")
+    bar = progress_bar(enabled=run.progress, total=len(seeds), desc="detect planes", unit="seed")
     pos = 0
     shown = 0
     try:

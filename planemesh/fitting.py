@@ -4,7 +4,29 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fit_plane_lstsq", "fit_plane_ransac"]
+__all__ = ["fit_plane_lstsq", "fit_plane_ransac", "robust_sigma"]
+
+
+def robust_sigma(values: np.ndarray, *, about: float | None = None) -> float:
+    """Robust standard deviation: 1.4826 x the median absolute deviation (σ for normal noise).
+
+    Parameters
+    ----------
+    values : (P,) float
+    about : float, optional
+        Centre the deviations are measured from; default the median of ``values``.  ``0.0`` for
+        residuals that should be centred on zero (distances to a fitted plane).
+
+    Returns
+    -------
+    float
+        0.0 for no values.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 0:
+        return 0.0
+    centre = np.median(x) if about is None else about
+    return 1.4826 * float(np.median(np.abs(x - centre)))
 
 
 def fit_plane_lstsq(points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:

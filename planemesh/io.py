@@ -9,6 +9,7 @@ which is renamed over the target only once it is complete.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ import numpy as np
 
 from .errors import InvalidMeshError
 
-__all__ = ["MeshData", "as_mesh_arrays", "load_mesh", "save_mesh", "atomic_write", "same_file"]
+__all__ = ["MeshData", "as_mesh_arrays", "load_mesh", "save_mesh", "atomic_write", "same_file", "StagedFolder"]
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".glb", ".gltf", ".stl")
 
@@ -146,6 +147,51 @@ def atomic_write(path: str | os.PathLike, writer: Callable) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+class StagedFolder:
+    """A temporary folder beside ``target`` whose files move into ``target`` only on :meth:`commit`.
+
+    Write a whole set of outputs under :attr:`path`, then call :meth:`commit`: every file is moved
+    to the same relative place under ``target`` (folders created as needed, files of the same name
+    replaced, nothing else in ``target`` touched).  Leaving the ``with`` block removes the staging
+    folder, so a failure or an interrupt before the commit leaves ``target`` as it was.
+
+    >>> import tempfile, pathlib
+    >>> out = pathlib.Path(tempfile.mkdtemp()) / "out"
+    >>> with StagedFolder(out) as stage:
+    ...     _ = (stage.path / "a.txt").write_text("done")
+    ...     written = stage.commit()
+    >>> [p.name for p in written], (out / "a.txt").read_text()
+    (['a.txt'], 'done')
+    """
+
+    def __init__(self, target: str | os.PathLike):
+        self.target = Path(target)
+        self.target.parent.mkdir(parents=True, exist_ok=True)
+        self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", dir=self.target.parent))
+
+    def __enter__(self) -> StagedFolder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.discard()
+
+    def commit(self) -> list[Path]:
+        """Move every staged file into ``target``; returns their new paths (sorted)."""
+        written = []
+        self.target.mkdir(exist_ok=True)
+        for src in sorted(self.path.rglob("*")):
+            if src.is_file():
+                dst = self.target / src.relative_to(self.path)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(src, dst)
+                written.append(dst)
+        return written
+
+    def discard(self) -> None:
+        """Remove the staging folder and whatever is left in it."""
+        shutil.rmtree(self.path, ignore_errors=True)
 
 
 def _ply_bytes(vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray | None) -> bytes:

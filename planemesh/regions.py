@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .topology import MeshTopology, face_adjacency_pairs
+from .topology import MeshTopology, face_adjacency_pairs, orientation_conflict_mask
 
 __all__ = [
     "PatchTopology",
@@ -38,6 +38,7 @@ __all__ = [
     "split_by_label",
     "patch_topology",
     "shrink_patch",
+    "chain_cycles",
 ]
 
 
@@ -150,7 +151,7 @@ _SMALL_LOOPS = 512  # below this many half-edges a plain walk beats the vectoris
 
 
 def _cycles_walk(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | None:
-    """:func:`_cycles` by walking the half-edges in Python: the same cycles, each starting at its
+    """:func:`chain_cycles` by walking the half-edges in Python: the same cycles, each starting at its
     first half-edge in input order, in the order of those first half-edges."""
     nxt = dict(zip(starts.tolist(), ends.tolist()))
     seen = set()
@@ -171,7 +172,7 @@ def _cycles_walk(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | Non
     return out
 
 
-def _cycles(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | None:
+def chain_cycles(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | None:
     """Order half-edges ``starts[i] -> ends[i]`` into cycles (vectorised list ranking).
 
     Every start vertex must be unique.  Returns ordered start vertices per cycle,
@@ -201,13 +202,6 @@ def _cycles(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | None:
     key = np.lexsort((-dist, comp))
     bounds = np.flatnonzero(np.diff(comp[key])) + 1
     return [starts[idx] for idx in np.split(key, bounds)]
-
-
-def _orientation_conflicts(faces, inv, count, n_edges):
-    he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    forward = (he[:, 0] < he[:, 1]).astype(np.int64)
-    fsum = np.bincount(inv, weights=forward, minlength=n_edges)
-    return he, (count == 2) & (fsum != 1)
 
 
 def patch_topology(
@@ -244,7 +238,7 @@ def patch_topology(
         bad = np.unique(he[per_he > 2])
         return PatchProblem("non-manifold edge inside the patch", bad)
     # consistent orientation: the two half-edges of an interior edge run opposite ways
-    he, wrong = _orientation_conflicts(faces, inv, count, uniq.size)
+    he, wrong = orientation_conflict_mask(faces, inv, count, uniq.size)
     if np.any(wrong) and facing is not None:
         majority = 1.0 if float(np.sum(np.sign(facing))) >= 0 else -1.0
         flip = np.sign(facing) == -majority
@@ -257,7 +251,7 @@ def patch_topology(
             fe = fe2.ravel()
             uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
             per_he = count[inv]
-            he, wrong = _orientation_conflicts(faces, inv, count, uniq.size)
+            he, wrong = orientation_conflict_mask(faces, inv, count, uniq.size)
     if np.any(wrong):
         bad = np.unique(topology.edges[uniq[wrong]])
         return PatchProblem("inconsistent face orientation inside the patch", bad)
@@ -269,7 +263,7 @@ def patch_topology(
     dup = s_sorted[1:][s_sorted[1:] == s_sorted[:-1]]
     if dup.size:
         return PatchProblem("pinched boundary (vertex with two boundary fans)", np.unique(dup))
-    loops = _cycles(starts, ends)
+    loops = chain_cycles(starts, ends)
     if loops is None:
         return PatchProblem("boundary does not close into loops", np.unique(bnd))
     boundary = np.concatenate(loops)

@@ -6,7 +6,7 @@ nothing else installed.  Meant for previews of up to a few million faces.
 
 Example
 -------
->>> from planemesh.synthetic import grid_plane
+>>> from planemesh.synth import grid_plane
 >>> from planemesh.render import render_meshes, write_png
 >>> img = render_meshes([grid_plane(4, 4)], size=(64, 48))
 >>> img.shape

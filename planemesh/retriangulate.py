@@ -38,6 +38,8 @@ __all__ = [
     "patch_frame",
     "grid_in_rectangle",
     "triangulate_polygon",
+    "signed_area",
+    "auto_grid_spacing",
 ]
 
 
@@ -116,11 +118,17 @@ def _loop_areas(xy: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     return 0.5 * np.add.reduceat(term, starts)
 
 
-def _signed_area(xy: np.ndarray) -> float:
+def signed_area(xy: np.ndarray) -> float:
+    """Signed (shoelace) area of one (P, 2) loop: positive when counter-clockwise."""
     x, y = xy[:, 0], xy[:, 1]
     if len(x) < 3:
         return 0.0
     return 0.5 * float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1]) + x[-1] * y[0] - x[0] * y[-1])
+
+
+def auto_grid_spacing(area: float, voxel_size: float, *, spacing_factor: float, grid_cells: float) -> float:
+    """The automatic grid spacing of a patch of ``area``: ``max(spacing_factor * δ, sqrt(area) / grid_cells)``."""
+    return max(spacing_factor * voxel_size, np.sqrt(area) / max(grid_cells, 1e-9))
 
 
 def grid_in_rectangle(rect: np.ndarray, spacing: float) -> np.ndarray:
@@ -428,7 +436,7 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
     area2d = float(poly.area)
 
     if spacing is None:
-        spacing = max(spacing_factor * voxel_size, np.sqrt(area2d) / max(grid_cells, 1e-9))
+        spacing = auto_grid_spacing(area2d, voxel_size, spacing_factor=spacing_factor, grid_cells=grid_cells)
     filled = triangulate_polygon(xy, seg, poly, spacing=spacing, margin=margin)
     if isinstance(filled, PatchProblem):
         return PatchProblem(filled.reason, bids[filled.bad_vertex_ids])

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .topology import build_topology, face_normals
+from .topology import build_topology, face_normals, orientation_conflict_mask
 
 __all__ = [
     "edge_stats",
@@ -43,11 +43,8 @@ def degenerate_face_count(vertices: np.ndarray, faces: np.ndarray, *, rel_tol: f
 def orientation_conflicts(n_vertices: int, faces: np.ndarray) -> int:
     """Manifold edges whose two faces traverse them in the same direction."""
     t = build_topology(n_vertices, faces)
-    he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    eid = t.face_edges.ravel()
-    forward = (he[:, 0] < he[:, 1]).astype(np.int64)
-    fsum = np.bincount(eid, weights=forward, minlength=len(t.edges))
-    return int(((t.edge_face_count == 2) & (fsum != 1)).sum())
+    _, conflict = orientation_conflict_mask(t.faces, t.face_edges.ravel(), t.edge_face_count, len(t.edges))
+    return int(conflict.sum())
 
 
 def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:

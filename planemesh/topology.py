@@ -21,6 +21,10 @@ __all__ = [
     "exact_duplicate_map",
     "gather_rows",
     "face_adjacency_pairs",
+    "compact_vertices",
+    "orientation_conflict_mask",
+    "half_edges",
+    "edge_keys",
 ]
 
 
@@ -259,3 +263,48 @@ def exact_duplicate_map(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray |
     out = np.arange(len(vertices), dtype=np.int64)
     out[used[order]] = first[group]
     return out
+
+
+def compact_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop the vertices no face uses.
+
+    Returns
+    -------
+    vertices : (N', 3)
+        The used vertices, in their input order.
+    faces : (M, 3) int64
+        ``faces`` renumbered into them.
+    used : (N',) int64
+        Input id of each kept vertex.
+    """
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    mask = np.zeros(len(vertices), dtype=bool)
+    mask[faces.ravel()] = True
+    used = np.flatnonzero(mask)
+    remap = np.full(len(vertices), -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    return vertices[used], remap[faces], used
+
+
+def orientation_conflict_mask(faces: np.ndarray, edge_ids: np.ndarray, edge_count: np.ndarray, n_edges: int):
+    """Half-edges of ``faces`` and the edges whose two faces run them the same way.
+
+    Parameters
+    ----------
+    faces : (F, 3) int64
+    edge_ids : (3F,) int64
+        Edge index of each half-edge, in :func:`half_edges` order (indices into ``n_edges`` edges).
+    edge_count : (E,) int64
+        Faces of ``faces`` using each edge.
+    n_edges : int
+
+    Returns
+    -------
+    half_edges : (3F, 2) int64
+    conflict : (E,) bool
+        Manifold edges (two faces) that both faces traverse in the same direction.
+    """
+    he = half_edges(faces)
+    forward = (he[:, 0] < he[:, 1]).astype(np.int64)
+    fsum = np.bincount(edge_ids, weights=forward, minlength=n_edges)
+    return he, (edge_count == 2) & (fsum != 1)

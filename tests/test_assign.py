@@ -1,7 +1,7 @@
 import numpy as np
 
 from planemesh import Plane, PlaneSet, RefineConfig, assign_vertices_to_planes, build_topology
-from planemesh.synthetic import grid_plane, scene_planes
+from planemesh.synth import grid_plane, scene_planes
 
 EXACT = RefineConfig(grow=False, max_island_vertices=0)
 
@@ -115,13 +115,13 @@ def _two_sheets(gap: float, bridge: bool):
 def test_slab_band_follows_connectivity_not_just_the_plane():
     """The band of a plane cut down to the cells linked to given vertices drops a coplanar sheet
     the mesh does not join, and keeps it when one long edge (longer than a grid cell) joins it."""
-    from planemesh.assign import _SlabIndex
+    from planemesh.slabs import SlabIndex
 
     eq = np.array([0.0, 0.0, 1.0, 0.0])
     for bridge in (False, True):
         v, f = _two_sheets(3.0, bridge)
         topo = build_topology(len(v), f)
-        index = _SlabIndex(v, topo.edges)
+        index = SlabIndex(v, topo.edges)
         all_ids, _ = index.band(eq, 0.01)
         assert len(all_ids) == len(v)  # the plain band: both sheets
         ids, dist = index.band(eq, 0.01, near=np.array([0]))
@@ -148,12 +148,12 @@ def test_connected_band_gives_the_same_assignment(room):
     planes = PlaneSet(twins)
     topo = build_topology(len(v), f)
     cut = assign_vertices_to_planes(v, topo, planes, voxel_size=room.voxel_size)
-    band = assign_mod._SlabIndex.band
+    band = assign_mod.SlabIndex.band
     try:
-        assign_mod._SlabIndex.band = lambda self, eq, r, near=None: band(self, eq, r)
+        assign_mod.SlabIndex.band = lambda self, eq, r, near=None: band(self, eq, r)
         whole = assign_vertices_to_planes(v, topo, planes, voxel_size=room.voxel_size)
     finally:
-        assign_mod._SlabIndex.band = band
+        assign_mod.SlabIndex.band = band
     np.testing.assert_array_equal(cut.vertex_plane, whole.vertex_plane)
     # each copy's vertices went to that copy's planes
     k = len(base)

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cli.planemesh_cmd import main
+from gsplane_cli.planemesh_cmd import main
 from planemesh import load_mesh, read_planes, save_mesh, write_planes
-from planemesh.synthetic import grid_plane, scene_planes
+from planemesh.synth import grid_plane, scene_planes
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample_room.ply"
@@ -66,9 +66,9 @@ def test_seam_and_crease_options_reach_the_library(tmp_path, inputs, monkeypatch
     seen = []
     real = planemesh.refine
 
-    def spy(mesh, planes, *, config=None):
+    def spy(mesh, planes, *, config=None, run=None):
         seen.append(config)
-        return real(mesh, planes, config=config)
+        return real(mesh, planes, config=config, run=run)
 
     monkeypatch.setattr(planemesh, "refine", spy)
     mesh, planes = inputs
@@ -178,7 +178,17 @@ def test_plane_without_vertices_warns(tmp_path, capsys):
 def test_installed_entry_point_on_the_shipped_sample(tmp_path):
     out = tmp_path / "sample_refined.ply"
     proc = subprocess.run(
-        [sys.executable, "-m", "cli.planemesh_cmd", "refine", str(SAMPLE), str(SAMPLE_PLANES), "-o", str(out), "-q"],
+        [
+            sys.executable,
+            "-m",
+            "gsplane_cli.planemesh_cmd",
+            "refine",
+            str(SAMPLE),
+            str(SAMPLE_PLANES),
+            "-o",
+            str(out),
+            "-q",
+        ],
         cwd=REPO,
         capture_output=True,
         text=True,

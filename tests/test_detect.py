@@ -6,7 +6,7 @@ from conftest import real_path
 
 from planemesh import DetectConfig, detect_planes, load_mesh, read_planes, refine, write_planes
 from planemesh.fitting import fit_plane_ransac
-from planemesh.synthetic import grid_plane
+from planemesh.synth import grid_plane
 
 
 def _gt_visible_area(scene, k):

@@ -3,7 +3,7 @@ import pytest
 
 from planemesh import InvalidMeshError, load_mesh, save_mesh
 from planemesh.io import as_mesh_arrays, atomic_write
-from planemesh.synthetic import grid_plane
+from planemesh.synth import grid_plane
 
 
 def test_round_trip_keeps_vertex_order(tmp_path):

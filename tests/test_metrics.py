@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cli.planemesh_cmd import main
+from gsplane_cli.planemesh_cmd import main
 from planemesh import Plane, PlaneSet, save_mesh, write_planes
 from planemesh.metrics import (
     evaluate,
@@ -14,7 +14,7 @@ from planemesh.metrics import (
     scene_metrics,
     voxel_downsample,
 )
-from planemesh.synthetic import grid_plane
+from planemesh.synth import grid_plane
 
 
 def _sheet(n=40, size=2.0):
@@ -107,7 +107,7 @@ def test_planes_only_mesh_has_no_shared_vertices():
 
 def test_evaluate_refined_is_flatter(small_scene):
     from planemesh import refine
-    from planemesh.synthetic import scene_planes
+    from planemesh.synth import scene_planes
 
     planes = scene_planes(small_scene)
     res = refine((small_scene.vertices, small_scene.faces), planes)

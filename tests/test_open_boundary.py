@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from checks import check_refinement
 
-from planemesh import Plane, PlaneSet, RefineConfig, refine
+from planemesh import Plane, PlaneSet, RefineConfig, RunOptions, refine
 from planemesh.retriangulate import simplify_open_boundary
-from planemesh.synthetic import grid_plane, scene_planes
+from planemesh.synth import grid_plane, scene_planes
 from planemesh.testing import edge_stats, hausdorff_distance, surface_area
 
 FLOOR = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)])
@@ -112,8 +112,8 @@ def test_shared_boundary_vertices_are_never_dropped():
 
 def test_workers_do_not_change_the_result(small_scene):
     planes = scene_planes(small_scene)
-    one = refine((small_scene.vertices, small_scene.faces), planes, config=RefineConfig(workers=1))
-    two = refine((small_scene.vertices, small_scene.faces), planes, config=RefineConfig(workers=2))
+    one = refine((small_scene.vertices, small_scene.faces), planes, run=RunOptions(workers=1))
+    two = refine((small_scene.vertices, small_scene.faces), planes, run=RunOptions(workers=2))
     assert np.array_equal(one.faces, two.faces) and np.array_equal(one.vertices, two.vertices)
     assert [p.status for p in one.patches] == [p.status for p in two.patches]
 

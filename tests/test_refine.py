@@ -7,8 +7,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from planemesh import InvalidMeshError, PatchError, Plane, PlaneSet, RefineConfig, build_topology, refine
-from planemesh.synthetic import grid_plane, scene_planes
+from planemesh import InvalidMeshError, PatchError, Plane, PlaneSet, RefineConfig, RunOptions, build_topology, refine
+from planemesh.synth import grid_plane, scene_planes
 from planemesh.testing import surface_area
 
 
@@ -220,7 +220,8 @@ def test_strict_mode_raises_on_a_patch_that_cannot_be_refined():
     assert res.n_patches_skipped == 1 and "fold" in res.patches[0].reason
     assert np.array_equal(res.faces, f)
     with pytest.raises(PatchError, match="fold"):
-        refine((v, f), planes, config=RefineConfig(repair_iterations=0, strict=True, max_distance=0.5, **keep_border))
+        config = RefineConfig(repair_iterations=0, max_distance=0.5, **keep_border)
+        refine((v, f), planes, config=config, run=RunOptions(strict=True))
 
 
 def test_repair_recovers_a_folded_border():

@@ -10,7 +10,7 @@ from planemesh.regions import (
     split_patches,
 )
 from planemesh.retriangulate import grid_in_rectangle, retriangulate_patch
-from planemesh.synthetic import grid_plane
+from planemesh.synth import grid_plane
 
 FLOOR = Plane(id=0, normal=[0, 0, 1], offset=0.0)
 
@@ -161,7 +161,7 @@ def test_boundary_walk_matches_vectorised_ranking(rng):
     bnd = he[cnt[inv.ravel()] == 1]
     assert bnd.shape[0] > regions._SMALL_LOOPS
     walked = regions._cycles_walk(bnd[:, 0], bnd[:, 1])
-    ranked = regions._cycles(bnd[:, 0], bnd[:, 1])
+    ranked = regions.chain_cycles(bnd[:, 0], bnd[:, 1])
     assert len(walked) == len(ranked) > 5
     for a, b in zip(walked, ranked):
         assert np.array_equal(a, b)

@@ -5,7 +5,7 @@ import numpy as np
 
 from planemesh import Plane, PlaneSet, refine
 from planemesh.render import plane_colors, render_meshes, write_png
-from planemesh.synthetic import grid_plane
+from planemesh.synth import grid_plane
 
 
 def _read_png(path):

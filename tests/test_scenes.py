@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from planemesh import detect_planes, load_mesh, read_planes
-from planemesh.scenes import build_scene, make_cameras, random_room, raycast, render_view
+from planemesh.synth import build_scene, make_cameras, random_room, raycast, render_view
 
 
 @pytest.fixture(scope="module")

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import real_path, scene
 
-from cli.planemesh_cmd import main
+from gsplane_cli.planemesh_cmd import main
 from planemesh import load_mesh, save_mesh, write_planes
 from planemesh.regions import patch_topology, split_patches
 from planemesh.support import NoSupportivePlaneError, SupportConfig, support_correct
-from planemesh.synthetic import grid_plane, scene_planes
+from planemesh.synth import grid_plane, scene_planes
 from planemesh.testing import degenerate_face_count, edge_stats, orientation_conflicts
 from planemesh.topology import build_topology
 
@@ -54,12 +54,12 @@ def test_table_top_is_one_patch_without_holes(table, corrected):
 def test_completed_area_matches_the_gt_top(table, corrected):
     x0, y0, x1, y1, _ = table.extra["table_top"]
     gt = (x1 - x0) * (y1 - y0)
-    rep = next(r for r in corrected.plane_reports if r["label"] == "table")
-    assert rep["area_after"] > rep["area_before"]
+    rep = next(r for r in corrected.plane_reports if r.label == "table")
+    assert rep.area_after > rep.area_before
     # marching cubes rounds the top's edges over about a voxel, and the table's sides stay stitched to
     # the completed top there: the completed area may fall short of the GT by at most perimeter x voxel
     perimeter = 2 * ((x1 - x0) + (y1 - y0))
-    assert gt - perimeter * VOXEL <= rep["area_after"] <= gt * 1.001
+    assert gt - perimeter * VOXEL <= rep.area_after <= gt * 1.001
 
 
 def test_objects_are_separate_closed_and_sit_on_the_plane(table, corrected):
@@ -128,12 +128,12 @@ def test_extents_are_nested(table, corrected):
     got = {}
     for extent in ("region", "rectangle"):
         res = support_correct((table.vertices, table.faces), scene_planes(table), config=SupportConfig(extent=extent))
-        got[extent] = next(r for r in res.plane_reports if r["label"] == "table")["area_after"]
+        got[extent] = next(r for r in res.plane_reports if r.label == "table").area_after
         topo, patches = _top_patches(res, k)
         assert len(patches) == 1 and len(patch_topology(topo, k, patches[0]).loops) == 1
-    hull = next(r for r in corrected.plane_reports if r["label"] == "table")
+    hull = next(r for r in corrected.plane_reports if r.label == "table")
     # the box at the edge was welded to the table's side: its footprint restores the edge in every mode
-    assert hull["area_before"] < got["region"] <= hull["area_after"] + 1e-12 <= got["rectangle"] + 2e-12
+    assert hull.area_before < got["region"] <= hull.area_after + 1e-12 <= got["rectangle"] + 2e-12
 
 
 def test_auto_mode_without_objects_is_an_error():
@@ -209,4 +209,4 @@ def test_real_mug_comes_off_with_a_bottom(tmp_path):
     ids = np.unique(res.faces[res.face_object == mug.index])
     assert np.intersect1d(ids, others).size == 0
     rep = res.plane_reports[0]
-    assert rep["area_after"] > rep["area_before"]  # completed under the mug and its shadow
+    assert rep.area_after > rep.area_before  # completed under the mug and its shadow

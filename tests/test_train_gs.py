@@ -11,9 +11,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from gsplane_train.config import Schedule  # noqa: E402
 from gsplane_train.model import GaussianModel, affine_weights  # noqa: E402
 from gsplane_train.render import RenderCamera, quat_to_rotmat, render  # noqa: E402
-from gsplane_train.strategy import Schedule, Strategy, carry_optimizer_state, dgr_select  # noqa: E402
+from gsplane_train.strategy import Strategy, carry_optimizer_state, dgr_select  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "data" / "scenes" / "tiny_0"
@@ -302,7 +303,7 @@ def test_schedule_scaling_and_phases():
 def test_fit_smoke_on_the_tiny_scene(tmp_path):
     pytest.importorskip("open3d")
     pytest.importorskip("igraph")
-    from cli.gsplane_train_cmd import main
+    from gsplane_cli.gsplane_train_cmd import main
 
     out = tmp_path / "fit"
     assert main(["fit", str(TINY), "-o", str(out), "--preset", "smoke", "-q"]) == 0
@@ -368,7 +369,7 @@ def test_tsdf_volume_extracts_a_mesh():
 
 
 def test_fit_bad_input(tmp_path, capsys):
-    from cli.gsplane_train_cmd import main
+    from gsplane_cli.gsplane_train_cmd import main
 
     assert main(["fit", str(tmp_path / "none"), "-o", str(tmp_path / "o"), "--preset", "smoke", "-q"]) == 2
     assert "no such file" in capsys.readouterr().err

@@ -13,12 +13,12 @@ import pytest
 pytest.importorskip("igraph")
 pytest.importorskip("skimage")
 
-from cli.gsplane_train_cmd import main as train_main  # noqa: E402
-from gsplane_train.data import Camera, View, load_dataset, read_colmap, read_image  # noqa: E402
+from gsplane_cli.gsplane_train_cmd import main as train_main  # noqa: E402
+from gsplane_train.colmap import read_colmap  # noqa: E402
+from gsplane_train.data import Camera, View, load_dataset, read_image  # noqa: E402
 from gsplane_train.errors import DatasetError, PriorsError  # noqa: E402
 from gsplane_train.lift import LiftConfig, cooccurrence_graph, instance_labels, lift_planes  # noqa: E402
-from gsplane_train.pipeline import compute_priors  # noqa: E402
-from gsplane_train.priors import (  # noqa: E402
+from gsplane_train.masks import (  # noqa: E402
     PlaneMasks,
     PriorsConfig,
     classical_proposals,
@@ -27,6 +27,7 @@ from gsplane_train.priors import (  # noqa: E402
     normals_from_depth,
     planar_masks,
 )
+from gsplane_train.priors import compute_priors  # noqa: E402
 from planemesh.planes import read_planes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -448,7 +449,7 @@ def test_priors_cli_writes_outputs_and_refine_reads_them(tmp_path):
     planes = read_planes(out / "planes.json")
     lab = np.load(out / "point_labels.npy")
     assert len(lab) == len(np.load(out / "points.npy")) and lab.max() == len(planes) - 1
-    from cli.planemesh_cmd import main as pm_main
+    from gsplane_cli.planemesh_cmd import main as pm_main
 
     assert (
         pm_main(["refine", str(TINY / "recon_mesh.ply"), str(out / "planes.json"), "-o", str(tmp_path / "r.ply"), "-q"])

@@ -1,17 +1,15 @@
-"""Generated meshes with known planes, for tests, samples and benchmarks.
-
-Two kinds:
+"""Generated test meshes with known planes: a flat sheet, and marching-cubes scenes of boxes.
 
 - :func:`grid_plane`: a regular triangulated sheet (numpy only).
-- :func:`sdf_scene`: a reconstruction-like mesh of a scene made of boxes
-  (a room seen from inside, tables, pillars, blocks), extracted by marching cubes
-  from the exact signed distance of the solid, so objects are welded to the
-  surfaces they stand on and edges come out rounded, as in a TSDF mesh.  Noise
-  (white + smooth low-frequency bias) is applied along the vertex normals.
-  Needs scikit-image (``pip install "planemesh[synthetic]"``).
+- :func:`sdf_scene`: a reconstruction-like mesh of a scene made of boxes and cylinders (a room seen
+  from inside, tables, pillars, blocks), extracted by marching cubes from the exact signed distance
+  of the solid, so objects are welded to the surfaces they stand on and edges come out rounded, as
+  in a TSDF mesh.  Noise (white + smooth low-frequency bias) is applied along the vertex normals.
+  Needs scikit-image (``pip install "gsplane[synthetic]"``).
+- :func:`room_scene`: the named scenes of the tests and the shipped sample.
 
-Every scene returns its ground-truth planes; :func:`scene_planes` builds a
-PlaneSet with sparse, noisy member points sampled on the visible part of each plane.
+Every scene returns its ground-truth planes; :func:`scene_planes` builds a PlaneSet with sparse,
+noisy member points sampled on the visible part of each plane.
 """
 
 from __future__ import annotations
@@ -20,10 +18,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import MissingDependencyError
-from .planes import Plane, PlaneSet
+from ..errors import MissingDependencyError
+from ..planes import Plane, PlaneSet
+from ..topology import compact_vertices, vertex_normals
+from .solids import Box, Cylinder, sdf_box
 
-__all__ = ["grid_plane", "Box", "Cylinder", "SceneSpec", "SyntheticScene", "sdf_scene", "scene_planes", "room_scene"]
+__all__ = ["grid_plane", "SceneSpec", "SyntheticScene", "sdf_scene", "scene_planes", "room_scene"]
 
 
 def grid_plane(nx: int, ny: int, *, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -34,33 +34,6 @@ def grid_plane(nx: int, ny: int, *, spacing: float = 1.0) -> tuple[np.ndarray, n
     a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     f = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
     return v, f.astype(np.int64)
-
-
-@dataclass(frozen=True)
-class Box:
-    """An axis-aligned solid box ``lo..hi`` (metres)."""
-
-    lo: tuple
-    hi: tuple
-    label: str = "box"
-
-
-@dataclass(frozen=True)
-class Cylinder:
-    """A solid vertical cylinder: axis through ``centre`` (x, y), radius, from z0 to z1 (metres)."""
-
-    centre: tuple
-    radius: float
-    z0: float
-    z1: float
-    label: str = "cylinder"
-
-
-def _sdf_cylinder(p: np.ndarray, c: Cylinder) -> np.ndarray:
-    dxy = np.linalg.norm(p[..., :2] - np.asarray(c.centre, float), axis=-1) - c.radius
-    dz = np.abs(p[..., 2] - 0.5 * (c.z0 + c.z1)) - 0.5 * (c.z1 - c.z0)
-    q = np.stack([dxy, dz], axis=-1)
-    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
 
 
 @dataclass(frozen=True)
@@ -77,15 +50,6 @@ class SceneSpec:
     planes: tuple = ()
     open_ceiling: bool = True
     cylinders: tuple = ()
-
-
-def _sdf_box(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    c = (lo + hi) / 2
-    h = (hi - lo) / 2
-    q = np.abs(p - c) - h
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    inside = np.minimum(q.max(axis=-1), 0.0)
-    return outside + inside
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,7 +89,7 @@ def sdf_scene(
         from skimage.measure import marching_cubes
     except ImportError:
         raise MissingDependencyError(
-            "planemesh.synthetic.sdf_scene needs scikit-image: pip install 'planemesh[synthetic]'"
+            "planemesh.synth.sdf_scene needs scikit-image: pip install 'gsplane[synthetic]'"
         ) from None
     rng = np.random.default_rng(seed)
     rlo, rhi = np.asarray(spec.room.lo, float), np.asarray(spec.room.hi, float)
@@ -134,11 +98,9 @@ def sdf_scene(
     axes = [np.arange(rlo[i] - pad + voxel / 3, rhi[i] + pad, voxel) for i in range(3)]
     gx, gy, gz = np.meshgrid(*axes, indexing="ij")
     p = np.stack([gx, gy, gz], axis=-1)
-    solid = -_sdf_box(p, rlo, rhi)  # outside the room interior is solid
-    for b in spec.boxes:
-        solid = np.minimum(solid, _sdf_box(p, np.asarray(b.lo, float), np.asarray(b.hi, float)))
-    for c in spec.cylinders:
-        solid = np.minimum(solid, _sdf_cylinder(p, c))
+    solid = -sdf_box(p, rlo, rhi)  # outside the room interior is solid
+    for s in (*spec.boxes, *spec.cylinders):
+        solid = np.minimum(solid, s.sdf(p))
     # marching cubes on -sdf gives normals pointing out of the solid (into the room)
     verts, faces, _, _ = marching_cubes(-solid, level=0.0, spacing=(voxel, voxel, voxel), allow_degenerate=False)
     verts = verts + np.array([a[0] for a in axes])
@@ -148,22 +110,14 @@ def sdf_scene(
     keep_f = inside[faces].all(axis=1)
     if spec.open_ceiling:
         keep_f &= ~(verts[faces][:, :, 2] > rhi[2] - voxel * 0.75).all(axis=1)
-    faces = faces[keep_f]
-    used = np.unique(faces)
-    remap = np.full(len(verts), -1, dtype=np.int64)
-    remap[used] = np.arange(used.size)
-    verts = verts[used]
-    faces = remap[faces]
+    verts, faces, _ = compact_vertices(verts, faces[keep_f])
     # orientation: marching_cubes may emit either winding; make normals point into the room (free space)
-    from .topology import vertex_normals
 
     vn = vertex_normals(verts, faces)
     probe = verts + vn * voxel * 0.5
-    free = -_sdf_box(probe, rlo, rhi)
-    for b in spec.boxes:
-        free = np.minimum(free, _sdf_box(probe, np.asarray(b.lo, float), np.asarray(b.hi, float)))
-    for c in spec.cylinders:
-        free = np.minimum(free, _sdf_cylinder(probe, c))
+    free = -sdf_box(probe, rlo, rhi)
+    for s in (*spec.boxes, *spec.cylinders):
+        free = np.minimum(free, s.sdf(probe))
     if np.median(free) < 0:
         faces = faces[:, ::-1].copy()
         vn = -vn
@@ -234,10 +188,10 @@ def _room_planes(lo, hi, extra=()):
 
 def _table_boxes(t_lo, t_hi, top, *, leg: float = 0.06, thickness: float = 0.05) -> list:
     """A table: a top ``t_lo..t_hi`` (x, y) at height ``top`` on four square legs."""
-    boxes = [Box((t_lo[0], t_lo[1], top - thickness), (t_hi[0], t_hi[1], top), "table")]
+    boxes = [Box("table", lo=(t_lo[0], t_lo[1], top - thickness), hi=(t_hi[0], t_hi[1], top))]
     for x in (t_lo[0], t_hi[0] - leg):
         for y in (t_lo[1], t_hi[1] - leg):
-            boxes.append(Box((x, y, -0.1), (x + leg, y + leg, top - thickness + 0.01), "leg"))
+            boxes.append(Box("leg", lo=(x, y, -0.1), hi=(x + leg, y + leg, top - thickness + 0.01)))
     return boxes
 
 
@@ -259,40 +213,40 @@ def room_scene(kind: str = "room", *, voxel: float = 0.03, noise: float | None =
         lo, hi = (0, 0, 0), (3.0, 2.4, 1.5)
         t_lo, t_hi, top = np.array([0.8, 0.7]), np.array([1.9, 1.5]), 0.72
         boxes = _table_boxes(t_lo, t_hi, top)
-        boxes.append(Box((1.1, 0.9, top - 0.01), (1.4, 1.15, top + 0.2), "box_on_table"))
-        boxes.append(Box((2.4, -0.1, -0.1), (3.1, 0.5, 0.9), "cabinet"))
-        boxes.append(Box((0.3, 1.8, -0.1), (0.55, 2.05, 1.6), "pillar"))
+        boxes.append(Box("box_on_table", lo=(1.1, 0.9, top - 0.01), hi=(1.4, 1.15, top + 0.2)))
+        boxes.append(Box("cabinet", lo=(2.4, -0.1, -0.1), hi=(3.1, 0.5, 0.9)))
+        boxes.append(Box("pillar", lo=(0.3, 1.8, -0.1), hi=(0.55, 2.05, 1.6)))
         planes = _room_planes(lo, hi, [("table", (0, 0, 1), -top, True), ("cabinet_top", (0, 0, 1), -0.9, True)])
     elif kind == "l_shape":
         lo, hi = (0, 0, 0), (2.0, 2.0, 0.6)
-        boxes = [Box((1.0, 1.0, -0.1), (2.1, 2.1, 0.4), "block")]
+        boxes = [Box("block", lo=(1.0, 1.0, -0.1), hi=(2.1, 2.1, 0.4))]
         planes = _room_planes(lo, hi, [("block_top", (0, 0, 1), -0.4, True)])
     elif kind == "pillar":
         lo, hi = (0, 0, 0), (2.0, 2.0, 0.6)
-        boxes = [Box((0.8, 0.8, -0.1), (1.2, 1.2, 0.7), "pillar")]
+        boxes = [Box("pillar", lo=(0.8, 0.8, -0.1), hi=(1.2, 1.2, 0.7))]
         planes = _room_planes(lo, hi)
     elif kind == "two_tables":
         lo, hi = (0, 0, 0), (3.0, 1.6, 1.0)
         boxes = []
         top = 0.6
         for x0 in (0.3, 1.8):
-            boxes.append(Box((x0, 0.4, top - 0.05), (x0 + 0.9, 1.2, top), "table"))
-            boxes.append(Box((x0 + 0.35, 0.7, -0.1), (x0 + 0.55, 0.9, top - 0.04), "stand"))
+            boxes.append(Box("table", lo=(x0, 0.4, top - 0.05), hi=(x0 + 0.9, 1.2, top)))
+            boxes.append(Box("stand", lo=(x0 + 0.35, 0.7, -0.1), hi=(x0 + 0.55, 0.9, top - 0.04)))
         planes = _room_planes(lo, hi, [("tables", (0, 0, 1), -top, True)])
     elif kind == "table":
         lo, hi = (0, 0, 0), (3.0, 2.4, 1.2)
         t_lo, t_hi, top = np.array([0.8, 0.7]), np.array([1.9, 1.5]), 0.72
         boxes = _table_boxes(t_lo, t_hi, top)
-        boxes.append(Box((1.0, 0.85, top - 0.01), (1.25, 1.05, top + 0.15), "box_on_table"))
-        boxes.append(Box((1.74, 0.8, top - 0.01), (1.94, 0.98, top + 0.1), "box_at_edge"))
-        boxes.append(Box((2.3, 1.7, -0.1), (2.65, 2.0, 0.6), "cabinet"))
-        cylinders = (Cylinder((1.5, 1.25), 0.05, top - 0.01, top + 0.12, "cup"),)
+        boxes.append(Box("box_on_table", lo=(1.0, 0.85, top - 0.01), hi=(1.25, 1.05, top + 0.15)))
+        boxes.append(Box("box_at_edge", lo=(1.74, 0.8, top - 0.01), hi=(1.94, 0.98, top + 0.1)))
+        boxes.append(Box("cabinet", lo=(2.3, 1.7, -0.1), hi=(2.65, 2.0, 0.6)))
+        cylinders = (Cylinder("cup", centre=(1.5, 1.25), z=(top - 0.01, top + 0.12), radius=0.05),)
         planes = _room_planes(lo, hi, [("table", (0, 0, 1), -top, True), ("cabinet_top", (0, 0, 1), -0.6, False)])
-        spec = SceneSpec(Box(lo, hi, "room"), tuple(boxes), planes, cylinders=cylinders)
+        spec = SceneSpec(Box("room", lo=lo, hi=hi), tuple(boxes), planes, cylinders=cylinders)
         scene = sdf_scene(spec, voxel=voxel, noise=noise, bias=bias, seed=seed)
         scene.extra["table_top"] = (*t_lo, *t_hi, top)
         return scene
     else:
         raise ValueError(f"kind: expected one of 'room', 'l_shape', 'pillar', 'two_tables', 'table', got {kind!r}")
-    spec = SceneSpec(Box(lo, hi, "room"), tuple(boxes), planes)
+    spec = SceneSpec(Box("room", lo=lo, hi=hi), tuple(boxes), planes)
     return sdf_scene(spec, voxel=voxel, noise=noise, bias=bias, seed=seed)

@@ -1,9 +1,13 @@
-"""The one progress helper: tqdm when enabled and installed, a no-op otherwise."""
+"""The one progress helper of both packages: a tqdm bar when enabled and installed, a no-op otherwise."""
 
 from __future__ import annotations
 
+__all__ = ["progress_bar"]
+
 
 class _NoBar:
+    """The silent stand-in: the methods of a tqdm bar that callers use."""
+
     def update(self, n: int = 1) -> None:
         pass
 

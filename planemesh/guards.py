@@ -1,0 +1,179 @@
+"""Guards of the repair loop: which refined patches would spoil the faces around them.
+
+Moving a patch's boundary vertices onto its plane must not flip or collapse a face outside the
+patch (:class:`FlipGuard`), and the new faces must not make an edge non-manifold
+(:class:`EdgeGuard`).  Both look again, round after round, only at what changed since the last
+round, which :class:`PatchTracker` keeps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .stitch import spliced_faces
+from .topology import face_normals
+
+__all__ = ["PatchTracker", "FlipGuard", "EdgeGuard", "spoiled_faces", "rows_differ", "corner_count"]
+
+
+def spoiled_faces(before: np.ndarray, after: np.ndarray, faces: np.ndarray, scale2: float, n_old=None) -> np.ndarray:
+    """(F,) mask of faces that flip or collapse when their vertices move from ``before`` to ``after``.
+
+    Faces already degenerate before the move are never blamed; ``scale2`` is the squared size of the
+    mesh, against which "degenerate" is measured; ``n_old``: the faces' normals before, if known.
+    """
+    n_old = face_normals(before, faces) if n_old is None else n_old
+    n_new = face_normals(after, faces)
+    old_ok = np.linalg.norm(n_old, axis=1) > 1e-12 * scale2
+    flipped = np.einsum("ij,ij->i", n_old, n_new) <= 0
+    return old_ok & (flipped | (np.linalg.norm(n_new, axis=1) <= 1e-12 * scale2))
+
+
+def rows_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows of two (N, 3) arrays that differ (column by column: ``any(axis=1)`` on a
+    narrow array is several times slower)."""
+    return (a[:, 0] != b[:, 0]) | (a[:, 1] != b[:, 1]) | (a[:, 2] != b[:, 2])
+
+
+def corner_count(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) how many of each face's three vertices are in ``mask``."""
+    return mask[faces[:, 0]].astype(np.int8) + mask[faces[:, 1]] + mask[faces[:, 2]]
+
+
+class PatchTracker:
+    """The refined patches of the previous round, to tell which came and which went since.
+
+    After :meth:`update`: ``fresh`` and ``gone`` list the (patch, tri) that came and went,
+    ``removed`` marks the faces some current patch replaces, ``returned`` those no patch
+    replaces any more.  The repair guards read it; whoever calls them updates it first.
+    """
+
+    def __init__(self, n_faces: int):
+        self.known: dict[int, tuple] = {}
+        self.removed = np.zeros(n_faces, dtype=bool)
+        self.returned = np.zeros(n_faces, dtype=bool)
+        self.fresh: list = []
+        self.gone: list = []
+
+    def update(self, results) -> None:
+        current = {id(t): (p, t) for p, t, *_ in results}
+        self.gone = [self.known.pop(k) for k in [k for k in self.known if k not in current]]
+        self.fresh = [current[k] for k in current if k not in self.known]
+        before = self.removed.copy()
+        for p, _ in self.gone:
+            self.removed[p.face_ids] = False
+        for p, _ in self.fresh:
+            self.removed[p.face_ids] = True
+        self.returned = before & ~self.removed
+        self.known.update((id(t), (p, t)) for p, t in self.fresh)
+
+
+class FlipGuard:
+    """Finds refined patches whose moved boundary would flip or collapse an untouched face.
+
+    It is called once per repair round, and only looks again at faces whose state can have
+    changed since the last call: faces touching a boundary vertex of a patch that came or went,
+    and faces no patch replaces any more.  Every other face was checked before with the same
+    positions.
+    """
+
+    def __init__(self, vertices, faces, face_normal, track: PatchTracker):
+        self.vertices, self.faces, self.face_normal = vertices, faces, face_normal
+        self.scale2 = float(np.ptp(vertices, axis=0).max()) ** 2 if len(vertices) else 0.0
+        self.pos = np.array(vertices, dtype=np.float64, copy=True)
+        self.proj = self.pos.copy()  # each boundary vertex's place on its plane (the same from every patch)
+        self.movers = np.zeros(len(vertices), dtype=np.int64)  # current patches moving each vertex
+        self.pinners = np.zeros(len(vertices), dtype=np.int64)  # current patches keeping it in place
+        self.track = track
+
+    def hits(self, results) -> dict[int, np.ndarray]:
+        """{index into results: offending vertex ids}; the tracker must have seen ``results``."""
+        vertices, faces = self.vertices, self.faces
+        changed = np.zeros(len(vertices), dtype=bool)
+        for sign, group in ((-1, self.track.gone), (1, self.track.fresh)):
+            for _, t in group:
+                b = t.boundary_vertex_ids
+                pin = np.zeros(b.size, dtype=bool) if t.pinned is None else t.pinned
+                self.movers[b[~pin]] += sign
+                self.pinners[b[pin]] += sign
+                if sign > 0:
+                    self.proj[b[~pin]] = t.boundary_points[~pin]
+                changed[b] = True
+        moved = (self.movers > 0) & (self.pinners == 0)
+        at = np.flatnonzero(changed)
+        self.pos[at] = np.where(moved[at, None], self.proj[at], vertices[at])
+        removed = self.track.removed
+        cand = np.flatnonzero(~removed & ((corner_count(changed, faces) > 0) | self.track.returned))
+        cand = cand[corner_count(moved, faces[cand]) > 0]
+        if cand.size == 0:
+            return {}
+        f = faces[cand]
+        bad = spoiled_faces(vertices, self.pos, f, self.scale2, n_old=self.face_normal[cand])
+        if not bad.any():
+            return {}
+        bad_v = np.zeros(len(vertices), dtype=bool)
+        bad_v[f[bad].ravel()] = True
+        bad_v &= moved
+        hit = {}
+        for i, (_p, t, *_) in enumerate(results):
+            b = t.boundary_vertex_ids
+            mine = b[bad_v[b]]
+            if mine.size:
+                hit[i] = np.unique(mine)
+        return hit
+
+
+class EdgeGuard:
+    """Finds refined patches whose new faces would make an edge non-manifold.
+
+    A constrained triangulation may add a chord between two boundary vertices that an untouched
+    face (or another patch's new faces) already joins; the edge would then carry three or more
+    faces.  Only an edge between two kept boundary vertices can gain a third face (grid vertices
+    are new, and each patch's own triangulation is manifold), and after the first call only an edge
+    whose faces changed: both its ends are then boundary vertices of a patch that came, or vertices
+    of faces no patch replaces any more.  So each call counts faces on those edges only.
+    """
+
+    def __init__(self, n_vertices: int, faces, track: PatchTracker):
+        self.n = np.int64(max(n_vertices, 1))
+        self.faces = faces
+        self.track = track
+
+    def hits(self, results) -> dict[int, np.ndarray]:
+        """{index into results: the clashing chord's vertices}; the tracker must have seen ``results``."""
+        n, faces = self.n, self.faces
+        removed = self.track.removed
+        hot = np.zeros(int(n), dtype=bool)  # vertices whose edges may have gained a face
+        for _, t in self.track.fresh:
+            hot[t.boundary_vertex_ids] = True
+        hot[faces[self.track.returned].ravel()] = True
+        if not results or not hot.any():
+            return {}
+        rows = [i for i, (_p, t, *_) in enumerate(results) if hot[t.boundary_vertex_ids].any()]
+        mine = [results[i] for i in rows]
+        new_f = np.vstack(spliced_faces(mine, int(n))) if mine else np.zeros((0, 3), dtype=np.int64)
+        new_owner = np.concatenate([np.full(len(results[i][1].faces), i, dtype=np.int64) for i in rows] or [[]])
+        in_b = np.zeros(int(n) + sum(len(t.grid_points) for _, t, *_ in mine), dtype=bool)
+        in_b[: int(n)] = hot
+        take_new = corner_count(in_b, new_f) >= 2
+        new_f, new_owner = new_f[take_new], new_owner[take_new].astype(np.int64)
+        old_f = faces[~removed & (corner_count(hot, faces) >= 2)]
+        all_f = np.vstack([old_f, new_f])
+        is_new = np.r_[np.zeros(len(old_f), bool), np.ones(len(new_f), bool)]
+        he = all_f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        he_ok = in_b[he[:, 0]] & in_b[he[:, 1]]
+        he, he_new = he[he_ok], np.repeat(is_new, 3)[he_ok]
+        he_row = np.repeat(np.arange(len(all_f)), 3)[he_ok]
+        key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
+        uniq, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+        from_new = np.zeros(uniq.size, dtype=bool)
+        from_new[inv[he_new]] = True
+        bad_edge = (count > 2) & from_new
+        if not bad_edge.any():
+            return {}
+        he_bad = bad_edge[inv] & he_new
+        owner_rows = he_row[he_bad] - len(old_f)
+        hit: dict[int, list] = {}
+        for r, e in zip(new_owner[owner_rows], he[he_bad]):
+            hit.setdefault(int(r), []).extend(int(x) for x in e if x < n)
+        return {i: np.unique(np.asarray(v, dtype=np.int64)) for i, v in hit.items()}

@@ -1,0 +1,106 @@
+"""Merging seams between refined patches of one plane, and where the attributes of new vertices come from.
+
+Tiles, quarters and repaired parts of one patch each keep their boundary vertices; where both sides
+of such a seam were refined, :func:`merge_seams` drops the seam vertices and re-triangulates their
+fans on the plane, so no line of vertices is left across a floor.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .guards import EdgeGuard, PatchTracker
+from .planes import PlaneSet
+from .regions import PatchProblem, patch_topology, planar_face_labels, shrink_patch, split_by_label, split_patches
+from .retriangulate import retriangulate_patch
+from .stitch import StitchedMesh, stitch_patches
+from .topology import build_topology
+
+__all__ = ["merge_seams", "attribute_source"]
+
+
+def merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float):
+    """Drop the seams between refined patches of one plane (tiles, quarters, repaired parts).
+
+    A seam vertex is a kept boundary vertex all of whose faces are new faces on its own plane, and
+    not on an open boundary: its whole fan is flat, so it can go without moving anything.  The new
+    faces touching seam vertices are re-triangulated, component by component, from their outer
+    loops (constrained Delaunay, no new points); a component whose loops do not make a valid
+    polygon, or whose triangulation would add an edge that faces outside it already use, keeps its
+    faces.  Returns ``(stitched, attribute_source, seam vertices removed)``.
+    """
+    v, f = stitched.vertices, stitched.faces
+    if len(f) == 0:
+        return stitched, attr, 0
+    vp = stitched.vertex_plane
+    lab = planar_face_labels(f, vp)
+    lab[stitched.face_source >= 0] = -1  # only new faces
+    topo = build_topology(len(v), f)
+    on_own = np.bincount(f[lab >= 0].ravel(), minlength=len(v))
+    seam = (
+        (vp >= 0)
+        & (stitched.vertex_source >= 0)
+        & (on_own == topo.vertex_face_count)
+        & (topo.vertex_face_count >= 3)
+        & ~topo.open_vertex_mask
+    )
+    if not seam.any():
+        return stitched, attr, 0
+    ring = np.flatnonzero((lab >= 0) & (seam[f[:, 0]] | seam[f[:, 1]] | seam[f[:, 2]]))
+    results = []
+    todo = [(k, comp, 0) for k, comp in split_by_label(topo, ring, lab[ring])]
+    while todo:
+        k, comp, tries = todo.pop()
+        out = patch_topology(topo, k, comp)
+        if not isinstance(out, PatchProblem):
+            if out.interior_vertex_ids.size == 0:
+                continue
+            patch = out
+            out = retriangulate_patch(v, patch, planes.planes[k], spacing=0.0, voxel_size=delta)
+            if not isinstance(out, PatchProblem):
+                results.append((patch, out))
+                continue
+        if out.bad_vertex_ids.size and tries < 3:
+            # where seam fans touch at one vertex (a pinch): leave that vertex's faces, retry the rest
+            rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
+            todo.extend((k, c, tries + 1) for c in split_patches(topo, rest))
+    track = PatchTracker(len(f))
+    edge_guard = EdgeGuard(len(v), f, track)
+    for _ in range(3):  # dropping a clashing component can only remove clashes
+        track.update(results)
+        clash = edge_guard.hits(results)
+        if not clash:
+            break
+        results = [r for i, r in enumerate(results) if i not in clash]
+    if not results or clash:
+        return stitched, attr, 0
+    merged = stitch_patches(v, f, results)
+    src = merged.vertex_source  # no new vertices: every one is a vertex of ``stitched``
+    fs = merged.face_source
+    return (
+        StitchedMesh(
+            vertices=merged.vertices,
+            faces=merged.faces,
+            face_source=np.where(fs >= 0, stitched.face_source[np.maximum(fs, 0)], -1),
+            vertex_source=stitched.vertex_source[src],
+            vertex_plane=vp[src],
+        ),
+        attr[src],
+        len(v) - len(merged.vertices),
+    )
+
+
+def attribute_source(vertices, stitched, results) -> np.ndarray:
+    """Input vertex to copy attributes from: itself, or for a grid vertex the nearest vertex it replaced."""
+    attr = stitched.vertex_source.copy()
+    new = np.flatnonzero(attr < 0)
+    donors = []
+    for patch, tri, *_ in results:  # grid vertices are appended in the order of `results`
+        if len(tri.grid_points):
+            ids = np.r_[patch.boundary_vertex_ids, patch.interior_vertex_ids]
+            _, j = cKDTree(vertices[ids]).query(tri.grid_points, k=1)
+            donors.append(ids[j])
+    if donors:
+        attr[new] = np.concatenate(donors)
+    return attr

@@ -1,0 +1,163 @@
+"""Snapping what no refined patch took onto the planes: leftovers, creases and flaps.
+
+- **Leftovers**: assigned vertices no refined patch took (patches skipped, faces shed by repairs)
+  move onto their plane in place, where that flips or collapses none of their faces (else half, or
+  a quarter, of the way).
+- **Creases**: unassigned vertices between two or three planes (where a wall meets the floor, a
+  room's corner) move onto the planes' common line or point, within the planes' tolerances.
+- **Flaps**: small unassigned islands at open borders of the mesh, bordered by one plane, within
+  three times its tolerance of it (the curled edge of a scan), move onto that plane.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .guards import corner_count, rows_differ, spoiled_faces
+from .islands import island_planes
+from .stitch import moved_positions
+from .topology import gather_rows
+
+__all__ = ["onto_planes", "snap_leftovers", "leftover_targets", "crease_targets"]
+
+
+def onto_planes(points: np.ndarray, eq: np.ndarray) -> np.ndarray:
+    """Each of the (N, 3) points projected onto its own plane, the matching row of (N, 4) ``eq``."""
+    return points - (np.einsum("ij,ij->i", points, eq[:, :3]) + eq[:, 3])[:, None] * eq[:, :3]
+
+
+def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, extra=None, rounds: int = 20):
+    """Move assigned vertices that no refined patch took (skipped patches, faces shed by repairs)
+    onto their plane, in place, where that flips or collapses none of their faces.
+
+    A vertex that cannot go all the way goes half, or a quarter, of the way where that is safe
+    (flatter, though not on the plane: it keeps no plane label).
+
+    ``extra = (ids, targets)``: more vertices to move the same way, to targets of their own
+    (creases: :func:`crease_targets`); they keep no plane label.
+
+    Returns ``(ids, positions, plane)`` for :func:`stitch_patches` (plane -1 for part-way moves).
+    """
+    pos = moved_positions(vertices, pairs)
+    removed = np.zeros(len(faces), dtype=bool)
+    for p, _ in pairs:
+        removed[p.face_ids] = True
+    moved = rows_differ(pos, vertices)
+    kept = faces[~removed]
+    used = np.zeros(len(vertices), dtype=bool)
+    used[kept.ravel()] = True
+    cand = np.flatnonzero((vertex_plane >= 0) & ~moved & used)
+    eq = planes.as_array()
+    k = vertex_plane[cand]
+    target = onto_planes(vertices[cand], eq[k])
+    if extra is not None and len(extra[0]):
+        ok = ~moved[extra[0]] & used[extra[0]] & (vertex_plane[extra[0]] < 0)
+        cand = np.r_[cand, extra[0][ok]]
+        target = np.vstack([target, extra[1][ok]])
+        k = np.r_[k, np.full(int(ok.sum()), -1, dtype=np.int64)]
+    if cand.size == 0:
+        return None
+    in_cand = np.zeros(len(vertices), dtype=bool)
+    in_cand[cand] = True
+    touch = kept[corner_count(in_cand, kept) > 0]
+    ids, where, plane = [], [], []
+    left = np.ones(cand.size, dtype=bool)
+    for frac in (1.0, 0.5, 0.25):
+        goal = vertices[cand] + frac * (target - vertices[cand])
+        active = left.copy()
+        for _ in range(rounds):
+            trial = pos.copy()
+            trial[cand[active]] = goal[active]
+            bad = spoiled_faces(vertices, trial, touch, scale2)
+            if not bad.any():
+                break
+            offenders = np.isin(cand, touch[bad].ravel())
+            if not (offenders & active).any():
+                active[:] = False
+                break
+            active &= ~offenders
+        else:
+            active[:] = False
+        if active.any():
+            pos[cand[active]] = goal[active]
+            ids.append(cand[active])
+            where.append(goal[active])
+            plane.append(k[active] if frac == 1.0 else np.full(int(active.sum()), -1, dtype=np.int64))
+            left &= ~active
+        if not left.any():
+            break
+    if not ids:
+        return None
+    return np.concatenate(ids), np.vstack(where), np.concatenate(plane)
+
+
+def leftover_targets(vertices, topology, assignment, planes, config):
+    """Unassigned vertices to move with the leftovers: ``(ids, targets)`` of the creases
+    (:func:`crease_targets`, with ``config.snap_creases``) and of the curled flaps at open
+    borders of the mesh, small unassigned islands bordered by one plane only and within three times
+    its tolerance (a curl grows towards the border), which go onto that plane (with
+    ``config.snap_flaps``)."""
+    ids, targets = [np.zeros(0, dtype=np.int64)], [np.zeros((0, 3))]
+    label, tol = assignment.vertex_plane, assignment.tolerance
+    if config.snap_creases:
+        i, t = crease_targets(vertices, topology, label, planes, tol)
+        ids.append(i)
+        targets.append(t)
+    if config.snap_flaps and config.max_island_vertices > 0:
+        eq = planes.as_array()
+        i, k = island_planes(vertices, topology, label, eq, tol, config, open_border=True, reach=3.0)
+        ids.append(i)
+        targets.append(onto_planes(vertices[i], eq[k]))
+    return np.concatenate(ids), np.vstack(targets)
+
+
+def crease_targets(vertices, topology, vertex_plane, planes, tolerance, min_angle_deg: float = 20.0):
+    """Unassigned vertices between two or three planes (the crease where a wall meets the floor, a
+    room's corner): the nearest point of the planes' common line (or point), where that is within
+    each plane's tolerance.  Returns ``(ids, targets)``.
+
+    Their neighbours went onto the planes; moving them onto the crease keeps the corner sharp
+    instead of leaving a bevel of noise.
+    """
+    free = np.flatnonzero((vertex_plane < 0) & (topology.vertex_face_count > 0))
+    if free.size == 0 or len(planes) < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    nb, row = gather_rows(topology.adjacency, free)
+    lab = vertex_plane[nb]
+    on = lab >= 0
+    pair = np.unique(row[on] * np.int64(len(planes)) + lab[on])  # (vertex row, plane), each once
+    r_, k_ = pair // len(planes), pair % len(planes)
+    count = np.bincount(r_, minlength=free.size)
+    eq = planes.as_array()
+    cos_max = math.cos(math.radians(min_angle_deg))
+    ids, targets = [], []
+    starts = np.r_[0, np.cumsum(count)[:-1]]
+    for n_planes in (2, 3):
+        rows = np.flatnonzero(count == n_planes)
+        if rows.size == 0:
+            continue
+        ks = k_[starts[rows][:, None] + np.arange(n_planes)]  # (R, n) plane indices
+        normals = eq[ks, :3]
+        offsets = eq[ks, 3]
+        p = vertices[free[rows]]
+        # nearest point on the intersection: x = p - N^T (N N^T)^-1 (N p + d)
+        gram = np.einsum("rik,rjk->rij", normals, normals)
+        resid = np.einsum("rik,rk->ri", normals, p) + offsets
+        det = np.linalg.det(gram)
+        off = np.abs(gram[:, 0, 1])
+        if n_planes == 3:
+            off = np.maximum(off, np.maximum(np.abs(gram[:, 0, 2]), np.abs(gram[:, 1, 2])))
+        good = (off < cos_max) & (det > 1e-6)
+        if not good.any():
+            continue
+        coef = np.linalg.solve(gram[good], resid[good][:, :, None])[:, :, 0]
+        x = p[good] - np.einsum("rik,ri->rk", normals[good], coef)
+        close = np.all(np.abs(resid[good]) <= tolerance[ks[good]], axis=1)
+        close &= np.linalg.norm(x - p[good], axis=1) <= tolerance[ks[good]].min(axis=1)
+        ids.append(free[rows[good][close]])
+        targets.append(x[close])
+    if not ids:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    return np.concatenate(ids), np.vstack(targets)

@@ -1,0 +1,62 @@
+"""The house rules of the code base, checked on the source: the README's layout names every module,
+modules and functions stay small, and no module reaches into another module's private names."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("planemesh", "gsplane_train", "cli")
+SOURCES = sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
+
+
+def _layout_section() -> str:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    return text[text.index("## Layout") :]
+
+
+def test_readme_layout_names_every_module_in_data_flow_order():
+    layout = _layout_section()
+    named = set(re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)/?`", layout))
+    missing = [str(p.relative_to(ROOT)) for p in SOURCES if p.stem != "__init__" and p.stem not in named]
+    assert not missing, f"README layout does not name: {missing}"
+    for pkg in ("support", "synth"):
+        assert f"`{pkg}/`" in layout
+    # refine's stages in the order data flows through them
+    stages = ["assign", "regions", "patch_queue", "retriangulate", "guards", "snapping", "stitch", "seams", "pipeline"]
+    where = [layout.index(f"`{m}`") for m in stages]
+    assert where == sorted(where), "the layout lists refine's stages out of order"
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_modules_and_functions_stay_small(path):
+    text = path.read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 600, f"{path.name}: over 600 lines"
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            assert node.end_lineno - node.lineno + 1 <= 100, f"{path.name}:{node.name} is over 100 lines"
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_private_names_across_modules(path):
+    """``from x import _name`` between our modules is refused (a private helper another module needs
+    gets a public, package-internal name in one home); private modules of our other packages too."""
+    own_pkg = path.relative_to(ROOT).parts[0]
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        module = node.module or ""
+        ours = node.level > 0 or module.split(".")[0] in ("planemesh", "gsplane_train", "gsplane_cli")
+        if not ours:
+            continue
+        for alias in node.names:
+            assert not (alias.name.startswith("_") and not alias.name.startswith("__")), (
+                f"{path.name}: from {'.' * node.level}{module} import {alias.name}"
+            )
+        top = module.split(".")[0]
+        if node.level == 0 and top != own_pkg:
+            assert not any(part.startswith("_") for part in module.split(".")), f"{path.name}: imports {module}"

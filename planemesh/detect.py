@@ -64,8 +64,12 @@ class DetectConfig:
         Largest angle between a face's smoothed normal and the region's plane.
     max_distance : float or None
         Largest vertex distance to the region's plane.  None: 3 x median edge length.
-    min_area : float
-        Smallest plane area kept (0.05 m² by default; raise it for large scenes).
+    min_area : float or None
+        Smallest plane area kept, in square mesh units.  None: ``min_area_fraction`` times the squared
+        size of the scene (the diagonal of its 1st-99th percentile box), so the result does not depend
+        on the mesh's units: 0.05 m² on a 5.6 m room, 50,000 mm² on the same room in millimetres.
+    min_area_fraction : float
+        See ``min_area``.
     merge_angle_deg : float
         Neighbouring regions closer than this in normal (and within ``max_distance``) merge.
     normal_smoothing : int
@@ -83,7 +87,8 @@ class DetectConfig:
 
     angle_deg: float = 20.0
     max_distance: float | None = None
-    min_area: float = 0.05
+    min_area: float | None = None
+    min_area_fraction: float = 0.0016
     merge_angle_deg: float = 5.0
     normal_smoothing: int = 3
     max_points: int = 4000
@@ -290,7 +295,7 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
     seeds = np.argsort(-flatness, kind="stable")
     seeds = seeds[flatness[seeds] >= math.cos(math.radians(config.angle_deg / 2))]
     regions = []
-    min_area = max(config.min_area, 0.0)
+    min_area = resolve_min_area(config, vertices[np.unique(faces)])
     bar = progress_bar(enabled=run.progress, total=len(seeds), desc="detect planes", unit="seed")
     pos = 0
     shown = 0
@@ -305,7 +310,7 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
             region, plane = _grow(s, adj, fn, cent, tri, area, free, cos_min, tau, in_region, scratch)
             tried[region] = True
             a = float(area[region].sum())
-            if a >= min_area and not _is_curved(vertices[np.unique(faces[region])], plane, delta):
+            if a >= min_area and region.size >= 3 and not _is_curved(vertices[np.unique(faces[region])], plane, delta):
                 free[region] = False
                 regions.append((region, plane))
         bar.update(pos - shown)
@@ -323,6 +328,22 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
     out, up = _mark_supportive(out, vertices, faces, topo, face_plane, config, delta)
     planes = PlaneSet([_to_plane(k, r, vertices, faces, config) for k, r in enumerate(out)], voxel_size=delta)
     return DetectResult(planes, out, face_plane, up, delta)
+
+
+def scene_size(points: np.ndarray) -> float:
+    """Size of a scene: the diagonal of the box from the 1st to the 99th percentile of its points
+    (robust to a few floaters), 0.0 for no points."""
+    if len(points) == 0:
+        return 0.0
+    lo, hi = np.percentile(points, 1, axis=0), np.percentile(points, 99, axis=0)
+    return float(np.linalg.norm(hi - lo))
+
+
+def resolve_min_area(config: DetectConfig, points: np.ndarray) -> float:
+    """The smallest plane area: ``config.min_area``, else its fraction of the squared scene size."""
+    if config.min_area is not None:
+        return max(float(config.min_area), 0.0)
+    return config.min_area_fraction * scene_size(points) ** 2
 
 
 def _near_twins(regions, vertices, topo, tau, delta, angle_deg: float = 1.0, gap: float = 5.0) -> np.ndarray:

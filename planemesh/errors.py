@@ -15,6 +15,8 @@ __all__ = [
     "PlanesSchemaError",
     "PatchError",
     "MissingDependencyError",
+    "OutputError",
+    "LimitError",
 ]
 
 
@@ -36,3 +38,13 @@ class PatchError(PlaneMeshError):
 
 class MissingDependencyError(PlaneMeshError, ImportError):
     """An optional dependency is needed for this call; the message holds the install command."""
+
+
+class OutputError(PlaneMeshError):
+    """An output cannot be written where asked (a read-only folder, a device or folder in the way,
+    two outputs on one path)."""
+
+
+class LimitError(PlaneMeshError, ValueError):
+    """The work an input asks for exceeds a budget of :mod:`planemesh.limits` (the message says
+    which, and the environment variable that raises it)."""

@@ -8,8 +8,10 @@ which is renamed over the target only once it is complete.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,9 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InvalidMeshError
+from .errors import InvalidMeshError, OutputError
 
-__all__ = ["MeshData", "as_mesh_arrays", "load_mesh", "save_mesh", "atomic_write", "same_file", "StagedFolder"]
+__all__ = [
+    "MeshData",
+    "as_mesh_arrays",
+    "load_mesh",
+    "save_mesh",
+    "atomic_write",
+    "check_output_path",
+    "same_file",
+    "StagedFolder",
+    "OutputSet",
+    "read_json",
+    "read_array",
+    "check_input_file",
+]
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".glb", ".gltf", ".stl")
 
@@ -93,47 +108,153 @@ def as_mesh_arrays(mesh, *, name: str = "") -> tuple[np.ndarray, np.ndarray]:
 def load_mesh(path: str | os.PathLike) -> MeshData:
     """Read a triangle mesh (PLY, OBJ, OFF, GLB/GLTF, STL) without renumbering vertices.
 
+    PLY, OBJ and OFF go through the strict readers of :mod:`planemesh.formats` (counts checked
+    against the body, integer indices only); GLB, GLTF and STL through trimesh.
+
     Raises
     ------
     InvalidMeshError
         When the file cannot be read, holds no triangles, or has NaN coordinates.
     """
-    import trimesh
+    from .formats import read_obj, read_off, read_ply
 
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise InvalidMeshError(f"{path}: no such file")
+    if not path.is_file():
+        raise InvalidMeshError(f"{path}: not a regular file")
+    readers = {".ply": read_ply, ".obj": read_obj, ".off": read_off}
+    reader = readers.get(path.suffix.lower())
     try:
-        loaded = trimesh.load(str(path), process=False, force="mesh")
-    except Exception as exc:  # trimesh raises many types on malformed files
-        raise InvalidMeshError(f"{path}: cannot read mesh: {type(exc).__name__}: {exc}".strip()) from None
-    if isinstance(loaded, list) or not hasattr(loaded, "faces"):
-        raise InvalidMeshError(f"{path}: faces: file holds no triangle mesh")
-    try:
-        vertices, faces = _validate(loaded.vertices, loaded.faces, f"{path}: ")
+        if reader is not None:
+            raw_v, raw_f, colors = reader(path)
+        else:
+            raw_v, raw_f, colors = _read_with_trimesh(path)
+        vertices, faces = _validate(raw_v, raw_f, f"{path}: ")
     except InvalidMeshError:
         raise
-    except Exception as exc:
-        raise InvalidMeshError(f"{path}: cannot read mesh: {exc}") from None
+    except (MemoryError, RecursionError) as exc:
+        raise InvalidMeshError(f"{path}: cannot read mesh: {type(exc).__name__}") from None
+    except Exception as exc:  # trimesh raises many types on malformed files
+        raise InvalidMeshError(f"{path}: cannot read mesh: {type(exc).__name__}: {exc}".strip()) from None
     if len(faces) == 0:
         raise InvalidMeshError(f"{path}: faces: mesh has no triangles ({len(vertices)} vertices)")
+    return MeshData(vertices=vertices, faces=faces, vertex_colors=colors)
+
+
+def _read_with_trimesh(path: Path):
+    import trimesh
+
+    loaded = trimesh.load(str(path), process=False, force="mesh")
+    if isinstance(loaded, list) or not hasattr(loaded, "faces"):
+        raise InvalidMeshError(f"{path}: faces: file holds no triangle mesh")
     colors = None
     visual = getattr(loaded, "visual", None)
     if visual is not None and getattr(visual, "kind", None) == "vertex":
         vc = np.asarray(visual.vertex_colors)
-        if vc.shape[0] == len(vertices):
+        if vc.shape[0] == len(loaded.vertices):
             colors = vc.astype(np.uint8)
-    return MeshData(vertices=vertices, faces=faces, vertex_colors=colors)
+    return loaded.vertices, loaded.faces, colors
+
+
+def check_input_file(path: str | os.PathLike, error=InvalidMeshError) -> Path:
+    """``path`` when it is an existing regular file (a FIFO, device or folder would hang or mislead a
+    reader), else ``error`` naming it."""
+    path = Path(path)
+    if not path.exists():
+        raise error(f"{path}: no such file")
+    if not path.is_file():
+        raise error(f"{path}: not a regular file")
+    return path
+
+
+def read_json(path: str | os.PathLike, error=ValueError):
+    """A JSON file, parsed; ``error`` (an exception class) names the file and the problem: not a
+    regular file, over ``PLANEMESH_MAX_JSON_BYTES``, not UTF-8, not JSON, nested too deeply."""
+    from .limits import check_limit
+
+    path = check_input_file(path, error)
+    try:
+        check_limit(path.stat().st_size, "PLANEMESH_MAX_JSON_BYTES", f"{path}: bytes")
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read: {exc}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}): {exc.msg}") from None
+    except RecursionError:
+        raise error(f"{path}: not valid JSON: nested too deeply") from None
+
+
+def read_array(path: str | os.PathLike, error=ValueError, *, key: str | None = None) -> np.ndarray:
+    """A numeric array from a ``.npy`` file (or member ``key`` of an ``.npz``), without pickles and
+    within ``PLANEMESH_MAX_ARRAY_BYTES`` (checked from the header, before the data is read)."""
+    import zipfile
+
+    from .limits import check_limit
+
+    path = check_input_file(path, error)
+    try:
+        if key is None:
+            with open(path, "rb") as fh:
+                version = np.lib.format.read_magic(fh)
+                if version == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+                else:
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+            check_limit(
+                int(np.prod(shape, dtype=np.float64)) * dtype.itemsize, "PLANEMESH_MAX_ARRAY_BYTES", f"{path}: bytes"
+            )
+            arr = np.load(path, allow_pickle=False)
+        else:
+            with np.load(path, allow_pickle=False) as z:
+                if key not in z.files:
+                    raise error(f"{path}: no array {key!r} (has {', '.join(z.files)})")
+                info = z.zip.getinfo(key + ".npy")
+                check_limit(info.file_size, "PLANEMESH_MAX_ARRAY_BYTES", f"{path}[{key}]: bytes")
+                arr = z[key]
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        if isinstance(exc, error):
+            raise
+        raise error(
+            f"{path}: cannot read array: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+        ) from None
+    if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "biuf":
+        raise error(f"{path}: expected a numeric array, got {getattr(arr, 'dtype', type(arr).__name__)}")
+    return arr
+
+
+def check_output_path(path: str | os.PathLike) -> Path:
+    """Refuse an output path whose target exists and is not a regular file (a folder, a device such as
+    ``/dev/null``, a FIFO or socket): renaming a finished file over it would replace it."""
+    path = Path(path)
+    try:
+        st = path.stat()  # follows a symlink: what the name reaches
+    except FileNotFoundError:
+        return path
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise OutputError(f"{path}: is a directory")
+    if not stat.S_ISREG(st.st_mode):
+        raise OutputError(f"{path}: is not a regular file (a device, FIFO or socket); refusing to replace it")
+    return path
 
 
 def atomic_write(path: str | os.PathLike, writer: Callable) -> None:
     """Call ``writer(fileobj)`` on a temporary file, then rename it to ``path``.
 
-    On any error the temporary file is removed and ``path`` is left untouched.
+    On any error the temporary file is removed and ``path`` is left untouched.  A target that is not
+    a regular file is refused, and a folder that cannot be written raises
+    :class:`~planemesh.errors.OutputError` naming ``path``.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    path = check_output_path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             writer(fh)
@@ -141,12 +262,88 @@ def atomic_write(path: str | os.PathLike, writer: Callable) -> None:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError) and not isinstance(exc, (BlockingIOError, InterruptedError)):
+            raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
         raise
+
+
+class OutputSet:
+    """The outputs of one command, written to staging folders beside their targets and renamed into
+    place together by :meth:`commit`; leaving the ``with`` block without a commit removes everything
+    (also folders it created), so a failed or interrupted run leaves nothing it started.
+
+    :meth:`path` gives where to write a target (same file name, so a planes.json's ``_points.npz``
+    sibling travels with it); two outputs on one path are refused.
+    """
+
+    def __init__(self):
+        self._stages: dict[Path, Path] = {}
+        self._targets: list[Path] = []
+        self._made: list[Path] = []
+        self.committed = False
+
+    def __enter__(self) -> OutputSet:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if not self.committed:
+            self.discard()
+
+    def path(self, target: str | os.PathLike) -> Path:
+        target = check_output_path(target)
+        key = target.absolute()
+        for other in self._targets:
+            if other.absolute() == key or same_file(other, target):
+                raise OutputError(f"{target}: given for two outputs")
+        folder = key.parent
+        if folder not in self._stages:
+            missing = [p for p in [folder, *folder.parents] if not p.exists()]
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                self._made.extend(reversed(missing))
+                self._stages[folder] = Path(tempfile.mkdtemp(prefix=".planemesh-stage-", dir=folder))
+            except OSError as exc:
+                raise OutputError(f"{target}: cannot write: {exc.strerror or exc}") from None
+        self._targets.append(target)
+        return self._stages[folder] / target.name
+
+    def commit(self) -> list[Path]:
+        """Rename every staged file into its folder (SIGINT held back meanwhile); returns the new paths."""
+        import signal
+
+        written = []
+        blocked = hasattr(signal, "pthread_sigmask")
+        if blocked:
+            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            for folder, stage in self._stages.items():
+                for src in sorted(stage.iterdir()):
+                    if src.is_file():
+                        dst = check_output_path(folder / src.name)
+                        os.replace(src, dst)
+                        written.append(dst)
+                shutil.rmtree(stage, ignore_errors=True)
+            self.committed = True
+        finally:
+            if blocked:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        return written
+
+    def discard(self) -> None:
+        """Remove the staging folders and the folders this set created (when empty)."""
+        for stage in self._stages.values():
+            shutil.rmtree(stage, ignore_errors=True)
+        for d in reversed(self._made):
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+        self._stages.clear()
 
 
 class StagedFolder:
@@ -168,8 +365,17 @@ class StagedFolder:
 
     def __init__(self, target: str | os.PathLike):
         self.target = Path(target)
-        self.target.parent.mkdir(parents=True, exist_ok=True)
-        self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", dir=self.target.parent))
+        if self.target.exists() and not self.target.is_dir():
+            raise OutputError(f"{self.target}: exists and is not a folder")
+        parent = self.target.absolute().parent
+        self._made = list(reversed([p for p in [parent, *parent.parents] if not p.exists()]))
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", dir=parent))
+        except OSError as exc:
+            self._remove_made()
+            raise OutputError(f"{self.target}: cannot write: {exc.strerror or exc}") from None
+        self.committed = False
 
     def __enter__(self) -> StagedFolder:
         return self
@@ -178,20 +384,42 @@ class StagedFolder:
         self.discard()
 
     def commit(self) -> list[Path]:
-        """Move every staged file into ``target``; returns their new paths (sorted)."""
+        """Move every staged file into ``target`` (SIGINT held back meanwhile); returns their new paths (sorted)."""
+        import signal
+
         written = []
-        self.target.mkdir(exist_ok=True)
-        for src in sorted(self.path.rglob("*")):
-            if src.is_file():
-                dst = self.target / src.relative_to(self.path)
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(src, dst)
-                written.append(dst)
+        blocked = hasattr(signal, "pthread_sigmask")
+        if blocked:
+            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self.target.mkdir(exist_ok=True)
+            for src in sorted(self.path.rglob("*")):
+                if src.is_file():
+                    dst = check_output_path(self.target / src.relative_to(self.path))
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(src, dst)
+                    written.append(dst)
+            self.committed = True
+        except OSError as exc:
+            raise OutputError(f"{self.target}: cannot write: {exc.strerror or exc}") from None
+        finally:
+            if blocked:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
         return written
 
     def discard(self) -> None:
-        """Remove the staging folder and whatever is left in it."""
+        """Remove the staging folder and whatever is left in it (and, without a commit, the folders
+        created for it)."""
         shutil.rmtree(self.path, ignore_errors=True)
+        if not self.committed:
+            self._remove_made()
+
+    def _remove_made(self) -> None:
+        for d in reversed(self._made):
+            try:
+                d.rmdir()
+            except OSError:
+                pass
 
 
 def _ply_bytes(vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray | None) -> bytes:
@@ -242,8 +470,13 @@ def save_mesh(
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
         raise InvalidMeshError(f"{path}: unsupported output format {suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
-    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    vertices, faces = _validate(vertices, faces, f"{path}: ")
+    if vertex_colors is not None:
+        vertex_colors = np.asarray(vertex_colors)
+        if vertex_colors.ndim != 2 or vertex_colors.shape[0] != len(vertices) or vertex_colors.shape[1] not in (3, 4):
+            raise InvalidMeshError(
+                f"{path}: vertex_colors: expected shape ({len(vertices)}, 3 or 4), got {vertex_colors.shape}"
+            )
     if suffix == ".ply":
         data = _ply_bytes(vertices, faces, vertex_colors)
         atomic_write(path, lambda fh: fh.write(data))
@@ -254,6 +487,15 @@ def save_mesh(
 
         text = export_obj(mesh, digits=17, header=None)
         atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+        return
+    if suffix == ".gltf":
+        # one self-contained file: the buffers embedded as data URIs (trimesh's default writes them to
+        # files beside it, and nothing into the stream)
+        from trimesh.exchange.gltf import export_gltf
+
+        files = export_gltf(trimesh.Scene(mesh), embed_buffers=True)
+        data = files["model.gltf"]
+        atomic_write(path, lambda fh: fh.write(data))
         return
     atomic_write(path, lambda fh: mesh.export(fh, file_type=suffix[1:]))
 

@@ -36,7 +36,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .errors import InvalidMeshError, LimitError
 from .io import as_mesh_arrays
+from .limits import limit
 from .planes import PlaneSet
 from .testing import degenerate_face_count, sample_surface
 from .topology import build_topology, face_normals
@@ -59,7 +61,14 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     if len(points) == 0:
         return points.reshape(0, 3)
     key = np.floor(points / voxel).astype(np.int64)
-    _, inv = np.unique(key, axis=0, return_inverse=True)
+    key -= key.min(axis=0)
+    dims = key.max(axis=0) + 1
+    if float(np.prod(dims.astype(np.float64))) < 2.0**62:
+        # one int64 per voxel: a 1-D unique is several times faster than unique over rows
+        flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+        _, inv = np.unique(flat, return_inverse=True)
+    else:
+        _, inv = np.unique(key, axis=0, return_inverse=True)
     inv = inv.ravel()
     count = np.bincount(inv)
     out = np.stack([np.bincount(inv, weights=points[:, c]) for c in range(3)], axis=1)
@@ -434,6 +443,17 @@ def evaluate(
     """
     vp, fp = as_mesh_arrays(pred, name="pred")
     vg, fg = as_mesh_arrays(gt, name="gt")
+    for name, (v, f) in (("pred", (vp, fp)), ("gt", (vg, fg))):
+        if len(f) == 0:
+            raise InvalidMeshError(f"{name}: faces: a mesh without triangles cannot be evaluated")
+        area = 0.5 * float(np.linalg.norm(face_normals(v, f), axis=1).sum())
+        samples = area / 0.01**2 if sampling == "surface" else 0.0
+        if not samples <= limit("PLANEMESH_MAX_SAMPLES"):
+            raise LimitError(
+                f"{name}: {area:.4g} square units of surface need {samples:,.0f} samples at the protocol's 1 cm "
+                f"spacing, over the limit of {limit('PLANEMESH_MAX_SAMPLES'):,} (the protocol's lengths are metres: "
+                "scale a mesh in other units; or raise PLANEMESH_MAX_SAMPLES=N)"
+            )
     out = {
         "scene": scene_metrics((vp, fp), (vg, fg), thresholds=thresholds, sampling=sampling),
         "protocol": {"sampling": sampling, "voxel": 0.02, "plane_tol": plane_tol},

@@ -116,6 +116,15 @@ def _work(batch):
     return [_WORKER_RUNNER.step(job) for job in batch]
 
 
+def _worker_init() -> None:
+    """Workers leave Ctrl-C to the parent, which stops them (no tracebacks from every process)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _batches(order: list[int], sizes: list[int], faces_per_batch: int = 20_000, items_per_batch: int = 64):
     """Consecutive runs of ``order`` (largest first) with about ``faces_per_batch`` faces or
     ``items_per_batch`` items each: big patches go alone, small ones travel together, so the
@@ -188,12 +197,21 @@ class PatchRunner:
         if self.workers <= 1 or len(jobs) < 2:
             return [self.step(job) for job in jobs]
         if self._pool is None:
+            import signal
+
             global _WORKER_RUNNER
             _WORKER_RUNNER = self
+            # Ctrl-C reaches the whole process group: the parent alone handles it, and stops the workers.
+            # SIGINT is blocked while they are forked (held back, not lost, in the parent; dropped in a
+            # worker, which ignores it before unblocking it)
+            block = hasattr(signal, "pthread_sigmask")
+            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None
             try:
-                self._pool = multiprocessing.get_context("fork").Pool(self.workers)
+                self._pool = multiprocessing.get_context("fork").Pool(self.workers, initializer=_worker_init)
             finally:
                 _WORKER_RUNNER = None
+                if block:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, old)
         # largest first, so one big patch does not finish alone at the end of a round
         order = sorted(range(len(jobs)), key=lambda i: -jobs[i].face_ids.size)
         batches = _batches(order, [int(job.face_ids.size) for job in jobs])

@@ -31,6 +31,7 @@ from .config import RefineConfig, RunOptions
 from .errors import PlanesSchemaError
 from .guards import EdgeGuard, FlipGuard, PatchTracker
 from .io import as_mesh_arrays
+from .limits import check_limit
 from .patch_queue import PatchJob, PatchRunner, RefinedPatch, default_workers
 from .planes import PlaneSet
 from .progress import progress_bar
@@ -116,6 +117,14 @@ def refine(
         vertices, topology, planes, voxel_size=delta, config=config, face_normal=fn_all
     )
     face_plane = planar_face_labels(faces, assignment.vertex_plane)
+    if config.grid_spacing:
+        # a grid point per spacing² of planar area: refuse before the work a tiny --grid-spacing would ask for
+        area = 0.5 * float(np.linalg.norm(fn_all[face_plane >= 0], axis=1).sum())
+        check_limit(
+            area / config.grid_spacing**2,
+            "PLANEMESH_MAX_GRID_POINTS",
+            f"grid_spacing {config.grid_spacing:g}: grid points",
+        )
     queue: deque = deque(PatchJob(k, comp) for k, comp in plane_patches(topology, face_plane))
 
     bar = progress_bar(enabled=run.progress, total=len(queue), desc="refine patches")

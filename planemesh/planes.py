@@ -24,14 +24,16 @@ import logging
 import math
 import os
 import re
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import PlanesSchemaError
-from .io import atomic_write
+from .errors import LimitError, PlanesSchemaError
+from .io import atomic_write, read_json
+from .limits import check_limit, limit
 
 __all__ = ["Plane", "PlaneSet", "read_planes", "write_planes", "spread_basis", "FORMAT_NAME", "FORMAT_VERSION"]
 
@@ -58,25 +60,40 @@ _AGREE_DIST_REL = 1e-3
 
 
 def _fmt(value: Any, limit: int = 60) -> str:
-    text = json.dumps(value) if not isinstance(value, np.ndarray) else np.array2string(value)
+    try:
+        text = json.dumps(value) if not isinstance(value, np.ndarray) else np.array2string(value)
+    except (TypeError, ValueError, RecursionError):
+        text = repr(value) if not isinstance(value, (list, dict)) else f"a {type(value).__name__}"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _as_vec3(value: Any, where: str) -> np.ndarray:
+def _numeric_array(value: Any) -> np.ndarray | None:
+    """``value`` as a float64 array when it holds numbers only (no strings, booleans or objects)."""
+    if isinstance(value, (str, bytes, bool, dict)) or value is None:
+        return None
     try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise PlanesSchemaError(f"{where}: expected 3 finite numbers, got {_fmt(value)}") from None
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        arr = np.asarray(value)
+    except (TypeError, ValueError, OverflowError, RecursionError):
+        return None
+    if arr.dtype.kind not in "iuf" or (arr.dtype.kind == "f" and arr.dtype.itemsize > 8):
+        return None
+    with np.errstate(over="ignore", invalid="ignore"):
+        return arr.astype(np.float64)
+
+
+def _as_vec3(value: Any, where: str) -> np.ndarray:
+    arr = _numeric_array(value)
+    if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise PlanesSchemaError(f"{where}: expected 3 finite numbers, got {_fmt(value)}")
     return arr
 
 
 def _as_points(value: Any, where: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise PlanesSchemaError(f"{where}: expected a list of [x, y, z] points") from None
+    arr = _numeric_array(value)
+    if arr is None:
+        if isinstance(value, (list, tuple)) and len(value) == 0:
+            return np.zeros((0, 3))
+        raise PlanesSchemaError(f"{where}: expected a list of [x, y, z] points")
     if arr.size == 0:
         return np.zeros((0, 3))
     if arr.ndim != 2 or arr.shape[1] != 3:
@@ -85,6 +102,26 @@ def _as_points(value: Any, where: str) -> np.ndarray:
     if bad.size:
         raise PlanesSchemaError(f"{where}[{bad[0]}]: non-finite coordinate {arr[bad[0]].tolist()}")
     return np.ascontiguousarray(arr)
+
+
+def _unit_normal(n: np.ndarray, offset: float, where: str) -> tuple[np.ndarray, float]:
+    """``(n / |n|, offset / |n|)``; a normal of extreme magnitude is scaled first, so its length
+    neither overflows (``[1e308] * 3``) nor underflows to zero."""
+    scale = float(np.abs(n).max())
+    if 1e-150 < scale < 1e150:
+        length = float(np.linalg.norm(n))
+        if length < 1e-12:
+            raise PlanesSchemaError(f"{where}.normal: zero-length normal {n.tolist()}")
+        return n / length, float(offset) / length
+    if not scale > 0 or scale < 1e-12:
+        raise PlanesSchemaError(f"{where}.normal: zero-length normal {n.tolist()}")
+    m = n / scale
+    length = float(np.linalg.norm(m))
+    return m / length, (float(offset) / scale) / length
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
 def _plane_from_basis(basis: np.ndarray, where: str) -> tuple[np.ndarray, float]:
@@ -132,11 +169,22 @@ class Plane:
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        pid = self.id
+        if not isinstance(pid, (int, np.integer)) or isinstance(pid, (bool, np.bool_)) or not 0 <= int(pid) < 2**63:
+            raise PlanesSchemaError(f"plane id: expected an integer 0..2^63-1, got {_fmt(pid)}")
+        object.__setattr__(self, "id", int(pid))
         where = f"plane {self.id}"
+        if not isinstance(self.supportive, (bool, np.bool_)):
+            raise PlanesSchemaError(f"{where}.supportive: expected True or False, got {self.supportive!r}")
+        object.__setattr__(self, "supportive", bool(self.supportive))
+        if self.label is not None and not isinstance(self.label, str):
+            raise PlanesSchemaError(f"{where}.label: expected a string, got {self.label!r}")
+        if not isinstance(self.extra, dict):
+            raise PlanesSchemaError(f"{where}.extra: expected a dict, got {type(self.extra).__name__}")
         basis = None
         if self.basis is not None:
-            basis = np.asarray(self.basis, dtype=np.float64)
-            if basis.shape != (3, 3) or not np.all(np.isfinite(basis)):
+            basis = _numeric_array(self.basis)
+            if basis is None or basis.shape != (3, 3) or not np.all(np.isfinite(basis)):
                 raise PlanesSchemaError(f"{where}.basis: expected 3 points of 3 finite numbers")
             basis = basis.copy()
             basis.setflags(write=False)
@@ -144,13 +192,11 @@ class Plane:
             raise PlanesSchemaError(f"{where}: needs 'normal' and 'offset', or 'basis'")
         if self.normal is not None:
             n = _as_vec3(self.normal, f"{where}.normal")
-            length = float(np.linalg.norm(n))
-            if length < 1e-12:
-                raise PlanesSchemaError(f"{where}.normal: zero-length normal {n.tolist()}")
-            if self.offset is None or not math.isfinite(float(self.offset)):
-                raise PlanesSchemaError(f"{where}.offset: expected a finite number, got {self.offset}")
-            n = n / length
-            d = float(self.offset) / length
+            if not _is_number(self.offset) or not math.isfinite(float(self.offset)):
+                raise PlanesSchemaError(f"{where}.offset: expected a finite number, got {_fmt(self.offset)}")
+            n, d = _unit_normal(n, self.offset, where)
+            if not (np.all(np.isfinite(n)) and math.isfinite(d)):
+                raise PlanesSchemaError(f"{where}.offset: offset {self.offset} overflows with its normal")
             if basis is not None:
                 nb, _ = _plane_from_basis(basis, f"{where}.basis")
                 if abs(float(n @ nb)) < math.cos(math.radians(_AGREE_ANGLE_DEG)):
@@ -296,7 +342,7 @@ class PlaneSet:
         voxel = doc.get("voxel_size")
         if voxel is not None and (isinstance(voxel, bool) or not isinstance(voxel, (int, float))):
             raise PlanesSchemaError(f"voxel_size: expected a positive number, got {_fmt(voxel)}")
-        if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
+        if voxel is not None and not (math.isfinite(_as_float(voxel)) and voxel > 0):
             raise PlanesSchemaError(f"voxel_size: expected a positive number, got {_fmt(voxel)}")
         extra = {k: v for k, v in doc.items() if k not in _TOP_KEYS}
         for k in extra:
@@ -307,8 +353,11 @@ class PlaneSet:
         npz_cache: dict[Path, Any] = {}
         planes = []
         seen: dict[int, int] = {}
+        n_points = 0
         for i, raw in enumerate(raw_planes):
             planes.append(cls._plane_from_dict(raw, i, base_dir, npz_cache))
+            n_points += 0 if planes[-1].points is None else len(planes[-1].points)
+            check_limit(n_points, "PLANEMESH_MAX_POINTS", f"planes[{i}]: member points")
             if planes[-1].id in seen:
                 raise PlanesSchemaError(
                     f"planes[{i}].id: duplicate id {planes[-1].id} (also planes[{seen[planes[-1].id]}])"
@@ -327,7 +376,7 @@ class PlaneSet:
         normal = offset = basis = points = None
         if "normal" in raw or "offset" in raw:
             normal = _as_vec3(raw.get("normal"), f"{where}.normal")
-            if float(np.linalg.norm(normal)) < 1e-12:
+            if not float(np.abs(normal).max()) > 0:
                 raise PlanesSchemaError(f"{where}.normal: zero-length normal {normal.tolist()}")
             offset = raw.get("offset")
             if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not math.isfinite(offset):
@@ -380,18 +429,23 @@ class PlaneSet:
         key = raw.get("points_key")
         if not isinstance(key, str) or not key:
             raise PlanesSchemaError(f"{where}.points_key: expected the array name inside {fname}")
-        path = Path(fname)
-        if not path.is_absolute() and base_dir is not None:
-            path = Path(base_dir) / path
+        path = _points_path(fname, base_dir, where)
         if path not in npz_cache:
             try:
                 npz_cache[path] = np.load(path, allow_pickle=False)
-            except (OSError, ValueError) as exc:
+            except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
                 raise PlanesSchemaError(f"{where}.points_file: cannot read {path}: {exc}") from None
         archive = npz_cache[path]
-        if key not in archive:
+        if not hasattr(archive, "files"):
+            raise PlanesSchemaError(f"{where}.points_file: {path} is not an .npz archive")
+        if key not in archive.files:
             raise PlanesSchemaError(f"{where}.points_key: no array {key!r} in {path}")
-        pts = _as_points(archive[key], f"{where}.points_file[{key}]")
+        _check_npz_member(archive, key, path, where)
+        try:
+            member = archive[key]
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+            raise PlanesSchemaError(f"{where}.points_file[{key}]: cannot read {path}: {exc}") from None
+        pts = _as_points(member, f"{where}.points_file[{key}]")
         if inline is not None and inline.size:
             pts = np.concatenate([inline, pts])
         return pts
@@ -425,6 +479,48 @@ class PlaneSet:
         return doc, arrays
 
 
+def _as_float(value) -> float:
+    try:
+        return float(value)
+    except (OverflowError, TypeError, ValueError):
+        return math.inf
+
+
+def _points_path(fname: str, base_dir, where: str) -> Path:
+    """The ``points_file`` of a plane: relative to the JSON's folder, inside it, a regular file."""
+    base = Path(base_dir) if base_dir is not None else Path.cwd()
+    rel = Path(fname)
+    if rel.is_absolute() or "\x00" in fname:
+        raise PlanesSchemaError(f"{where}.points_file: {fname!r} must be a path relative to the planes.json folder")
+    path = base / rel
+    try:
+        inside = path.resolve().is_relative_to(base.resolve())
+    except (OSError, RuntimeError):
+        inside = False
+    if not inside:
+        raise PlanesSchemaError(f"{where}.points_file: {fname!r} leaves the planes.json folder {base}")
+    if not path.exists():
+        raise PlanesSchemaError(f"{where}.points_file: cannot read {path}: no such file")
+    if not path.is_file():
+        raise PlanesSchemaError(f"{where}.points_file: {path} is not a regular file")
+    return path
+
+
+def _check_npz_member(archive, key: str, path: Path, where: str) -> None:
+    """Refuse an npz member whose uncompressed size (read from the zip's directory, before inflating)
+    exceeds the member-point budget: a small file must not expand to gigabytes."""
+    try:
+        info = archive.zip.getinfo(key + ".npy")
+    except (KeyError, AttributeError):
+        return
+    budget = limit("PLANEMESH_MAX_POINTS") * 3 * 8 + 4096
+    if info.file_size > budget:
+        raise LimitError(
+            f"{where}.points_file[{key}]: {path} holds {info.file_size:,} bytes uncompressed, more than "
+            f"{limit('PLANEMESH_MAX_POINTS'):,} points (raise it with PLANEMESH_MAX_POINTS=N)"
+        )
+
+
 def spread_basis(points: np.ndarray) -> np.ndarray | None:
     """Three well-spread points of a planar point set, usable as a plane's ``basis``.
 
@@ -456,18 +552,13 @@ def read_planes(path: str | os.PathLike) -> PlaneSet:
         With the file name and the JSON path of the first problem found.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PlanesSchemaError(f"{path}: cannot read: {exc}") from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PlanesSchemaError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}): {exc.msg}") from None
+    doc = read_json(path, PlanesSchemaError)
     try:
         return PlaneSet.from_dict(doc, base_dir=path.parent)
-    except PlanesSchemaError as exc:
-        raise PlanesSchemaError(f"{path}: {exc}") from None
+    except (PlanesSchemaError, LimitError) as exc:
+        raise type(exc)(f"{path}: {exc}") from None
+    except RecursionError:
+        raise PlanesSchemaError(f"{path}: nested too deeply") from None
 
 
 def write_planes(planes: PlaneSet, path: str | os.PathLike, *, points_inline_max: int = 2000) -> None:

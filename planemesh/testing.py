@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .limits import check_limit
 from .topology import build_topology, face_normals, orientation_conflict_mask
 
 __all__ = [
@@ -58,6 +59,8 @@ def sample_surface(
     ``with_vertices`` is False (then the samples are uniform by area whatever the vertex density)."""
     rng = np.random.default_rng(seed)
     area = 0.5 * np.linalg.norm(face_normals(vertices, faces), axis=1)
+    total = float(area.sum()) / spacing**2 if spacing > 0 else float("inf")
+    check_limit(total, "PLANEMESH_MAX_SAMPLES", f"surface samples every {spacing:g} units over {area.sum():.4g} units²")
     count = rng.poisson(area / spacing**2)
     owner = np.repeat(np.arange(len(faces)), count)
     r1, r2 = rng.random(owner.size), rng.random(owner.size)

@@ -281,11 +281,12 @@ class SupportResult:
             raise IndexError(f"object {index}: no such object (the scene has {len(self.objects)})")
 
     # -- output --------------------------------------------------------------------------------------------------
-    def write(self, outdir: str | os.PathLike, *, vertex_colors=None) -> list[Path]:
+    def write(self, outdir: str | os.PathLike, *, vertex_colors=None, commit=None) -> list[Path]:
         """Write ``scene.glb``, ``scene.ply``, ``objects/object_K.ply`` and ``report.json`` into ``outdir``.
 
         Everything is first written into a temporary folder beside ``outdir`` and
-        moved into place file by file, so a failure leaves no partial file.
+        moved into place file by file, so a failure leaves no partial file.  ``commit``: the function
+        that moves the staged files (default :meth:`StagedFolder.commit`).
         """
         import trimesh
 
@@ -304,7 +305,7 @@ class SupportResult:
                 v, f = self.object_mesh(obj.index)
                 save_mesh(tmp / "objects" / f"object_{obj.index}.ply", v, f)
             (tmp / "report.json").write_text(json.dumps(self.report(), indent=1))
-            written = stage.commit()
+            written = (commit or StagedFolder.commit)(stage)
         (outdir / "objects").mkdir(exist_ok=True)
         for stale in (outdir / "objects").glob("object_*.ply"):
             if stale not in written:  # left by an earlier run with more objects

@@ -37,9 +37,32 @@ COLMAP_MODELS = {
 }
 
 
+def _text_lines(path: Path) -> list[str]:
+    """The lines of a COLMAP text file (a regular UTF-8 file), or a DatasetError naming it."""
+    if not path.is_file():
+        raise DatasetError(f"{path}: not a regular file")
+    try:
+        return path.read_bytes().decode("utf-8").splitlines()
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{path}: not a COLMAP text file (byte {exc.start} is not UTF-8 text)") from None
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read: {exc}") from None
+
+
+def _pose(q, t, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """World-to-camera ``(R, t)`` of a COLMAP pose; a zero or non-finite quaternion or translation is refused."""
+    q = np.asarray(q, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
+        raise DatasetError(f"{where}: quaternion {q.tolist()} is zero or not finite")
+    if t.shape != (3,) or not np.all(np.isfinite(t)):
+        raise DatasetError(f"{where}: translation {t.tolist()} is not finite")
+    return rotation_from_quaternion(q), t
+
+
 def _read_colmap_text(sparse: Path):
     cams, images, points = {}, [], {}
-    for ln, line in enumerate((sparse / "cameras.txt").read_text().splitlines(), 1):
+    for ln, line in enumerate(_text_lines(sparse / "cameras.txt"), 1):
         if not line.strip() or line.startswith("#"):
             continue
         f = line.split()
@@ -50,7 +73,7 @@ def _read_colmap_text(sparse: Path):
             if isinstance(exc, DatasetError):
                 raise
             raise DatasetError(f"{where}: cannot parse camera line: {exc}") from None
-    lines = [ln for ln in (sparse / "images.txt").read_text().splitlines() if not ln.startswith("#")]
+    lines = [ln for ln in _text_lines(sparse / "images.txt") if not ln.startswith("#")]
     for k in range(0, len(lines), 2):
         if not lines[k].strip():
             continue
@@ -65,61 +88,88 @@ def _read_colmap_text(sparse: Path):
         images.append((name, q, t, cam_id, xy[:, :2], xy[:, 2].astype(np.int64)))
     pts_file = sparse / "points3D.txt"
     if pts_file.exists():
-        for ln, line in enumerate(pts_file.read_text().splitlines(), 1):
+        for ln, line in enumerate(_text_lines(pts_file), 1):
             if not line.strip() or line.startswith("#"):
                 continue
             f = line.split()
             try:
-                points[int(f[0])] = ([float(x) for x in f[1:4]], [int(x) for x in f[4:7]])
+                if len(f) < 8:
+                    raise ValueError(f"{len(f)} values, expected ID X Y Z R G B ERROR [TRACK]")
+                xyz, rgb = [float(x) for x in f[1:4]], [int(x) for x in f[4:7]]
+                if not all(0 <= c <= 255 for c in rgb):
+                    raise ValueError(f"colour {rgb} out of 0..255")
+                points[int(f[0])] = (xyz, rgb)
             except (IndexError, ValueError) as exc:
                 raise DatasetError(f"{pts_file}:{ln}: cannot parse point line: {exc}") from None
     return cams, images, points
 
 
+class _Binary:
+    """A little-endian reader over one COLMAP binary file that refuses counts the file cannot hold."""
+
+    def __init__(self, path: Path):
+        if not path.is_file():
+            raise DatasetError(f"{path}: not a regular file")
+        self.path, self.data, self.pos = path, path.read_bytes(), 0
+
+    def take(self, fmt: str):
+        size = struct.calcsize("<" + fmt)
+        if self.pos + size > len(self.data):
+            raise DatasetError(f"{self.path}: truncated COLMAP binary model")
+        vals = struct.unpack_from("<" + fmt, self.data, self.pos)
+        self.pos += size
+        return vals
+
+    def count(self, record_size: int) -> int:
+        """A record count, checked against the bytes left (each record at least ``record_size``)."""
+        (n,) = self.take("Q")
+        if n * record_size > len(self.data) - self.pos:
+            raise DatasetError(f"{self.path}: {n} records cannot fit in the file (truncated or not a COLMAP model)")
+        return n
+
+    def array(self, dtype, n: int) -> np.ndarray:
+        dt = np.dtype(dtype)
+        if n * dt.itemsize > len(self.data) - self.pos:
+            raise DatasetError(f"{self.path}: truncated COLMAP binary model")
+        out = np.frombuffer(self.data, dt, n, self.pos)
+        self.pos += n * dt.itemsize
+        return out
+
+    def name(self) -> str:
+        end = self.data.find(b"\x00", self.pos)
+        if end < 0:
+            raise DatasetError(f"{self.path}: truncated COLMAP binary model (unterminated image name)")
+        try:
+            s = self.data[self.pos : end].decode("utf-8")
+        except UnicodeDecodeError:
+            raise DatasetError(f"{self.path}: image name is not UTF-8") from None
+        self.pos = end + 1
+        return s
+
+
 def _read_colmap_binary(sparse: Path):
-    def reader(path):
-        data = path.read_bytes()
-        pos = 0
-
-        def take(fmt):
-            nonlocal pos
-            vals = struct.unpack_from("<" + fmt, data, pos)
-            pos += struct.calcsize("<" + fmt)
-            return vals
-
-        def name():
-            nonlocal pos
-            end = data.index(b"\x00", pos)
-            s = data[pos:end].decode("utf-8")
-            pos = end + 1
-            return s
-
-        return take, name
-
     cams, images, points = {}, [], {}
-    try:
-        take, _ = reader(sparse / "cameras.bin")
-        for _ in range(take("Q")[0]):
-            cam_id, model_id, w, h = take("iiQQ")
-            if model_id not in COLMAP_MODELS:
-                raise DatasetError(f"{sparse / 'cameras.bin'}: unknown camera model id {model_id}")
-            model, n = COLMAP_MODELS[model_id]
-            cams[cam_id] = pinhole_camera(model, w, h, take("d" * n), str(sparse / "cameras.bin"))
-        take, name = reader(sparse / "images.bin")
-        for _ in range(take("Q")[0]):
-            vals = take("i" + "d" * 7 + "i")
-            nm = name()
-            n2 = take("Q")[0]
-            obs = np.array(take("ddq" * n2), dtype=np.float64).reshape(-1, 3) if n2 else np.zeros((0, 3))
-            images.append((nm, vals[1:5], vals[5:8], vals[8], obs[:, :2], obs[:, 2].astype(np.int64)))
-        if (sparse / "points3D.bin").exists():
-            take, _ = reader(sparse / "points3D.bin")
-            for _ in range(take("Q")[0]):
-                pid, x, y, z, r, g, b, _err, n_track = take("QdddBBBdQ")
-                take("ii" * n_track)
-                points[pid] = ([x, y, z], [r, g, b])
-    except struct.error as exc:
-        raise DatasetError(f"{sparse}: truncated COLMAP binary model: {exc}") from None
+    f = _Binary(sparse / "cameras.bin")
+    for _ in range(f.count(24)):
+        cam_id, model_id, w, h = f.take("iiQQ")
+        if model_id not in COLMAP_MODELS:
+            raise DatasetError(f"{f.path}: unknown camera model id {model_id}")
+        model, n = COLMAP_MODELS[model_id]
+        cams[cam_id] = pinhole_camera(model, w, h, f.take("d" * n), str(f.path))
+    f = _Binary(sparse / "images.bin")
+    for _ in range(f.count(73)):
+        vals = f.take("i" + "d" * 7 + "i")
+        nm = f.name()
+        (n2,) = f.take("Q")
+        obs = f.array([("x", "<f8"), ("y", "<f8"), ("id", "<i8")], n2)
+        xy = np.stack([obs["x"], obs["y"]], axis=1) if n2 else np.zeros((0, 2))
+        images.append((nm, vals[1:5], vals[5:8], vals[8], xy, obs["id"].astype(np.int64)))
+    if (sparse / "points3D.bin").exists():
+        f = _Binary(sparse / "points3D.bin")
+        for _ in range(f.count(43)):
+            pid, x, y, z, r, g, b, _err, n_track = f.take("QdddBBBdQ")
+            f.array("<i4", 2 * n_track)
+            points[pid] = ([x, y, z], [r, g, b])
     return cams, images, points
 
 
@@ -140,7 +190,8 @@ def read_colmap(root: str | Path, *, depth_scale: float | None = None) -> Datase
         if cam_id not in cams:
             raise DatasetError(f"{sparse}: image {name} refers to camera {cam_id}, which is not in the model")
         cam, ip, dp, np_ = attach_files(root, image_dir, name, cams[cam_id], notes)
-        views.append(View(name, cam, rotation_from_quaternion(q), np.asarray(t, dtype=np.float64), ip, dp, np_))
+        R, t_ = _pose(q, t, f"{sparse}: image {name}")
+        views.append(View(name, cam, R, t_, ip, dp, np_))
     scale = depth_scale or scene_depth_scale(root)
     if points:
         ids = sorted(points)

@@ -18,7 +18,6 @@ depth and normal maps are found next to the images, by the image's stem, in ``de
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from planemesh.camera import Camera, Posed
+from planemesh.io import read_array, read_json
 
 from .errors import DatasetError
 
@@ -107,7 +107,7 @@ class Dataset:
         if v.depth_path is None:
             return None
         if v.depth_path.suffix == ".npy":
-            d = np.load(v.depth_path).astype(np.float64)
+            d = read_array(v.depth_path, DatasetError).astype(np.float64)
         else:
             d = read_image(v.depth_path).astype(np.float64) / self.depth_scale
         d = np.squeeze(d)
@@ -131,7 +131,7 @@ def read_normal_map(path: str | Path) -> np.ndarray:
     """A normal map ``[H, W, 3]`` float64 as stored: ``.npy``, or an 8/16-bit RGB PNG encoding ``2 v / v_max - 1``."""
     path = Path(path)
     if path.suffix == ".npy":
-        n = np.load(path).astype(np.float64)
+        n = read_array(path, DatasetError).astype(np.float64)
     else:
         raw = read_image(path)
         top = 65535.0 if raw.dtype == np.uint16 else 255.0
@@ -168,6 +168,9 @@ def read_image(path: str | Path) -> np.ndarray:
         from planemesh.errors import MissingDependencyError
 
         raise MissingDependencyError('reading images needs pillow: pip install "gsplane[train]"') from None
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: not a regular file" if path.exists() else f"{path}: no such file")
     try:
         with Image.open(path) as im:
             if im.mode in ("I;16", "I;16B", "I;16L"):
@@ -177,13 +180,21 @@ def read_image(path: str | Path) -> np.ndarray:
             if im.mode not in ("RGB", "RGBA", "L"):
                 im = im.convert("RGB")
             return np.array(im)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError, EOFError) as exc:
         raise DatasetError(f"{path}: cannot read image: {exc}") from None
 
 
 def pinhole_camera(model: str, width: int, height: int, params, where: str) -> Camera:
     """The pinhole camera of a COLMAP camera model (distortion ignored with a warning, fisheyes refused)."""
-    p = [float(x) for x in params]
+    try:
+        p = [float(x) for x in params]
+    except (TypeError, ValueError):
+        raise DatasetError(f"{where}: camera parameters are not numbers: {list(params)[:12]}") from None
+    need = {"SIMPLE_PINHOLE": 3, "SIMPLE_RADIAL": 4, "RADIAL": 5, "PINHOLE": 4, "OPENCV": 8, "FULL_OPENCV": 12}
+    if model in need and len(p) < need[model]:
+        raise DatasetError(f"{where}: camera model {model} needs {need[model]} parameters, got {len(p)}")
+    if not (0 < int(width) <= 65536 and 0 < int(height) <= 65536):
+        raise DatasetError(f"{where}: image size {width}x{height} out of range (1..65536)")
     if model in FISHEYE_MODELS:
         raise DatasetError(f"{where}: camera model {model} is a fisheye; undistort the images first")
     if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
@@ -247,12 +258,13 @@ def attach_files(root: Path, image_dir: Path, name: str, camera: Camera, notes: 
 def scene_depth_scale(root: Path) -> float:
     """PNG depth units per metre from the dataset's ``scene.json``, else 1000."""
     meta = root / "scene.json"
-    if meta.exists():
-        try:
-            return float(json.loads(meta.read_text()).get("depth_png_scale", 1000.0))
-        except (ValueError, TypeError, AttributeError):
-            pass
-    return 1000.0
+    if not meta.exists():
+        return 1000.0
+    doc = read_json(meta, DatasetError)
+    value = doc.get("depth_png_scale", 1000.0) if isinstance(doc, dict) else None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        raise DatasetError(f"{meta}: depth_png_scale: expected a positive number, got {value!r}")
+    return float(value)
 
 
 def backproject_depths(ds: Dataset, *, per_view: int = 2000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

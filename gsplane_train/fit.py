@@ -2,32 +2,89 @@
 
 Only this function knows the order of the stages.  ``OUT`` receives ``priors/`` (when computed),
 ``checkpoint.pt`` (resumable), ``mesh.ply``, ``planes.json`` (optimised planes), ``gaussians.ply``
-(3DGS format), ``mesh_refined.ply`` and ``fit.json`` (metrics, timings, settings); every file is
-written atomically.
+(3DGS format), ``mesh_refined.ply`` and ``fit.json`` (metrics, timings, settings).  The results are
+staged and moved into ``OUT`` together at the end; a run that fails removes everything it wrote, and
+an interrupted one keeps only what ``--resume`` continues from (``checkpoint.pt`` and ``priors/``).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
-from planemesh.io import atomic_write, save_mesh
+from planemesh.io import StagedFolder, save_mesh
 from planemesh.planes import read_planes, write_planes
 
 from .config import TrainConfig
 from .data import Dataset
-from .errors import DatasetError
+from .errors import DatasetError, Interrupted
 from .export import export_planes, extract_mesh, write_gaussians_ply
-from .train import Trainer, init_model
+from .train import Trainer, init_model, read_checkpoint
 
 __all__ = ["fit"]
 
 log = logging.getLogger(__name__)
+
+
+class _Written:
+    """What a fit run put into ``OUT`` itself (the folder, priors/, checkpoint.pt), to take it back."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.made_out = not out.exists()
+        self.made: list[Path] = []
+        self.checkpoint_before = (out / "checkpoint.pt").exists()
+
+    def mark(self, path: Path) -> None:
+        if path not in self.made:
+            self.made.append(path)
+
+    def undo(self, *, keep: tuple = ()) -> list[Path]:
+        """Remove what the run wrote, but ``keep`` (names in OUT); returns what was kept."""
+        kept = []
+        for p in self.made:
+            if p.name in keep and p.exists():
+                kept.append(p)
+            elif p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            elif p.exists():
+                p.unlink()
+        if self.made_out and self.out.is_dir() and not any(self.out.iterdir()):
+            self.out.rmdir()
+        return kept
+
+
+def _priors(ds, out: Path, priors_dir, written: _Written, progress: bool):
+    """The priors' planes and point labels: from ``priors_dir``, from ``OUT/priors`` of an earlier run,
+    or computed now (and kept in ``OUT/priors``)."""
+    from .priors import compute_priors, write_priors
+
+    pdir = Path(priors_dir) if priors_dir else out / "priors"
+    if not (pdir / "planes.json").exists():
+        if priors_dir:
+            raise DatasetError(f"{pdir}: no planes.json (run gsplane-train priors first)")
+        res = compute_priors(ds, progress=progress)
+        if not out.exists():
+            out.mkdir(parents=True)
+        written.mark(pdir)
+        write_priors(res, ds, pdir)
+    planes = read_planes(pdir / "planes.json")
+    try:
+        labels = np.load(pdir / "point_labels.npy", allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise DatasetError(f"{pdir / 'point_labels.npy'}: cannot read: {exc}") from None
+    if labels.ndim != 1 or len(labels) != len(ds.points) or labels.dtype.kind not in "iu":
+        raise DatasetError(
+            f"{pdir / 'point_labels.npy'}: {labels.shape} labels for {len(ds.points)} dataset points "
+            "(priors made from another dataset?)"
+        )
+    return planes, labels
 
 
 def fit(
@@ -39,67 +96,82 @@ def fit(
     resume: bool = False,
     refine: bool = True,
     progress: bool = False,
+    commit=None,
 ) -> dict:
-    """Run the whole training pipeline on a dataset; returns the report written to ``OUT/fit.json``."""
-    from .priors import compute_priors, write_priors
+    """Run the whole training pipeline on a dataset; returns the report written to ``OUT/fit.json``.
 
+    ``commit``: the function that moves the staged results into ``OUT`` (default
+    :meth:`planemesh.io.StagedFolder.commit`; the command line's first checks for an interrupt).
+    """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    written = _Written(out)
+    try:
+        return _fit(ds, out, written, config, priors_dir, resume, refine, progress, commit or StagedFolder.commit)
+    except KeyboardInterrupt:
+        kept = written.undo(keep=("checkpoint.pt", "priors"))
+        if any(p.name == "checkpoint.pt" for p in kept) or written.checkpoint_before:
+            raise Interrupted(f"{out / 'checkpoint.pt'} kept: --resume continues from it") from None
+        raise
+    except BaseException:
+        written.undo()
+        raise
+
+
+def _fit(ds, out, written: _Written, config: TrainConfig, priors_dir, resume, refine, progress, commit) -> dict:
+    ckpt = out / "checkpoint.pt"
+    state = read_checkpoint(ckpt) if resume else None  # a bad checkpoint fails before any work
     times = {}
     t0 = time.perf_counter()
     planes, labels = None, None
     if config.planar or refine:  # the ablation refines with the priors' planes
-        pdir = Path(priors_dir) if priors_dir else out / "priors"
-        if not (pdir / "planes.json").exists():
-            if priors_dir:
-                raise DatasetError(f"{pdir}: no planes.json (run gsplane-train priors first)")
-            res = compute_priors(ds, progress=progress)
-            write_priors(res, ds, pdir)
-        planes = read_planes(pdir / "planes.json")
-        labels = np.load(pdir / "point_labels.npy")
-        if len(labels) != len(ds.points):
-            raise DatasetError(
-                f"{pdir / 'point_labels.npy'}: {len(labels)} labels for {len(ds.points)} dataset points "
-                "(priors made from another dataset?)"
-            )
+        planes, labels = _priors(ds, out, priors_dir, written, progress)
     times["priors"] = time.perf_counter() - t0
     model = init_model(ds, labels, planes, planar=config.planar, seed=config.seed)
     trainer = Trainer(ds, model, config)
-    ckpt = out / "checkpoint.pt"
-    if resume and ckpt.exists():
-        trainer.load(ckpt)
+    if state is not None:
+        trainer.restore(state, where=ckpt)
         log.info("resumed from %s at step %d", ckpt, trainer.step)
+    if not written.checkpoint_before:
+        written.mark(ckpt)
+    out.mkdir(parents=True, exist_ok=True)
     t1 = time.perf_counter()
     trainer.train(progress=progress, checkpoint=ckpt)
     times["train"] = time.perf_counter() - t1
+    with StagedFolder(out) as stage:
+        report = _finish(ds, trainer, planes, config, stage.path, refine, progress, times)
+        commit(stage)
+    return report
+
+
+def _finish(ds, trainer, planes, config, stage: Path, refine: bool, progress: bool, times: dict) -> dict:
+    """Evaluation, mesh extraction, export and refinement, written into ``stage``."""
     metrics = trainer.evaluate()
     train_metrics = trainer.evaluate(trainer.train_ids)
     t2 = time.perf_counter()
     v, f = extract_mesh(trainer)
     if len(f) == 0:
         raise DatasetError(f"{ds.root}: TSDF fusion of the rendered depths gave an empty mesh")
-    save_mesh(out / "mesh.ply", v, f)
+    save_mesh(stage / "mesh.ply", v, f)
     times["extract"] = time.perf_counter() - t2
     voxel = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
     opt_planes = export_planes(trainer.model, planes, voxel_size=voxel) if config.planar else None
     if opt_planes is not None and len(opt_planes):
-        write_planes(opt_planes, out / "planes.json")
-    write_gaussians_ply(trainer.model, out / "gaussians.ply")
+        write_planes(opt_planes, stage / "planes.json")
+    write_gaussians_ply(trainer.model, stage / "gaussians.ply")
     refine_report = None
     if refine:
         import planemesh
 
         t3 = time.perf_counter()
-        mesh = planemesh.load_mesh(out / "mesh.ply")
         # GSPlane: the optimised planes; the ablation (no planar representation): the priors' planes
         use = opt_planes if opt_planes is not None and len(opt_planes) else planes
         if use is None or not len(use):
-            use = planemesh.detect_planes(mesh).planes
-        result = planemesh.refine(mesh, use, run=planemesh.RunOptions(progress=progress))
-        save_mesh(out / "mesh_refined.ply", result.vertices, result.faces)
+            use = planemesh.detect_planes((v, f)).planes
+        result = planemesh.refine((v, f), use, run=planemesh.RunOptions(progress=progress))
+        save_mesh(stage / "mesh_refined.ply", result.vertices, result.faces)
         refine_report = {
-            "vertices": [int(len(mesh.vertices)), int(len(result.vertices))],
-            "faces": [int(len(mesh.faces)), int(len(result.faces))],
+            "vertices": [int(len(v)), int(len(result.vertices))],
+            "faces": [int(len(f)), int(len(result.faces))],
         }
         times["refine"] = time.perf_counter() - t3
     report = {
@@ -117,5 +189,5 @@ def fit(
         "config": asdict(config),
         "history": trainer.history,
     }
-    atomic_write(out / "fit.json", lambda fh: fh.write((json.dumps(report, indent=1) + "\n").encode()))
+    (stage / "fit.json").write_text(json.dumps(report, indent=1) + "\n")
     return report

@@ -27,13 +27,16 @@ They overlap, as SAM's multi-granularity masks do, and step 3 resolves the overl
 from __future__ import annotations
 
 import logging
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
 
-from .errors import PriorsError
+from planemesh.io import read_array
+
+from .errors import DatasetError, PriorsError
 
 __all__ = [
     "PriorsConfig",
@@ -240,20 +243,20 @@ def load_mask_proposals(path: str | Path, shape: tuple[int, int]) -> list[Propos
     path = Path(path)
     try:
         if path.suffix == ".npz":
-            with np.load(path) as z:
+            with np.load(path, allow_pickle=False) as z:
                 key = next((k for k in ("masks", "segmentation", "labels") if k in z.files), None)
-                if key is None:
-                    raise PriorsError(f"{path}: expected an array named masks, segmentation or labels; got {z.files}")
-                arr = z[key]
+            if key is None:
+                raise PriorsError(f"{path}: expected an array named masks, segmentation or labels")
+            arr = read_array(path, PriorsError, key=key)
         elif path.suffix == ".npy":
-            arr = np.load(path)
+            arr = read_array(path, PriorsError)
         else:
             arr = read_image(path)
             arr = arr.astype(np.int64)
             if arr.ndim == 3:
                 arr = arr[..., 0] * 65536 + arr[..., 1] * 256 + arr[..., 2]
             arr = np.where(arr > 0, arr, -1)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, DatasetError) as exc:
         if isinstance(exc, PriorsError):
             raise
         raise PriorsError(f"{path}: cannot read mask proposals: {exc}") from None

@@ -173,13 +173,16 @@ def _write_view_pngs(stage: Path, name: str, rgb: np.ndarray, pm: PlaneMasks) ->
     write_png(stage / "overlays" / f"{stem}.png", np.concatenate([rgb, overlay(rgb, pm.instance)], axis=1))
 
 
-def write_priors(result: PriorsResult, ds: Dataset, out: str | Path, *, stage: StagedFolder | None = None) -> Path:
+def write_priors(
+    result: PriorsResult, ds: Dataset, out: str | Path, *, stage: StagedFolder | None = None, commit=None
+) -> Path:
     """Write ``planes.json`` (+ points npz), ``point_labels.npy``, ``points.npy``, ``priors.json`` into ``out``.
 
     Everything is written into ``stage`` (a :class:`planemesh.io.StagedFolder` of ``out``, holding the
     per-view PNGs when :func:`compute_priors` staged them there; a new one by default) and moved into
     ``out`` at the end, file by file, so an interrupted run leaves no partial outputs and nothing else
-    in ``out`` is touched.
+    in ``out`` is touched.  ``commit``: the function that commits the stage (the command line's,
+    which first checks for an interrupt); default ``stage.commit``.
     """
     out = Path(out)
     if stage is None:
@@ -205,5 +208,5 @@ def write_priors(result: PriorsResult, ds: Dataset, out: str | Path, *, stage: S
         "plane_masks": "plane_masks/<image>.png: 16-bit, 0 = not planar, k = the view's instance k-1",
     }
     (stage.path / "priors.json").write_text(json.dumps(report, indent=1) + "\n")
-    stage.commit()
+    (commit or StagedFolder.commit)(stage)
     return out

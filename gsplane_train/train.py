@@ -27,7 +27,7 @@ from .model import GaussianModel
 from .render import RenderCamera, render
 from .strategy import Strategy
 
-__all__ = ["Trainer", "ssim", "psnr", "init_model"]
+__all__ = ["Trainer", "ssim", "psnr", "init_model", "read_checkpoint"]
 
 log = logging.getLogger(__name__)
 
@@ -286,17 +286,74 @@ class Trainer:
         atomic_write(path, lambda fh: torch.save(state, fh))
 
     def load(self, path: Path) -> None:
-        """Resume from a checkpoint written by :meth:`save` (model shape, optimiser moments, step)."""
-        state = torch.load(path, map_location=self.device, weights_only=False)
+        """Resume from a checkpoint written by :meth:`save` (:func:`read_checkpoint`, then :meth:`restore`)."""
+        self.restore(read_checkpoint(path), where=path)
+
+    def restore(self, state: dict, *, where="checkpoint") -> None:
+        """Take over a checkpoint's model, optimiser moments and step; one from another model or
+        dataset raises :class:`~gsplane_train.errors.CheckpointError`."""
+        from .errors import CheckpointError
+
+        try:
+            self._restore(state)
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError) as exc:
+            if isinstance(exc, CheckpointError):
+                raise CheckpointError(f"{where}: cannot resume from it: {exc}") from None
+            raise CheckpointError(f"{where}: cannot resume from it ({type(exc).__name__}: {str(exc)[:200]})") from None
+
+    def _restore(self, state: dict) -> None:
+        from .errors import CheckpointError
+
+        if not isinstance(state, dict) or not isinstance(state.get("model"), dict):
+            raise CheckpointError("not a gsplane-train checkpoint (no model state)")
         sd = state["model"]
         m = self.model
+        names = ("xyz", "w", "log_scales", "quats", "opacity_logits", "f_dc", "basis")
+        for name in (*names, "plane_id"):
+            if not torch.is_tensor(sd.get(name)):
+                raise CheckpointError(f"model.{name}: missing")
+        n = len(sd["xyz"])
+        if any(len(sd[k]) != n for k in names[:-1] + ("plane_id",)) or sd["basis"].shape[1:] != m.basis.shape[1:]:
+            raise CheckpointError("model tensors of inconsistent shapes")
+        if len(sd["basis"]) != len(m.basis):
+            raise CheckpointError(f"{len(sd['basis'])} planes in the checkpoint, {len(m.basis)} in this run's priors")
+        pid = sd["plane_id"]
+        if n and (pid.dtype.is_floating_point or int(pid.max()) >= len(m.basis) or int(pid.min()) < -1):
+            raise CheckpointError("model.plane_id: plane indices out of range")
+        step = state.get("step")
+        if not isinstance(step, int) or step < 0:
+            raise CheckpointError(f"step: expected a non-negative integer, got {step!r}")
         with torch.no_grad():
-            for name in ("xyz", "w", "log_scales", "quats", "opacity_logits", "f_dc", "basis"):
-                setattr(m, name, torch.nn.Parameter(sd[name].to(self.device)))
-            m.plane_id = sd["plane_id"].to(self.device)
+            for name in names:
+                t = sd[name]
+                if not torch.isfinite(t).all():
+                    raise CheckpointError(f"model.{name}: non-finite values")
+                setattr(m, name, torch.nn.Parameter(t.to(self.device, dtype=torch.float32)))
+            m.plane_id = pid.to(self.device, dtype=torch.long)
         self.optimizer = self._optimizer()
         self.optimizer.load_state_dict(state["optimizer"])
-        self.step = int(state["step"])
+        self.step = step
         self.history = list(state.get("history", []))
         self.strategy.stats = dict(state.get("strategy_stats", {}))
         self.strategy.reset_stats(len(m), self.device)
+
+
+def read_checkpoint(path: Path) -> dict:
+    """The state a checkpoint holds, loaded with ``weights_only=True`` (tensors, numbers, strings, lists
+    and dicts only, so a crafted file cannot run code); a corrupt or foreign file raises
+    :class:`~gsplane_train.errors.CheckpointError`."""
+    import pickle
+
+    from .errors import CheckpointError
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no checkpoint (not a regular file)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError, AttributeError, OSError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: not a checkpoint of gsplane-train fit ({first[:160]})") from None
+    if not isinstance(state, dict) or not isinstance(state.get("model"), dict) or "optimizer" not in state:
+        raise CheckpointError(f"{path}: not a checkpoint of gsplane-train fit (no model and optimiser state)")
+    return state

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
+
+from planemesh.io import read_json
 
 from .data import (
     IMAGE_EXTENSIONS,
@@ -35,10 +36,9 @@ def read_transforms(path: str | Path, *, depth_scale: float | None = None) -> Da
     views, notes, ply = [], [], None
     gl_to_cv = np.diag([1.0, -1.0, -1.0])
     for f in files:
-        try:
-            doc = json.loads(f.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DatasetError(f"{f}: cannot read: {exc}") from None
+        doc = read_json(f, DatasetError)
+        if not isinstance(doc, dict):
+            raise DatasetError(f"{f}: expected a JSON object")
         ply = ply or doc.get("ply_file_path")
         frames = doc.get("frames")
         if not isinstance(frames, list):
@@ -68,9 +68,12 @@ def read_transforms(path: str | Path, *, depth_scale: float | None = None) -> Da
             if size is not None and size != (w, h):
                 cam, *_ = attach_files(root, ip.parent, ip.name, cam, notes)
             try:
-                c2w = np.asarray(fr["transform_matrix"], dtype=np.float64)[:3, :4]
-            except (KeyError, ValueError) as exc:
+                c2w = np.asarray(fr["transform_matrix"], dtype=np.float64)
+            except (KeyError, ValueError, TypeError) as exc:
                 raise DatasetError(f"{where}.transform_matrix: expected a 4x4 matrix ({exc})") from None
+            if c2w.shape != (4, 4) or not np.all(np.isfinite(c2w)):
+                raise DatasetError(f"{where}.transform_matrix: expected a 4x4 matrix of finite numbers")
+            c2w = c2w[:3, :4]
             rc = c2w[:, :3] @ gl_to_cv  # camera-to-world rotation, OpenCV camera axes
             R = rc.T
             t = -R @ c2w[:, 3]

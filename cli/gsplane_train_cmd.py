@@ -1,7 +1,7 @@
 """``gsplane-train`` command line: thin front end over the gsplane_train API.
 
 Exit codes as ``planemesh``: 0 success, 2 bad input (one line on stderr naming the file and the
-field; no partial output), 1 unexpected failure.
+field; no partial output), 1 unexpected failure, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -14,10 +14,15 @@ from .common import (
     EXIT_BAD_INPUT,
     EXIT_OK,
     BadInput,
+    Parser,
     add_common_options,
+    at_least_one,
+    commit,
     count,
     default_of,
+    entrypoint,
     fraction,
+    non_negative,
     positive,
     run_command,
 )
@@ -89,12 +94,14 @@ def _add_fit(sub) -> None:
         help="; ".join(f"{name}: {PRESET_NOTES.get(name, '')}" for name in PRESETS) + " (default: %(default)s)",
     )
     f.add_argument("--priors", metavar="DIR", help="use planes.json + point_labels.npy from gsplane-train priors")
-    f.add_argument("--iterations", type=count, help="override the preset's iteration count (schedule scaled)")
+    f.add_argument("--iterations", type=at_least_one, help="override the preset's iteration count (schedule scaled)")
     f.add_argument("--backend", choices=["torch", "gsplat"], help="renderer (default: the preset's)")
     f.add_argument("--device", help="torch device (default: the preset's; cuda needs a GPU)")
     f.add_argument("--no-planar", action="store_true", help="ablation: every Gaussian free, no DGR")
     f.add_argument("--no-dgr", action="store_true", help="planar representation without the re-classifier")
-    f.add_argument("--depth-weight", type=float, help="weight of the depth loss where depth maps exist (0 = off)")
+    f.add_argument(
+        "--depth-weight", type=non_negative, help="weight of the depth loss where depth maps exist (0 = off)"
+    )
     f.add_argument("--depth-scale", type=positive, help="PNG depth units per metre (default: scene.json, else 1000)")
     f.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     f.add_argument("--no-refine", action="store_true", help="stop after the mesh, planes and Gaussians")
@@ -102,7 +109,7 @@ def _add_fit(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="gsplane-train",
         description="GSPlane training: planar priors from posed images, planar Gaussian splatting.",
     )
@@ -122,8 +129,7 @@ def _cmd_priors(args) -> int:
     data, out = Path(args.data), Path(args.output)
     if out.exists() and not out.is_dir():
         raise BadInput(f"{out}: exists and is not a folder")
-    if out.resolve() == data.resolve():
-        raise BadInput(f"{out}: refusing to write into the dataset folder itself")
+    _refuse_inputs_inside(out, {"dataset": data, "--masks": args.masks, "--normals": args.normals})
     ds = load_dataset(data, depth_scale=args.depth_scale)
     with StagedFolder(out) as stage:
         res = compute_priors(
@@ -135,7 +141,7 @@ def _cmd_priors(args) -> int:
             progress=not args.quiet,
             stage_dir=None if args.no_overlays else stage.path,
         )
-        write_priors(res, ds, out, stage=stage)
+        write_priors(res, ds, out, stage=stage, commit=commit)
     if not args.quiet:
         lift = res.lift
         for note in ds.notes:
@@ -148,20 +154,40 @@ def _cmd_priors(args) -> int:
     return EXIT_OK
 
 
-def _cmd_fit(args) -> int:
+def _refuse_inputs_inside(out: Path, inputs: dict) -> None:
+    """Refuse an output folder that is, or holds, one of the inputs (it would be written over)."""
+    o = out.resolve()
+    for what, path in inputs.items():
+        if path is None or not Path(path).exists():
+            continue
+        p = Path(path).resolve()
+        if p == o:
+            raise BadInput(f"{out}: refusing to write into the {what} folder itself")
+        if o in p.parents:
+            raise BadInput(f"{out}: output folder holds the {what} {path}; choose another -o")
+
+
+def _device(name: str, preset: str) -> str:
+    import torch
+
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise BadInput(f"--device: unknown torch device {name!r} (cpu, cuda, cuda:0, ...)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise BadInput(f"--preset {preset}: device {name} needs a CUDA GPU; use --device cpu --backend torch")
+    if dev.type not in ("cpu", "cuda"):
+        raise BadInput(f"--device: {name!r} is not supported (cpu or cuda)")
+    return name
+
+
+def _fit_config(args):
     from dataclasses import replace
 
     from gsplane_train.config import PRESETS
-    from gsplane_train.data import load_dataset
-    from gsplane_train.fit import fit
 
-    data, out = Path(args.data), Path(args.output)
-    if out.exists() and not out.is_dir():
-        raise BadInput(f"{out}: exists and is not a folder")
-    if data.exists() and out.resolve() == (data if data.is_dir() else data.parent).resolve():
-        raise BadInput(f"{out}: refusing to write into the dataset folder itself")
     cfg = PRESETS[args.preset]
-    if args.iterations and args.iterations != cfg.iterations:
+    if args.iterations is not None and args.iterations != cfg.iterations:
         cfg = cfg.with_iterations(args.iterations)
     over = {"backend": args.backend, "device": args.device, "depth_weight": args.depth_weight}
     cfg = replace(cfg, **{k: v for k, v in over.items() if v is not None})
@@ -169,18 +195,28 @@ def _cmd_fit(args) -> int:
         cfg = replace(cfg, planar=False, dgr=False)
     if args.no_dgr:
         cfg = replace(cfg, dgr=False)
-    if cfg.device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise BadInput(
-                f"--preset {args.preset}: device {cfg.device} needs a CUDA GPU; use --device cpu --backend torch"
-            )
+    _device(cfg.device, args.preset)
     if cfg.backend == "gsplat":
         from gsplane_train.render import available_backends
 
         if "gsplat" not in available_backends():
             raise BadInput("--backend gsplat: gsplat with CUDA is not available (pip install gsplat on a GPU machine)")
+    return cfg
+
+
+def _cmd_fit(args) -> int:
+    from gsplane_train.data import load_dataset
+    from gsplane_train.fit import fit
+
+    data, out = Path(args.data), Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"{out}: exists and is not a folder")
+    _refuse_inputs_inside(out, {"dataset": data, "priors": args.priors})
+    cfg = _fit_config(args)
+    if args.priors is not None and not (Path(args.priors) / "planes.json").is_file():
+        raise BadInput(f"{args.priors}: --priors: no planes.json there (run gsplane-train priors first)")
+    if args.resume and not (out / "checkpoint.pt").is_file():
+        raise BadInput(f"{out / 'checkpoint.pt'}: --resume: no checkpoint to resume from")
     ds = load_dataset(data, depth_scale=args.depth_scale)
     rep = fit(
         ds,
@@ -190,6 +226,7 @@ def _cmd_fit(args) -> int:
         resume=args.resume,
         refine=not args.no_refine,
         progress=not args.quiet,
+        commit=commit,
     )
     if not args.quiet:
         t = rep["test"]
@@ -213,5 +250,10 @@ def main(argv: list[str] | None = None) -> int:
     return run_command("gsplane-train", args, _COMMANDS, ("gsplane_train", "planemesh"))
 
 
+def run() -> None:
+    """The ``gsplane-train`` console script."""
+    entrypoint(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -18,10 +18,13 @@ from .common import (
     EXIT_BAD_INPUT,
     EXIT_OK,
     BadInput,
+    Parser,
     add_common_options,
     at_least_one,
     check_outputs,
+    commit,
     default_of,
+    entrypoint,
     non_negative,
     positive,
     run_command,
@@ -126,9 +129,9 @@ def _add_detect(sub) -> None:
     d.add_argument(
         "--min-area",
         type=non_negative,
-        default=default_of(DetectConfig, "min_area"),
         metavar="A",
-        help="smallest plane area kept, in square mesh units (default: %(default)s)",
+        help="smallest plane area kept, in square mesh units (default: "
+        f"{default_of(DetectConfig, 'min_area_fraction'):g} x the squared scene size, whatever the units)",
     )
     d.add_argument(
         "--up",
@@ -228,7 +231,7 @@ def _add_export_planes(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="planemesh",
         description="Clean, flat, light planar regions on any triangle mesh (GSPlane mesh layout refinement).",
     )
@@ -274,6 +277,7 @@ def _mesh_and_planes(mesh_path: Path, planes_path: Path | None, *, quiet: bool):
 
 def _cmd_refine(args) -> int:
     import planemesh
+    from planemesh.io import OutputSet
 
     mesh_path = Path(args.mesh)
     planes_path = Path(args.planes) if args.planes else None
@@ -286,77 +290,88 @@ def _cmd_refine(args) -> int:
     check_outputs([mesh_path] + ([planes_path] if planes_path else []), outputs)
 
     t0 = time.perf_counter()
-    mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
-    if planes_path is None:
-        if not args.quiet:
+    with OutputSet() as outs:
+        staged = {p: outs.path(p) for p in outputs}
+        mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
+        if planes_path is None and not args.quiet:
             print(f"detected {len(planes)} planes ({sum(p.supportive for p in planes)} supportive)")
+        config = planemesh.RefineConfig(
+            voxel_size=args.voxel,
+            grid_spacing=args.grid_spacing,
+            max_distance=args.max_distance,
+            open_boundary_tolerance_factor=args.open_boundary_tolerance,
+            merge_seams=not args.keep_seams,
+            snap_creases=not args.soft_creases,
+            snap_flaps=not args.keep_flaps,
+        )
+        run = planemesh.RunOptions(workers=args.workers, strict=args.strict, progress=not args.quiet)
+        result = planemesh.refine(mesh, planes, config=config, run=run)
+        colors = None if mesh.vertex_colors is None else mesh.vertex_colors[result.attribute_source]
+        planemesh.save_mesh(staged[out_path], result.vertices, result.faces, vertex_colors=colors)
         if args.save_planes:
-            planemesh.write_planes(planes, args.save_planes)
-    config = planemesh.RefineConfig(
-        voxel_size=args.voxel,
-        grid_spacing=args.grid_spacing,
-        max_distance=args.max_distance,
-        open_boundary_tolerance_factor=args.open_boundary_tolerance,
-        merge_seams=not args.keep_seams,
-        snap_creases=not args.soft_creases,
-        snap_flaps=not args.keep_flaps,
-    )
-    run = planemesh.RunOptions(workers=args.workers, strict=args.strict, progress=not args.quiet)
-    result = planemesh.refine(mesh, planes, config=config, run=run)
-    colors = None if mesh.vertex_colors is None else mesh.vertex_colors[result.attribute_source]
-    planemesh.save_mesh(out_path, result.vertices, result.faces, vertex_colors=colors)
-    if args.report:
-        doc = result.report()
-        doc["input"] = {"mesh": str(mesh_path), "planes": str(planes_path) if planes_path else "detected"}
-        doc["output"] = str(out_path)
-        write_json(args.report, doc)
-    if args.png:
-        from planemesh.render import write_png
+            planemesh.write_planes(planes, staged[Path(args.save_planes)])
+        if args.report:
+            doc = result.report()
+            doc["input"] = {"mesh": str(mesh_path), "planes": str(planes_path) if planes_path else "detected"}
+            doc["output"] = str(out_path)
+            write_json(staged[Path(args.report)], doc)
+        if args.png:
+            from planemesh.render import write_png
 
-        write_png(args.png, result.preview((mesh.vertices, mesh.faces)))
+            write_png(staged[Path(args.png)], result.preview((mesh.vertices, mesh.faces)))
+        commit(outs)
     unmatched = [int(pid) for pid, n in zip(result.plane_ids, result.assigned_counts) if n == 0]
     if unmatched:
         logging.getLogger("planemesh").warning("planes with no vertices assigned: %s", unmatched)
     if not args.quiet:
-        s = result.summary()
-        red = 100.0 * (1 - s["planar_vertices_after"] / max(s["planar_vertices_before"], 1))
-        left = s["planar_vertices_unrefined"]
-        note = f"; {left:,} left unrefined in skipped or small patches" if left else ""
-        print(f"{mesh_path} -> {out_path}")
-        print(f"  vertices        {s['vertices_before']:>10,} -> {s['vertices_after']:,}")
-        print(f"  faces           {s['faces_before']:>10,} -> {s['faces_after']:,}")
-        print(
-            f"  planar vertices {s['planar_vertices_before']:>10,} -> {s['planar_vertices_after']:,} (-{red:.1f}%){note}"
-        )
-        print(
-            f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped (voxel {s['voxel_size']:.4g})"
-        )
-        print(f"  seconds         {time.perf_counter() - t0:.2f}")
+        _print_refine_summary(result, mesh_path, out_path, t0)
     return EXIT_OK
+
+
+def _print_refine_summary(result, mesh_path, out_path, t0) -> None:
+    s = result.summary()
+    red = 100.0 * (1 - s["planar_vertices_after"] / max(s["planar_vertices_before"], 1))
+    left = s["planar_vertices_unrefined"]
+    note = f"; {left:,} left unrefined in skipped or small patches" if left else ""
+    print(f"{mesh_path} -> {out_path}")
+    print(f"  vertices        {s['vertices_before']:>10,} -> {s['vertices_after']:,}")
+    print(f"  faces           {s['faces_before']:>10,} -> {s['faces_after']:,}")
+    print(f"  planar vertices {s['planar_vertices_before']:>10,} -> {s['planar_vertices_after']:,} (-{red:.1f}%){note}")
+    print(
+        f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped (voxel {s['voxel_size']:.4g})"
+    )
+    print(f"  seconds         {time.perf_counter() - t0:.2f}")
 
 
 def _cmd_detect(args) -> int:
     import planemesh
+    from planemesh.io import OutputSet
 
     mesh_path = Path(args.mesh)
     out_path = Path(args.output) if args.output else mesh_path.with_name(f"{mesh_path.stem}.planes.json")
-    check_outputs([mesh_path], [out_path] + ([Path(args.png)] if args.png else []))
+    if not args.output and out_path.exists():
+        raise BadInput(f"{out_path}: exists (the default output); pass -o to write it there anyway, or elsewhere")
+    outputs = [out_path] + ([Path(args.png)] if args.png else [])
+    check_outputs([mesh_path], outputs)
     up = _up_direction(args.up)
     t0 = time.perf_counter()
-    mesh = planemesh.load_mesh(mesh_path)
-    config = planemesh.DetectConfig(
-        angle_deg=args.angle,
-        max_distance=args.max_distance,
-        min_area=args.min_area,
-        up=up,
-    )
-    found = planemesh.detect_planes(mesh, config=config, run=planemesh.RunOptions(progress=not args.quiet))
-    planemesh.write_planes(found.planes, out_path)
-    if args.png:
-        from planemesh.render import plane_colors, render_meshes, write_png
+    with OutputSet() as outs:
+        staged = {p: outs.path(p) for p in outputs}
+        mesh = planemesh.load_mesh(mesh_path)
+        config = planemesh.DetectConfig(
+            angle_deg=args.angle,
+            max_distance=args.max_distance,
+            min_area=args.min_area,
+            up=up,
+        )
+        found = planemesh.detect_planes(mesh, config=config, run=planemesh.RunOptions(progress=not args.quiet))
+        planemesh.write_planes(found.planes, staged[out_path])
+        if args.png:
+            from planemesh.render import plane_colors, render_meshes, write_png
 
-        img = render_meshes([(mesh.vertices, mesh.faces)], face_colors=[plane_colors(found.face_plane)])
-        write_png(args.png, img)
+            img = render_meshes([(mesh.vertices, mesh.faces)], face_colors=[plane_colors(found.face_plane)])
+            write_png(staged[Path(args.png)], img)
+        commit(outs)
     if not args.quiet:
         print(f"{mesh_path} -> {out_path}: {len(found.planes)} planes in {time.perf_counter() - t0:.2f} s")
         for p, reg in zip(found.planes, found.regions):
@@ -390,7 +405,7 @@ def _cmd_evaluate(args) -> int:
     )
     res["input"] = {"pred": args.pred, "gt": args.gt, "gt_planes": args.gt_planes, "pred_planes": args.pred_planes}
     if args.json:
-        write_json(args.json, res)
+        write_json(args.json, res)  # one file, written atomically: nothing else to stage
     if not args.quiet:
         sc = res["scene"]
         print(f"{args.pred} vs {args.gt}")
@@ -461,7 +476,7 @@ def _cmd_support_correct(args) -> int:
         )
     except planemesh.PlaneMeshError as exc:
         raise BadInput(f"{where}: {exc}") from None
-    result.write(outdir)
+    result.write(outdir, commit=commit)
     if not args.quiet:
         print(f"{mesh_path} -> {outdir}/ in {time.perf_counter() - t0:.2f} s")
         for r in result.plane_reports:
@@ -487,7 +502,7 @@ def _cmd_export_planes(args) -> int:
     v, f, colors, _ = planes_only_mesh(mesh.vertices, mesh.faces, labels)
     if len(f) == 0:
         raise BadInput(f"{args.mesh}: no face lies within {args.tol:g} of any plane of {args.planes}")
-    planemesh.save_mesh(out, v, f, vertex_colors=colors)
+    planemesh.save_mesh(out, v, f, vertex_colors=colors)  # one file, written atomically
     if not args.quiet:
         n = len(set(labels[labels >= 0].tolist()))
         print(f"{args.mesh} -> {out}: {len(f):,} faces on {n} planes")
@@ -517,5 +532,10 @@ def main(argv: list[str] | None = None) -> int:
     return run_command("planemesh", args, _COMMANDS, ("planemesh",))
 
 
+def run() -> None:
+    """The ``planemesh`` console script."""
+    entrypoint(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

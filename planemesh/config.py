@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from .errors import ConfigError
+
 __all__ = ["RefineConfig", "RunOptions"]
 
 
@@ -154,19 +156,19 @@ class RefineConfig:
             value = getattr(self, f.name)
             if f.name in ("voxel_size", "max_distance"):
                 if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                    raise ValueError(f"RefineConfig.{f.name}: expected a positive number or None, got {value!r}")
+                    raise ConfigError(f"RefineConfig.{f.name}: expected a positive number or None, got {value!r}")
             elif f.name == "grid_spacing":
                 if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                    raise ValueError(f"RefineConfig.grid_spacing: expected a number >= 0 or None, got {value!r}")
+                    raise ConfigError(f"RefineConfig.grid_spacing: expected a number >= 0 or None, got {value!r}")
             elif isinstance(value, bool):
                 continue
             elif isinstance(value, (int, float)):
                 if not math.isfinite(value) or value < 0:
-                    raise ValueError(f"RefineConfig.{f.name}: expected a finite number >= 0, got {value!r}")
+                    raise ConfigError(f"RefineConfig.{f.name}: expected a finite number >= 0, got {value!r}")
         if self.exclusion_radius_factor > self.seed_radius_factor:
-            raise ValueError("RefineConfig.exclusion_radius_factor: must not exceed seed_radius_factor")
+            raise ConfigError("RefineConfig.exclusion_radius_factor: must not exceed seed_radius_factor")
         if not 0 <= self.normal_angle_deg <= 90:
-            raise ValueError(f"RefineConfig.normal_angle_deg: expected 0..90, got {self.normal_angle_deg}")
+            raise ConfigError(f"RefineConfig.normal_angle_deg: expected 0..90, got {self.normal_angle_deg}")
 
 
 @dataclass(frozen=True)
@@ -191,7 +193,7 @@ class RunOptions:
     def __post_init__(self) -> None:
         w = self.workers
         if w is not None and not (isinstance(w, int) and not isinstance(w, bool) and w >= 1):
-            raise ValueError(f"RunOptions.workers: expected an integer >= 1 or None, got {w!r}")
+            raise ConfigError(f"RunOptions.workers: expected an integer >= 1 or None, got {w!r}")
         for name in ("strict", "progress"):
             if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"RunOptions.{name}: expected True or False, got {getattr(self, name)!r}")
+                raise ConfigError(f"RunOptions.{name}: expected True or False, got {getattr(self, name)!r}")

@@ -35,6 +35,7 @@ from scipy.spatial import cKDTree
 
 from ._alloc import heap_allocation
 from .config import RunOptions
+from .errors import ConfigError
 from .fitting import fit_plane_lstsq, robust_sigma
 from .io import as_mesh_arrays
 from .planes import Plane, PlaneSet, spread_basis
@@ -95,6 +96,32 @@ class DetectConfig:
     up: tuple | None = None
     horizontal_deg: float = 20.0
     object_height: float | None = None
+
+    def __post_init__(self) -> None:
+        def number(name, lo, hi, *, none=False, open_lo=False):
+            value = getattr(self, name)
+            if value is None and none:
+                return
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if not ok or value < lo or value > hi or (open_lo and value == lo):
+                raise ConfigError(
+                    f"DetectConfig.{name}: expected a number in {'(' if open_lo else '['}{lo:g}, {hi:g}], got {value!r}"
+                )
+
+        for name in ("angle_deg", "merge_angle_deg", "horizontal_deg"):
+            number(name, 0.0, 90.0, open_lo=True)
+        number("max_distance", 0.0, math.inf, none=True, open_lo=True)
+        number("object_height", 0.0, math.inf, none=True, open_lo=True)
+        number("min_area", 0.0, math.inf, none=True)
+        number("min_area_fraction", 0.0, 1.0)
+        for name, lo in (("normal_smoothing", 0), ("max_points", 3)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < lo:
+                raise ConfigError(f"DetectConfig.{name}: expected an integer >= {lo}, got {value!r}")
+        if self.up is not None:
+            up = np.asarray(self.up, dtype=np.float64) if not isinstance(self.up, str) else np.zeros(0)
+            if up.shape != (3,) or not np.all(np.isfinite(up)) or not np.any(up):
+                raise ConfigError(f"DetectConfig.up: expected a finite non-zero direction, got {self.up!r}")
 
 
 @dataclass(frozen=True, eq=False)

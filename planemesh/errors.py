@@ -17,6 +17,7 @@ __all__ = [
     "MissingDependencyError",
     "OutputError",
     "LimitError",
+    "ConfigError",
 ]
 
 
@@ -48,3 +49,7 @@ class OutputError(PlaneMeshError):
 class LimitError(PlaneMeshError, ValueError):
     """The work an input asks for exceeds a budget of :mod:`planemesh.limits` (the message says
     which, and the environment variable that raises it)."""
+
+
+class ConfigError(PlaneMeshError, ValueError):
+    """An option of a config dataclass is out of range or of the wrong type."""

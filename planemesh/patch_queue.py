@@ -166,7 +166,8 @@ class PatchRunner:
         self.vertices, self.topology, self.planes = vertices, topology, planes
         self.face_normal = face_normals(vertices, topology.faces) if face_normal is None else face_normal
         self.config, self.delta = config, delta
-        self.workers = workers
+        # never more processes than there are cores to run them (a typo like --workers 100000 must not fork that many)
+        self.workers = max(1, min(int(workers), 2 * (os.cpu_count() or 1)))
         self.strict = strict
         self._pool = None
 

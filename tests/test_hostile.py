@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planemesh import InvalidMeshError, Plane, PlanesSchemaError, load_mesh, read_planes, save_mesh
+from planemesh import InvalidMeshError, Plane, PlaneSet, PlanesSchemaError, load_mesh, read_planes, save_mesh
 from planemesh.synth import grid_plane
 
 REPO = Path(__file__).resolve().parents[1]
@@ -403,3 +403,18 @@ def test_no_pickle_loading_anywhere_in_the_packages():
         assert "weights_only=False" not in text, path
         assert "pickle.load" not in text, path
     assert pickle  # the module is only used to craft payloads here
+
+
+def test_out_of_range_options_are_bad_input(tmp_path, sheet):
+    mesh, _, _ = sheet
+    rc, _, err = cli("detect", mesh, "-o", tmp_path / "d.json", "--angle", "1e9", "-q")
+    refused(rc, err, "angle_deg")
+    from planemesh.errors import ConfigError
+    from planemesh.patch_queue import PatchRunner
+
+    with pytest.raises(ConfigError):
+        __import__("planemesh").DetectConfig(up=(0, 0, 0))
+    v, f = grid_plane(2, 2)
+    topo = __import__("planemesh").build_topology(len(v), f)
+    runner = PatchRunner(v, topo, PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)]), None, 1.0, workers=100_000)
+    assert runner.workers <= 2 * (os.cpu_count() or 1)  # a typo must not fork a hundred thousand processes

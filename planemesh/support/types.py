@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import RefineConfig
-from ..errors import PlaneMeshError
+from ..errors import ConfigError, PlaneMeshError
 from ..io import StagedFolder, save_mesh
 from ..planes import PlaneSet
 from ..regions import planar_face_labels
@@ -78,7 +78,7 @@ class SupportConfig:
 
     def __post_init__(self) -> None:
         if self.extent not in EXTENTS:
-            raise ValueError(f"extent: expected one of {', '.join(EXTENTS)}, got {self.extent!r}")
+            raise ConfigError(f"extent: expected one of {', '.join(EXTENTS)}, got {self.extent!r}")
 
 
 @dataclass(frozen=True, eq=False)

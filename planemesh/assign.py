@@ -1,40 +1,42 @@
-"""Vertex-to-plane assignment (GSPlane Sec. 3.3, Eq. 2), made robust to sparse member points.
+"""Vertex-to-plane assignment (GSPlane Sec. 3.3, Eq. 2), made robust to sparse member points, to
+noisy and drifting reconstructions, and to planes files that list both sides of a surface.
 
-The rule, in three steps:
+The rule, step by step:
 
-1. **Seeds (the paper's rule).**  A vertex ``v`` is seeded to plane A when a member
-   point of A lies within ``1.5δ`` of ``v`` and every member point of every other
-   plane lies farther than ``0.5δ``.  When several planes pass (points of two
-   planes between 0.5δ and 1.5δ away) the plane with the nearest member point
-   wins.  Vertices within 0.5δ of points of two planes are *blocked*: they sit on
-   a seam and stay unassigned.  Planes without member points are seeded by
-   geometry instead: vertices within τ of the plane whose normal agrees.
-   Seeds farther than τ from the plane itself (an outlier member point) are dropped.
-2. **Growth over the mesh.**  Member points are usually far sparser than the mesh,
-   so from the seeds the assignment spreads over mesh edges to every vertex
-   within τ of the plane whose (smoothed, unoriented) normal is within
-   ``normal_angle_deg`` of the plane normal; only connected regions that hold a
-   seed are taken, so a plane never jumps to unrelated geometry that happens to
-   cross it.  A vertex reached by several planes goes to the nearest plane, except
-   between twins (planes that are one surface within their tolerances, such as a
-   floor found twice): there it goes to the twin with the nearest seed, since the
-   nearer plane would be decided by noise.  Then one more ring joins whatever its
-   normal: unassigned vertices next to a plane's region within τ/2 of the plane (at a
-   crease the last vertices on the floor have normals leaning towards the wall).
-3. **Islands.**  Small unassigned islands enclosed by one plane (noise bumps: at most
-   ``max_island_vertices``, or of an area within ``max_island_area_factor`` τ²)
-   that stay within 2τ of it join that plane.
-4. **Opening.**  Each region is opened morphologically (one ring): spurs and
-   one-vertex bridges, which would pinch its boundary, are dropped.
-
-τ (``max_distance``) is, unless given, estimated per plane from the residuals of
-its seeds: ``clip(3 * 1.4826 * MAD, δ, max_distance_factor * δ)``.
+1. **Seeds (the paper's rule).**  A vertex ``v`` is seeded to plane A when a member point of A lies
+   within ``1.5δ`` of ``v`` and every member point of every other plane lies farther than ``0.5δ``;
+   when several planes pass, the one with the nearest member point wins; vertices within 0.5δ of
+   points of two planes are *blocked* (a seam).  A plane whose points reach no vertex at 1.5δ (the
+   mesh sits a little off them) tries twice and four times that radius.  Planes without member points
+   are seeded by geometry: vertices near the plane whose normal agrees with it.
+2. **The surface a plane's vertices lie on.**  From the seeds, the median offset from the plane and
+   the spread around it are estimated separately; a loose region grows over mesh edges to vertices
+   within ``max_drift_factor`` δ of that offset whose smoothed normal agrees with the plane
+   (``normal_angle_deg``), and on it a smooth *drift* of the surface from the plane is fitted
+   (:mod:`planemesh.drift`: robust offsets on a coarse grid over the plane).  τ is the noise left
+   around that surface: ``clip(3 * 1.4826 * MAD, δ, max_distance_factor * δ)`` of the region's
+   residuals, unless ``max_distance`` is given.
+3. **Growth.**  A plane's region is the part of the loose region within τ of its surface, connected
+   to its seeds: it follows low-frequency drift (a wall bowing 3δ from its plane stays one wall) and
+   stops at creases (normals), steps and relief (residuals).  A vertex reached by several planes goes
+   to the one whose surface is nearest, except between twins.
+4. **Twins.**  Planes that are one surface within their tolerances, either way round (a floor found
+   twice; a box's bottom listed with the table it stands on), never split it: each connected part of
+   what they reach goes whole to one of them: where the mesh is consistently oriented and the twins
+   face opposite ways, to the one its faces agree with; otherwise to the one with most seeds in it.
+5. **Crease ring.**  Unassigned vertices next to a plane's region within τ/2 of its surface join it,
+   whatever their normal (at a crease the last floor vertices' normals lean towards the wall).
+6. **Islands.**  Small unassigned islands enclosed by one plane (noise bumps: at most
+   ``max_island_vertices``, or of an area within ``max_island_area_factor`` τ²) that stay within 2τ
+   of its surface join it.
+7. **Opening.**  Each region is opened morphologically (one ring): spurs and one-vertex bridges,
+   which would pinch its boundary, are dropped.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -42,11 +44,12 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .config import RefineConfig
+from .drift import PlaneSurfaces, fit_drift
 from .fitting import robust_sigma
 from .islands import absorb_islands
 from .planes import PlaneSet
 from .slabs import SlabIndex
-from .topology import MeshTopology, gather_rows, subgraph_components, vertex_normals
+from .topology import MeshTopology, gather_rows, orientation_conflict_mask, subgraph_components, vertex_normals
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
@@ -64,9 +67,13 @@ class Assignment:
     blocked_mask : (N,) bool
         Vertices within the exclusion radius of points of two planes.
     tolerance : (K,) float64
-        τ used for each plane.
+        τ used for each plane (around its surface).
     voxel_size : float
         δ.
+    surfaces : PlaneSurfaces or None
+        Each plane's surface (plane + drift); residuals of later steps are measured to it.
+    twins : (K,) int64
+        Twin group of each plane (planes alone have their own index).
     """
 
     vertex_plane: np.ndarray
@@ -74,6 +81,8 @@ class Assignment:
     blocked_mask: np.ndarray
     tolerance: np.ndarray
     voxel_size: float
+    surfaces: PlaneSurfaces | None = None
+    twins: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def counts(self, n_planes: int) -> np.ndarray:
         """(K,) number of vertices assigned to each plane."""
@@ -81,14 +90,14 @@ class Assignment:
         return np.bincount(lab, minlength=n_planes)
 
 
-def _robust_tolerance(residuals: np.ndarray, delta: float, config: RefineConfig) -> float:
+def _tolerance(residuals: np.ndarray, delta: float, config: RefineConfig) -> float:
+    """τ from residuals around a plane's surface: ``clip(3 sigma, δ, max_distance_factor δ)``."""
     if config.max_distance is not None:
         return float(config.max_distance)
     lo, hi = delta, max(config.max_distance_factor, 1.0) * delta
     if residuals.size < 8:
         return lo
-    sigma = robust_sigma(residuals)
-    return float(np.clip(3.0 * sigma, lo, hi))
+    return float(np.clip(3.0 * robust_sigma(residuals), lo, hi))
 
 
 def _seed_from_points(vertices, planes: PlaneSet, delta: float, config: RefineConfig, k_near: int = 8):
@@ -149,6 +158,151 @@ def _ids_by_label(label: np.ndarray, k: int) -> list[np.ndarray]:
     return [order[bounds[i] : bounds[i + 1]] for i in range(k)]
 
 
+def _shifted(eq_row: np.ndarray, offset: float) -> np.ndarray:
+    """The plane ``eq_row`` moved by ``offset`` along its normal (distances measured from the offset)."""
+    out = eq_row.copy()
+    out[3] -= offset
+    return out
+
+
+@dataclass(eq=False)
+class _Work:
+    """What every plane's steps read: the mesh, its normals, the grid index, the config."""
+
+    vertices: np.ndarray
+    topology: MeshTopology
+    normals: np.ndarray
+    slabs: SlabIndex
+    blocked: np.ndarray
+    has_faces: np.ndarray
+    cos_min: float
+    delta: float
+    config: RefineConfig
+    oriented: bool = False
+
+
+def _agrees(w: _Work, ids: np.ndarray, normal: np.ndarray, side: float = 0.0) -> np.ndarray:
+    """Vertices whose smoothed normal lies within ``normal_angle_deg`` of the plane normal: on the
+    plane's ``side`` (+1, -1) where the mesh is consistently oriented, either way round otherwise
+    (``side`` 0): the two faces of a thin slab are two surfaces, not one."""
+    dots = w.normals[ids] @ normal
+    if side and w.oriented:
+        return side * dots >= w.cos_min
+    return np.abs(dots) >= w.cos_min
+
+
+def _side(w: _Work, seeds: np.ndarray, normal: np.ndarray) -> float:
+    """Which way the plane's seeds face along its normal (+1, -1; 0 when undecided or unoriented)."""
+    seeds = seeds[w.has_faces[seeds]]
+    if not w.oriented or seeds.size == 0:
+        return 0.0
+    dots = w.normals[seeds] @ normal
+    up = float(np.mean(dots > 0))
+    return 1.0 if up >= 0.8 else (-1.0 if up <= 0.2 else 0.0)
+
+
+def _seed_candidates(w: _Work, plane, eq_row, point_seeds: np.ndarray) -> np.ndarray:
+    """Step 1 for one plane: its seed vertices before the surface is known."""
+    cfg = w.config
+    if plane.points is not None and len(plane.points):
+        seeds = point_seeds
+        if seeds.size == 0 and cfg.grow:
+            # the mesh sits off the member points (a plane from elsewhere): look a little farther
+            for factor in (2.0, 4.0):
+                r = factor * cfg.seed_radius_factor * w.delta
+                near = cKDTree(plane.points).query(w.vertices, k=1, distance_upper_bound=r)[0] <= r
+                more = np.flatnonzero(near & w.has_faces & ~w.blocked)
+                if more.size:
+                    seeds = more
+                    break
+        return seeds
+    # no points: the vertices near the plane whose normal agrees, as near as gives some (the mesh may
+    # sit a little off a plane from elsewhere), not a slab that also takes parallel surfaces nearby
+    seeds = np.zeros(0, dtype=np.int64)
+    for factor in (1.5, 3.0, 6.0, max(cfg.max_distance_factor, 6.0)):
+        cand, _ = w.slabs.band(eq_row, factor * w.delta)
+        seeds = cand[w.has_faces[cand] & _agrees(w, cand, eq_row[:3]) & ~w.blocked[cand]]
+        if seeds.size >= 8:
+            break
+    return seeds
+
+
+def _smooth_components(topology: MeshTopology, ids: np.ndarray, values: np.ndarray, step: float):
+    """Connected components of the sorted vertex ``ids`` through mesh edges across which ``values``
+    (distances to the plane) change by at most ``step``: a step in the surface (a plateau's edge) cuts,
+    noise does not (a random jump is gone around).  Returns ``(ids, labels, n)``."""
+    if ids.size == 0:
+        return ids, np.zeros(0, dtype=np.int64), 0
+    local = np.full(topology.n_vertices, -1, dtype=np.int64)
+    local[ids] = np.arange(ids.size)
+    nb, src = gather_rows(topology.adjacency, ids)
+    lk = local[nb]
+    keep = lk >= 0
+    src, lk = src[keep], lk[keep]
+    keep = np.abs(values[src] - values[lk]) <= step
+    g = sp.coo_matrix((np.ones(int(keep.sum()), dtype=bool), (src[keep], lk[keep])), shape=(ids.size, ids.size))
+    n_comp, labels = connected_components(g, directed=False)
+    return ids, labels.astype(np.int64), int(n_comp)
+
+
+def _component_medians(comp: np.ndarray, values: np.ndarray, n_comp: int) -> np.ndarray:
+    """(C,) median of ``values`` within each component."""
+    if n_comp == 0:
+        return np.zeros(0)
+    order = np.lexsort((values, comp))
+    c, v = comp[order], values[order]
+    start = np.searchsorted(c, np.arange(n_comp))
+    count = np.bincount(c, minlength=n_comp)
+    mid = start + np.maximum(count - 1, 0) // 2
+    mid2 = start + count // 2
+    return np.where(count > 0, 0.5 * (v[np.minimum(mid, len(v) - 1)] + v[np.minimum(mid2, len(v) - 1)]), 0.0)
+
+
+def _plane_surface(w: _Work, k: int, plane, eq_row, seeds: np.ndarray, open_mask: np.ndarray):
+    """Step 2 for one plane: ``(seeds kept, loose region ids, their residuals, τ, drift field)``."""
+    cfg, delta = w.config, w.delta
+    none = np.zeros(0, dtype=np.int64)
+    seeds = seeds[w.has_faces[seeds]]  # a vertex no face uses (a welded duplicate) is no seed
+    if seeds.size == 0:
+        return none, none, np.zeros(0), _tolerance(np.zeros(0), delta, cfg), None
+    d_seed = w.vertices[seeds] @ eq_row[:3] + eq_row[3]
+    offset = float(np.median(d_seed))
+    sigma0 = robust_sigma(d_seed)
+    seeds = seeds[np.abs(d_seed - offset) <= max(4.0 * sigma0, 2.0 * delta, cfg.max_distance or 0.0)]
+    if not cfg.follow_drift:
+        tol = _tolerance(d_seed, delta, cfg)
+        cand, dist = w.slabs.band(eq_row, tol, near=seeds)
+        keep = (open_mask[cand] | np.isin(cand, seeds)) & _agrees(w, cand, eq_row[:3])
+        return seeds, cand[keep], dist[keep], tol, None
+    loose = max(cfg.max_drift_factor * delta, 6.0 * sigma0)
+    cand, dist = w.slabs.band(_shifted(eq_row, offset), loose, near=seeds)
+    ok = (open_mask[cand] | np.isin(cand, seeds)) & _agrees(w, cand, eq_row[:3], _side(w, seeds, eq_row[:3]))
+    cand, dist = cand[ok], dist[ok] + offset
+    tol0 = _tolerance(d_seed - offset, delta, cfg)
+    ids, comp, n_comp = _smooth_components(w.topology, cand, dist, tol0)
+    d_all = dist
+    if n_comp == 0:
+        return seeds[:0], ids, np.zeros(0), tol0, None
+    held = np.zeros(n_comp, dtype=bool)
+    held[comp[np.isin(ids, seeds)]] = True
+    # drift is continuous within a connected surface; a separate part (another object's top a little
+    # off the plane that some seeds touched) must itself lie on the plane's offset, within the seeds' noise
+    size = np.bincount(comp, minlength=n_comp)
+    med = _component_medians(comp, d_all, n_comp)
+    main = int(np.argmax(np.where(held, size, -1))) if held.any() else -1
+    held &= np.abs(med - offset) <= tol0
+    if main >= 0:
+        held[main] = True
+    region = ids[held[comp]]
+    d = d_all[held[comp]]
+    field = fit_drift(w.vertices[region], d, plane.frame(), min_cell=cfg.drift_cell_factor * delta)
+    resid = d - field.at(w.vertices[region])
+    tol = _tolerance(resid, delta, cfg)
+    pos = np.minimum(np.searchsorted(region, seeds), max(region.size - 1, 0))
+    good = (region[pos] == seeds) & (np.abs(resid[pos]) <= tol) if region.size else np.zeros(seeds.size, bool)
+    return seeds[good], region, resid, tol, field
+
+
 def assign_vertices_to_planes(
     vertices: np.ndarray,
     topology: MeshTopology,
@@ -176,103 +330,188 @@ def assign_vertices_to_planes(
     Assignment
     """
     config = config or RefineConfig()
-    n = len(vertices)
-    k_planes = len(planes)
-    delta = float(voxel_size)
+    n, k_planes, delta = len(vertices), len(planes), float(voxel_size)
     if n == 0 or k_planes == 0:
-        return Assignment(
-            np.full(n, -1, dtype=np.int64), np.zeros(n, bool), np.zeros(n, bool), np.zeros(k_planes), delta
-        )
+        none = np.zeros(n, bool)
+        return Assignment(np.full(n, -1, dtype=np.int64), none, none, np.zeros(k_planes), delta)
     eq = planes.as_array()
     normals = vertex_normals(
         vertices, topology.faces, adjacency=topology.adjacency, smooth=config.normal_smoothing, face_normal=face_normal
     )
-    cos_min = math.cos(math.radians(config.normal_angle_deg))
-
     seed_label, blocked = _seed_from_points(vertices, planes, delta, config)
+    has_faces = topology.vertex_face_count > 0
+    w = _Work(
+        vertices, topology, normals, SlabIndex(vertices, topology.edges), blocked, has_faces,
+        math.cos(math.radians(config.normal_angle_deg)), delta, config, _consistently_oriented(topology),
+    )  # fmt: skip
+    by_seed = _ids_by_label(seed_label, k_planes)
+    seeds = [_seed_candidates(w, planes.planes[k], eq[k], by_seed[k]) for k in range(k_planes)]
+    open_mask = ~blocked & has_faces
+    found = [_plane_surface(w, k, planes.planes[k], eq[k], seeds[k], open_mask) for k in range(k_planes)]
+    tolerance = np.array([f[3] for f in found])
+    surfaces = PlaneSurfaces(eq, tolerance, [f[4] for f in found])
     label = np.full(n, -1, dtype=np.int64)
     seed_mask = np.zeros(n, dtype=bool)
-    tolerance = np.zeros(k_planes)
-    has_faces = topology.vertex_face_count > 0
-    slabs = SlabIndex(vertices, topology.edges)
-    by_seed = _ids_by_label(seed_label, k_planes)
-    for k in range(k_planes):
-        plane = planes.planes[k]
-        if plane.points is not None and len(plane.points):
-            cand = by_seed[k]
-            dist = vertices[cand] @ eq[k, :3] + eq[k, 3]
-            tol = _robust_tolerance(dist, delta, config)
-            seeds = cand[np.abs(dist) <= tol]
-        else:
-            cand, dist = slabs.band(eq[k], max(config.max_distance_factor, 1.5) * delta)
-            ok = has_faces[cand] & (np.abs(normals[cand] @ eq[k, :3]) >= cos_min)
-            cand, dist = cand[ok], dist[ok]
-            tol = _robust_tolerance(dist, delta, config)
-            seeds = cand[(np.abs(dist) <= tol) & ~blocked[cand]]
-        tolerance[k] = tol
-        seed_mask[seeds] = True
-        label[seeds[label[seeds] < 0]] = k
-
+    for k, (s, *_rest) in enumerate(found):
+        seed_mask[s] = True
+        label[s[label[s] < 0]] = k
+    twins = _twin_groups(vertices, surfaces, [f[0] for f in found], config.twin_angle_deg)
     if config.grow:
-        label = _grow(vertices, topology, label, blocked, eq, tolerance, normals, cos_min, slabs)
-        label = _join_ring(vertices, topology, label, eq, tolerance, blocked)
-
+        label = _grow(w, label, found, twins, planes)
+        label = _join_ring(vertices, topology, label, surfaces, blocked)
     if config.max_island_vertices > 0:
-        label = absorb_islands(vertices, topology, label, eq, tolerance, config)
+        label = absorb_islands(vertices, topology, label, surfaces, config)
     if config.open_regions:
         label = _open_regions(topology, label)
         if config.max_island_vertices > 0:
             # what the opening dropped inside one plane's region (a few vertices a nearly coplanar
             # plane had taken) is now an island of that region: give it back
-            label = absorb_islands(vertices, topology, label, eq, tolerance, config)
+            label = absorb_islands(vertices, topology, label, surfaces, config)
+    if config.close_pinches:
+        label = _close_pinches(vertices, topology, label, surfaces, blocked)
     label[~has_faces] = -1  # vertices no face uses are not part of any surface
-    return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta)
+    return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta, surfaces, twins)
 
 
-def _grow(vertices, topology, label, blocked, eq, tolerance, normals, cos_min, slabs):
-    """Step 2: from each plane's seeds over mesh edges to the open vertices within its tolerance whose
-    normal agrees; a vertex reached by several planes goes to the nearest, between twins to the twin
-    with the nearest seed.  Returns the new labels."""
-    n, k_planes = len(vertices), len(eq)
-    label = label.copy()
+def pinch_vertices(topology: MeshTopology, label: np.ndarray) -> np.ndarray:
+    """Vertices where the planar faces of their own plane form two or more fans (the region's boundary
+    touches itself there): sorted ids."""
+    faces = topology.faces
+    lab = label[faces]
+    planar = (lab[:, 0] >= 0) & (lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])
+    if not planar.any():
+        return np.zeros(0, dtype=np.int64)
+    fe = topology.face_edges[planar].ravel()
+    count = np.bincount(fe, minlength=len(topology.edges))
+    he = faces[planar][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    starts = he[count[fe] == 1, 0]
+    n_starts = np.bincount(starts, minlength=topology.n_vertices)
+    return np.flatnonzero(n_starts >= 2)
+
+
+def _close_pinches(vertices, topology, label, surfaces: PlaneSurfaces, blocked, rounds: int = 4, reach: float = 2.0):
+    """Step 8: where a region's boundary touches itself at a vertex (a pinch: noise, or two holes
+    meeting), its unassigned neighbours within ``reach`` τ of the plane's surface join it, closing the
+    gap instead of leaving the refinement to cut a ring of faces out around the vertex."""
+    out = label.copy()
+    for _ in range(rounds):
+        pinch = pinch_vertices(topology, out)
+        if pinch.size == 0:
+            break
+        nb, row = gather_rows(topology.adjacency, pinch)
+        k = out[pinch[row]]
+        free = (out[nb] < 0) & ~blocked[nb] & (topology.vertex_face_count[nb] > 0)
+        nb, k = nb[free], k[free]
+        if nb.size == 0:
+            break
+        ok = surfaces.distance(vertices[nb], k) <= reach * surfaces.tolerance[k]
+        nb, k = nb[ok], k[ok]
+        if nb.size == 0:
+            break
+        u, first = np.unique(nb, return_index=True)
+        out[u] = k[first]
+    return out
+
+
+def _grow(w: _Work, label, found, twins, planes):
+    """Steps 3 and 4: each plane's region within τ of its surface, connected to its seeds; a part
+    reached by twins goes whole to one of them; an open vertex reached by several planes goes to the
+    nearest surface (seeds of one plane stay with it, unless its twin took their part)."""
+    n = len(w.vertices)
+    seed_label = label.copy()
+    open_label = (label < 0) & ~w.blocked
+    reached = []
+    for k, (_seeds, region, resid, tol, _f) in enumerate(found):
+        take = np.abs(resid) <= tol
+        ids_k, r_k = region[take], np.abs(resid[take])
+        mine = (seed_label[ids_k] == k) | open_label[ids_k] | (twins[np.maximum(seed_label[ids_k], 0)] == twins[k])
+        ids_k, r_k = ids_k[mine], r_k[mine]
+        ids, comp, n_comp = subgraph_components(w.topology, ids_k)
+        held = np.zeros(max(n_comp, 1), dtype=bool)
+        held[comp[seed_label[ids] == k]] = True
+        at = held[comp]
+        reached.append((ids[at], r_k[np.searchsorted(ids_k, ids[at])]))
+    reached, moved = _resolve_twins(w, reached, twins, found, planes, seed_label)
     best = np.full(n, np.inf)
     grown = np.full(n, -1, dtype=np.int64)
-    open_label = (label < 0) & ~blocked
-    by_label = _ids_by_label(label, k_planes)
-    group = _twin_groups(vertices, eq, tolerance, by_label)
-    contested = np.zeros(n, dtype=bool)
-    for k in range(k_planes):
-        # each plane looks only at the vertices within its tolerance (a slab of the mesh), not at all
-        # of them: the cost follows the planes' sizes, not planes x vertices
-        cand, dist = slabs.band(eq[k], tolerance[k], near=by_label[k])
-        ok = open_label[cand] & (np.abs(normals[cand] @ eq[k, :3]) >= cos_min)
-        cand, dist = cand[ok], np.abs(dist[ok])
-        # ``cand`` holds unlabelled vertices only, so it is disjoint from the plane's labelled ones
-        ids, comp, n_comp = subgraph_components(topology, np.sort(np.r_[by_label[k], cand]))
-        if n_comp == 0:
-            continue
-        has_seed = np.zeros(n_comp, dtype=bool)
-        has_seed[comp[label[ids] == k]] = True
-        reach = ids[has_seed[comp] & (label[ids] < 0)]
-        d = dist[np.searchsorted(cand, reach)]  # every reached vertex comes from ``cand`` (sorted)
-        held = grown[reach]
-        twin = held >= 0
-        twin[twin] = group[held[twin]] == group[k]
-        contested[reach[twin]] = True
-        closer = d < best[reach]
-        best[reach[closer]] = d[closer]
-        grown[reach[closer]] = k
-    _split_twins(vertices, grown, contested, group, by_label)
+    for k, (ids, r) in enumerate(reached):
+        free = open_label[ids] | moved[ids]
+        ids, r = ids[free], r[free]
+        closer = r < best[ids]
+        best[ids[closer]] = r[closer]
+        grown[ids[closer]] = k
+    out = seed_label.copy()
+    out[moved] = -1
     take = grown >= 0
-    label[take] = grown[take]
-    return label
+    out[take] = grown[take]
+    return out
 
 
-def _join_ring(vertices, topology, label, eq, tolerance, blocked, reach: float = 0.5):
-    """Unassigned vertices next to a plane's region and within ``reach`` times its tolerance of the
-    plane join it, whatever their normal: at a crease the smoothed normal of the last vertex on the
-    floor leans towards the wall, though the vertex lies on the floor.  One ring only; next to
-    several planes, the one nearest relative to its tolerance wins."""
+def _consistently_oriented(topology: MeshTopology) -> bool:
+    """Whether the mesh's faces agree in orientation (under 1% of its manifold edges disagree)."""
+    faces = topology.faces
+    _, wrong = orientation_conflict_mask(
+        faces, topology.face_edges.ravel(), topology.edge_face_count, len(topology.edges)
+    )
+    manifold = int((topology.edge_face_count == 2).sum())
+    return manifold > 0 and int(wrong.sum()) <= 0.01 * manifold
+
+
+def _resolve_twins(w: _Work, reached, twins, found, planes, seed_label):
+    """Step 4: twins never fragment a surface.  Where the twins of a group face opposite ways and the
+    mesh is oriented, a vertex can only go to a twin its faces agree with (the hidden bottom of a box
+    gets nothing of the table top); then, among the twins facing one way, every connected part of what
+    they reached goes whole to the one with most seeds in it.  Returns the new reached sets and the
+    seed vertices whose plane lost them (a mask)."""
+    out = list(reached)
+    moved = np.zeros(len(w.vertices), dtype=bool)
+    eq = planes.as_array()
+    for g in np.unique(twins).tolist():
+        members = np.flatnonzero(twins == g)
+        if members.size < 2:
+            continue
+        ref = eq[members[0], :3]
+        side = np.where(eq[members, :3] @ ref >= 0, 1, -1)
+        if (side < 0).any() and w.oriented:
+            for m in members.tolist():
+                ids_m, r_m = out[m]
+                agree = (w.normals[ids_m] @ eq[m, :3]) > 0
+                out[m] = (ids_m[agree], r_m[agree])
+                seeds_m = np.flatnonzero(seed_label == m)
+                moved[seeds_m[(w.normals[seeds_m] @ eq[m, :3]) <= 0]] = True  # its seeds facing away
+            classes = [members[side > 0], members[side < 0]]
+        else:
+            classes = [members]
+        for cls in classes:
+            if cls.size >= 2:
+                _whole_parts(w, out, moved, cls, seed_label)
+    return out, moved
+
+
+def _whole_parts(w: _Work, out, moved, members, seed_label) -> None:
+    """Every connected part of what ``members`` reached goes to the member with most seeds in it (in place)."""
+    ids = np.unique(np.concatenate([out[m][0] for m in members.tolist()]))
+    if ids.size == 0:
+        return
+    cid, comp, n_comp = subgraph_components(w.topology, ids)
+    score = np.zeros((n_comp, members.size))
+    for j, m in enumerate(members.tolist()):
+        score[:, j] = np.bincount(comp[seed_label[cid] == m], minlength=n_comp)
+    owner = members[np.argmax(score, axis=1)][comp]  # ties: the first member
+    lost = np.isin(seed_label[cid], members) & (seed_label[cid] != owner)
+    moved[cid[lost]] = True
+    parts = [(out[m][0], out[m][1], owner[np.searchsorted(cid, out[m][0])]) for m in members.tolist()]
+    for m in members.tolist():
+        ids_new = np.concatenate([ids_o[own == m] for ids_o, _, own in parts])
+        r_new = np.concatenate([r_o[own == m] for _, r_o, own in parts])
+        u, first = np.unique(ids_new, return_index=True)
+        out[m] = (u, r_new[first])
+
+
+def _join_ring(vertices, topology, label, surfaces: PlaneSurfaces, blocked, reach: float = 0.5):
+    """Step 5: unassigned vertices next to a plane's region and within ``reach`` times its tolerance of
+    its surface join it, whatever their normal.  One ring only; next to several planes, the one
+    nearest relative to its tolerance wins."""
     free = np.flatnonzero((label < 0) & ~blocked & (topology.vertex_face_count > 0))
     if free.size == 0:
         return label
@@ -280,7 +519,7 @@ def _join_ring(vertices, topology, label, eq, tolerance, blocked, reach: float =
     k = label[nb]
     on = k >= 0
     row, k = row[on], k[on]
-    rel = np.abs(np.einsum("ij,ij->i", vertices[free[row]], eq[k, :3]) + eq[k, 3]) / tolerance[k]
+    rel = surfaces.distance(vertices[free[row]], k) / surfaces.tolerance[k]
     near = rel <= reach
     if not near.any():
         return label
@@ -293,55 +532,36 @@ def _join_ring(vertices, topology, label, eq, tolerance, blocked, reach: float =
     return out
 
 
-def _twin_groups(vertices, eq, tolerance, by_label, angle_deg: float = 2.0, samples: int = 64) -> np.ndarray:
-    """(K,) group of each plane: planes that are the same surface within their tolerances (normals
-    within ``angle_deg``, same orientation, each one's seeds within the other's tolerance) share a
-    group; the rest are alone.
-
-    Such twins (a floor found twice by a detector, one plane per tile of a split surface) reach the
-    same vertices, and the nearest-plane rule would deal those out by noise: a speckle of tiny
-    regions.  :func:`_split_twins` divides them by their seeds instead.
-    """
+def _twin_groups(vertices, surfaces: PlaneSurfaces, seeds, angle_deg: float, samples: int = 256) -> np.ndarray:
+    """(K,) group of each plane: planes that are the same surface within their tolerances share a
+    group (normals within ``angle_deg`` either way round, and each one's seeds at the same height over
+    the other's plane as that plane's own seeds, within the smaller tolerance); the rest are alone."""
+    eq, tol = surfaces.equations, surfaces.tolerance
     k = len(eq)
     group = np.arange(k)
-    seeded = np.flatnonzero([len(s) > 0 for s in by_label])
+    seeded = np.flatnonzero([len(s) > 0 for s in seeds])
     if seeded.size < 2:
         return group
-    cos = eq[seeded, :3] @ eq[seeded, :3].T
+    cos = np.abs(eq[seeded, :3] @ eq[seeded, :3].T)
     ii, jj = np.nonzero(np.triu(cos >= math.cos(math.radians(angle_deg)), 1))
     if ii.size == 0:
         return group
-    # a few seeds of each plane, evenly spread over its list (ascending ids follow the mesh order)
-    pick = np.stack([by_label[p][np.linspace(0, len(by_label[p]) - 1, samples).astype(np.int64)] for p in seeded])
-    pts = vertices[pick]  # (S, samples, 3)
-    a, b = seeded[ii], seeded[jj]
-    d_ab = np.median(np.abs(np.einsum("psk,pk->ps", pts[ii], eq[b, :3]) + eq[b, 3][:, None]), axis=1)
-    d_ba = np.median(np.abs(np.einsum("psk,pk->ps", pts[jj], eq[a, :3]) + eq[a, 3][:, None]), axis=1)
-    lim = np.minimum(tolerance[a], tolerance[b])
-    same = (d_ab <= lim) & (d_ba <= lim)
+    pick = {int(p): vertices[seeds[p][np.linspace(0, len(seeds[p]) - 1, samples).astype(np.int64)]] for p in seeded}
+
+    def height(pts, j):  # median signed distance of points to plane j
+        return float(np.median(pts @ eq[j, :3] + eq[j, 3]))
+
+    same = np.zeros(ii.size, dtype=bool)
+    for t, (i, j) in enumerate(zip(seeded[ii].tolist(), seeded[jj].tolist())):
+        lim = min(tol[i], tol[j])
+        same[t] = (
+            abs(height(pick[i], j) - height(pick[j], j)) <= lim and abs(height(pick[j], i) - height(pick[i], i)) <= lim
+        )
     if not same.any():
         return group
-    g = sp.coo_matrix((np.ones(int(same.sum()), dtype=bool), (a[same], b[same])), shape=(k, k))
+    a, b = seeded[ii][same], seeded[jj][same]
+    g = sp.coo_matrix((np.ones(a.size, dtype=bool), (a, b)), shape=(k, k))
     return connected_components(g, directed=False)[1].astype(np.int64)
-
-
-def _split_twins(vertices, grown, contested, group, by_label, max_seeds: int = 20_000) -> None:
-    """Give each vertex that twin planes both reached to the twin with the nearest seed (in place).
-
-    With two twins that is one of the planes that reached it; with three or more, the nearest seed
-    may belong to a twin that did not (its seeds are not connected to the vertex through its band),
-    which later steps see as a small stray region of that plane."""
-    idx = np.flatnonzero(contested & (grown >= 0))
-    if idx.size == 0:
-        return
-    gid = group[grown[idx]]
-    for g in np.unique(gid).tolist():
-        members = np.flatnonzero(group == g)
-        seeds = [by_label[m][:: max(1, len(by_label[m]) // max_seeds)] for m in members.tolist()]
-        owner = np.concatenate([np.full(len(s), m, dtype=np.int64) for m, s in zip(members.tolist(), seeds)])
-        at = idx[gid == g]
-        _, nearest = cKDTree(vertices[np.concatenate(seeds)]).query(vertices[at], k=1)
-        grown[at] = owner[nearest]
 
 
 def _open_regions(topology, label):

@@ -36,6 +36,22 @@ class RefineConfig:
         is 1.4826 x the median absolute residual of the seed vertices.
     max_distance_factor : float
         Upper bound of the automatic τ, in δ.
+    follow_drift : bool
+        Measure vertices against each plane's *surface*: the plane plus a smooth offset fitted to the
+        mesh around it (:mod:`planemesh.drift`), so a reconstruction that sits off its plane or bows
+        away from it over metres stays one region; τ is then the noise around that surface.  False:
+        against the plane itself (a band of ±τ).
+    max_drift_factor : float
+        Farthest the surface may drift from the plane's offset, in δ (at least 6 sigma of the seeds).
+    drift_cell_factor : float
+        Smallest cell of the drift grid, in δ (cells are a sixth of the region's extent otherwise):
+        drift shorter than about two cells, such as relief, stays in the residual.
+    close_pinches : bool
+        Where a region's boundary touches itself at a vertex, its unassigned neighbours near the
+        plane's surface join it (a pinch otherwise costs a ring of faces left unrefined).
+    twin_angle_deg : float
+        Planes whose normals lie within this angle (either way round) and whose surfaces coincide
+        within their tolerances are twins: each connected part they reach goes whole to one of them.
     grow : bool
         Grow the seed assignment over mesh edges to vertices within τ of the plane
         whose normal agrees (see ``normal_angle_deg``).  Needed when member points
@@ -126,6 +142,11 @@ class RefineConfig:
     exclusion_radius_factor: float = 0.5
     max_distance: float | None = None
     max_distance_factor: float = 8.0
+    follow_drift: bool = True
+    max_drift_factor: float = 8.0
+    drift_cell_factor: float = 20.0
+    twin_angle_deg: float = 2.0
+    close_pinches: bool = True
     grow: bool = True
     normal_angle_deg: float = 45.0
     normal_smoothing: int = 2

@@ -9,17 +9,17 @@ from .topology import face_normals, subgraph_components
 __all__ = ["island_planes", "absorb_islands"]
 
 
-def absorb_islands(vertices, topology, label, eq, tolerance, config):
+def absorb_islands(vertices, topology, label, surfaces, config):
     """Give small enclosed unassigned islands to the single plane around them (a copy of ``label``)."""
-    ids, plane = island_planes(vertices, topology, label, eq, tolerance, config)
+    ids, plane = island_planes(vertices, topology, label, surfaces, config)
     out = label.copy()
     out[ids] = plane
     return out
 
 
-def island_planes(vertices, topology, label, eq, tolerance, config, *, open_border: bool = False, reach: float = 2.0):
+def island_planes(vertices, topology, label, surfaces, config, *, open_border: bool = False, reach: float = 2.0):
     """Small unassigned islands bordered by one plane only, within ``reach`` times its tolerance of
-    it: ``(vertex ids, plane of each)``.  Small: at most ``config.max_island_vertices`` vertices, or
+    its surface (:class:`planemesh.drift.PlaneSurfaces`): ``(vertex ids, plane of each)``.  Small: at most ``config.max_island_vertices`` vertices, or
     an area of at most ``config.max_island_area_factor`` times the plane's tolerance squared.
 
     ``open_border=False``: the islands enclosed by their plane (none of their vertices on an open
@@ -27,6 +27,7 @@ def island_planes(vertices, topology, label, eq, tolerance, config, *, open_bord
     touch an open boundary instead, the curled flaps at the edge of a scan that the refinement snaps
     onto the plane without labelling them.
     """
+    tolerance = surfaces.tolerance
     free = label < 0
     none = np.zeros(0, dtype=np.int64)
     ids, comp, n_comp = subgraph_components(topology, free)
@@ -68,7 +69,7 @@ def island_planes(vertices, topology, label, eq, tolerance, config, *, open_bord
     if not cand.any():
         return none, none
     vplane = plane[comp]
-    dist = np.abs(np.einsum("ij,ij->i", vertices[ids], eq[vplane, :3]) + eq[vplane, 3])
+    dist = surfaces.distance(vertices[ids], vplane)
     worst = np.zeros(n_comp)
     np.maximum.at(worst, comp, dist)
     cand &= worst <= reach * tolerance[plane]

@@ -20,7 +20,15 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import PatchError
-from .regions import PatchProblem, PatchTopology, patch_topology, shrink_patch, split_by_label, split_patches
+from .regions import (
+    PatchProblem,
+    PatchTopology,
+    drop_minor_fans,
+    patch_topology,
+    shrink_patch,
+    split_by_label,
+    split_patches,
+)
 from .result import PatchReport
 from .retriangulate import PatchTriangulation, retriangulate_patch
 from .topology import face_normals
@@ -289,14 +297,19 @@ class PatchRunner:
         if not isinstance(out, PatchProblem):
             return StepResult(Outcome.REFINED, job, refined=out)
         plane = self.planes.planes[k]
-        if face_ids.size >= cfg.min_tile_faces and not job.tiled:
-            # a large patch with a defect: retry it in tiles, so a defect costs one tile
+        if face_ids.size >= cfg.min_tile_faces and not job.tiled and not out.reason.startswith("pinched"):
+            # a large patch with a defect: retry it in tiles, so a defect costs one tile (pinches are
+            # undone where they are, which costs a few faces, before anything is tiled)
             parts = tiles(self.vertices, self.topology, face_ids, plane, cfg, self.delta)
             if len(parts) > 1:
                 return self._split(job, parts, out.reason)
         if out.bad_vertex_ids.size and repairs < cfg.repair_iterations:
-            rings = 1 + repairs // 2  # widen slowly: shrinking by many rings opens new defects
-            remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=rings)
+            if out.reason.startswith("pinched") and repairs < 2:
+                # a pinch costs the smaller fans at the vertex, not a ring of faces around it
+                remaining = drop_minor_fans(self.topology, face_ids, out.bad_vertex_ids)
+            else:
+                rings = 1 + repairs // 2  # widen slowly: shrinking by many rings opens new defects
+                remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=rings)
             comps = split_patches(self.topology, remaining)
             if not comps:
                 return StepResult(Outcome.SKIPPED, job, reason=f"nothing left after repair: {out.reason}")

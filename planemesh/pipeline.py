@@ -234,6 +234,7 @@ def _result(stitched, attr, n_seam, planes, assignment: Assignment, reports, del
         attribute_source=attr,
         vertex_plane=stitched.vertex_plane,
         seam_vertices_removed=n_seam,
+        twin_group=assignment.twins,
         plane_ids=planes.ids,
         assigned_counts=assignment.counts(len(planes)),
         input_vertex_plane=assignment.vertex_plane,

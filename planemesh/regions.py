@@ -38,6 +38,7 @@ __all__ = [
     "split_by_label",
     "patch_topology",
     "shrink_patch",
+    "drop_minor_fans",
     "chain_cycles",
 ]
 
@@ -266,10 +267,22 @@ def patch_topology(
     loops = chain_cycles(starts, ends)
     if loops is None:
         return PatchProblem("boundary does not close into loops", np.unique(bnd))
+    short = _short_loops(loops)
+    if short is not None:
+        return short
     boundary = np.concatenate(loops)
     verts, in_patch = np.unique(faces.ravel(), return_counts=True)
     is_bnd = np.isin(verts, boundary)
     return _with_interior(topology, plane_index, face_ids, faces, loops, boundary, verts, in_patch, is_bnd)
+
+
+def _short_loops(loops) -> PatchProblem | None:
+    """A boundary loop of fewer than three vertices (two faces meeting at two vertices without sharing
+    their edge, on a noisy mesh) bounds no polygon."""
+    short = [lp for lp in loops if len(lp) < 3]
+    if not short:
+        return None
+    return PatchProblem("boundary loop of fewer than 3 vertices", np.unique(np.concatenate(short)))
 
 
 def _with_interior(topology, plane_index, face_ids, faces, loops, boundary, verts, in_patch, is_bnd):
@@ -317,6 +330,9 @@ def _small_patch_topology(topology, plane_index, face_ids, faces) -> PatchTopolo
     if loops is None:
         bnd = np.array([starts, ends], dtype=np.int64)
         return PatchProblem("boundary does not close into loops", np.unique(bnd))
+    short = _short_loops(loops)
+    if short is not None:
+        return short
     boundary = np.concatenate(loops)
     counts: dict = {}
     for tri in fl:
@@ -341,4 +357,46 @@ def shrink_patch(
     for _ in range(max(rings, 1)):
         drop |= bad[faces].any(axis=1)
         bad[faces[drop].ravel()] = True
+    return face_ids[~drop]
+
+
+def drop_minor_fans(topology: MeshTopology, face_ids: np.ndarray, vertex_ids: np.ndarray) -> np.ndarray:
+    """Faces of the patch left after unpinching it: at each of ``vertex_ids`` where the patch's faces
+    form several fans (two holes, or a hole and the border, meeting at one vertex), the faces of every
+    fan but the largest are left out; nothing else is (a ring of faces around the vertex would be).
+
+    The fans at a vertex are its patch faces connected through the patch edges at that vertex.
+    """
+    face_ids = np.asarray(face_ids, dtype=np.int64)
+    vertex_ids = np.unique(np.asarray(vertex_ids, dtype=np.int64))
+    if face_ids.size == 0 or vertex_ids.size == 0:
+        return face_ids
+    faces = topology.faces[face_ids]
+    at = np.isin(faces, vertex_ids)
+    rows, corner = np.nonzero(at)  # each (patch face, corner) at a pinch vertex
+    v = faces[rows, corner]
+    # the two edges of that face that meet at the vertex: corner c has edges (c-1, c) and (c, c+1)
+    fe = topology.face_edges[face_ids[rows]]
+    e_in = fe[np.arange(rows.size), (corner + 2) % 3]
+    e_out = fe[np.arange(rows.size), corner]
+    # faces of one fan at v share one of those edges: union them per (vertex, edge)
+    key_v = np.searchsorted(vertex_ids, v)
+    n = rows.size
+    ek = np.r_[e_in, e_out] * np.int64(vertex_ids.size) + np.r_[key_v, key_v]
+    node = np.r_[np.arange(n), np.arange(n)]
+    order = np.argsort(ek, kind="stable")
+    same = ek[order][1:] == ek[order][:-1]
+    a, b = node[order][:-1][same], node[order][1:][same]
+    g = sp.coo_matrix((np.ones(a.size, dtype=bool), (a, b)), shape=(n, n))
+    _, fan = connected_components(g, directed=False)
+    size = np.bincount(fan)
+    # per vertex, the largest fan stays
+    best = np.full(vertex_ids.size, -1, dtype=np.int64)
+    best_size = np.zeros(vertex_ids.size, dtype=np.int64)
+    for i in np.argsort(-size[fan], kind="stable").tolist():
+        kv = key_v[i]
+        if best[kv] < 0:
+            best[kv], best_size[kv] = fan[i], size[fan[i]]
+    drop = np.zeros(face_ids.size, dtype=bool)
+    drop[rows[fan != best[key_v]]] = True
     return face_ids[~drop]

@@ -71,6 +71,9 @@ class RefineResult:
     seam_vertices_removed : int
         Boundary vertices between refined patches of one plane dropped afterwards
         (``RefineConfig.merge_seams``).
+    twin_group : (K,) int64
+        Twin group of each plane index: planes found to be one surface (coplanar, either way round)
+        share a group, and the surface went whole to one of them; a plane alone has its own index.
     """
 
     vertices: np.ndarray
@@ -88,6 +91,7 @@ class RefineResult:
     n_faces_before: int = 0
     seconds: float = 0.0
     seam_vertices_removed: int = 0
+    twin_group: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def n_vertices(self) -> int:
@@ -164,7 +168,9 @@ class RefineResult:
     def report(self) -> dict:
         """JSON-ready report: summary, per-plane counts, per-patch records."""
         planes = []
-        for k, pid in enumerate(self.plane_ids.tolist()):
+        ids = self.plane_ids.tolist()
+        group = self.twin_group if len(self.twin_group) == len(ids) else np.arange(len(ids))
+        for k, pid in enumerate(ids):
             mine = [p for p in self.patches if p.plane_index == k]
             planes.append(
                 {
@@ -174,6 +180,7 @@ class RefineResult:
                     "patches_skipped": sum(p.status == "skipped" for p in mine),
                     "vertices_after": int((self.vertex_plane == k).sum()),
                     "unmatched": bool(self.assigned_counts[k] == 0),
+                    "twins": [ids[j] for j in np.flatnonzero(group == group[k]).tolist() if j != k],
                 }
             )
         return {

@@ -420,7 +420,10 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
     o = int(outer[0])
     shell = xy[starts[o] : starts[o] + sizes[o]]
     holes = [xy[s : s + n] for k, (s, n) in enumerate(zip(starts, sizes)) if k != o]
-    poly = shapely.Polygon(shell, holes)
+    try:
+        poly = shapely.Polygon(shell, holes)
+    except (ValueError, shapely.errors.GEOSException) as exc:
+        return PatchProblem(f"projected boundary is not a polygon: {exc}", bids[np.unique(seg.ravel())])
     if not poly.is_valid:
         # GEOS's validity test is the fast accept; the pairwise test names the folded vertices
         crossing = _crossing_vertices(xy, seg)

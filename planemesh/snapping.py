@@ -100,23 +100,24 @@ def leftover_targets(vertices, topology, assignment, planes, config):
     its tolerance (a curl grows towards the border), which go onto that plane (with
     ``config.snap_flaps``)."""
     ids, targets = [np.zeros(0, dtype=np.int64)], [np.zeros((0, 3))]
-    label, tol = assignment.vertex_plane, assignment.tolerance
+    label, surfaces = assignment.vertex_plane, assignment.surfaces
     if config.snap_creases:
-        i, t = crease_targets(vertices, topology, label, planes, tol)
+        i, t = crease_targets(vertices, topology, label, planes, surfaces)
         ids.append(i)
         targets.append(t)
     if config.snap_flaps and config.max_island_vertices > 0:
         eq = planes.as_array()
-        i, k = island_planes(vertices, topology, label, eq, tol, config, open_border=True, reach=3.0)
+        i, k = island_planes(vertices, topology, label, surfaces, config, open_border=True, reach=3.0)
         ids.append(i)
         targets.append(onto_planes(vertices[i], eq[k]))
     return np.concatenate(ids), np.vstack(targets)
 
 
-def crease_targets(vertices, topology, vertex_plane, planes, tolerance, min_angle_deg: float = 20.0):
+def crease_targets(vertices, topology, vertex_plane, planes, surfaces, min_angle_deg: float = 20.0):
     """Unassigned vertices between two or three planes (the crease where a wall meets the floor, a
-    room's corner): the nearest point of the planes' common line (or point), where that is within
-    each plane's tolerance.  Returns ``(ids, targets)``.
+    room's corner): the nearest point of the planes' common line (or point), where the vertex is
+    within each plane's tolerance of its surface (:class:`planemesh.drift.PlaneSurfaces`) and the
+    move no longer than the planes' drift there plus their tolerance.  Returns ``(ids, targets)``.
 
     Their neighbours went onto the planes; moving them onto the crease keeps the corner sharp
     instead of leaving a bevel of noise.
@@ -154,8 +155,13 @@ def crease_targets(vertices, topology, vertex_plane, planes, tolerance, min_angl
             continue
         coef = np.linalg.solve(gram[good], resid[good][:, :, None])[:, :, 0]
         x = p[good] - np.einsum("rik,ri->rk", normals[good], coef)
-        close = np.all(np.abs(resid[good]) <= tolerance[ks[good]], axis=1)
-        close &= np.linalg.norm(x - p[good], axis=1) <= tolerance[ks[good]].min(axis=1)
+        kg, pg = ks[good], p[good]
+        flat_p = np.repeat(pg, n_planes, axis=0)
+        tol = surfaces.tolerance[kg]
+        to_surface = surfaces.distance(flat_p, kg.ravel()).reshape(kg.shape)
+        drift = np.abs(surfaces.offset(flat_p, kg.ravel())).reshape(kg.shape)
+        close = np.all(to_surface <= tol, axis=1)
+        close &= np.linalg.norm(x - pg, axis=1) <= (tol + drift).min(axis=1)
         ids.append(free[rows[good][close]])
         targets.append(x[close])
     if not ids:

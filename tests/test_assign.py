@@ -169,14 +169,15 @@ def _components_per_label(v, f, label, k):
     return n
 
 
-def test_twin_planes_split_a_floor_into_two_regions_not_a_speckle():
+def test_twin_planes_never_fragment_a_floor():
     """Two near-identical planes for one noisy floor (a detector found it twice), each with member
-    points on its own half: each takes one coherent region, instead of the vertices between being
-    dealt out by noise to the nearest of two planes 1 mm apart."""
+    points on its own part: the floor is one surface and goes whole to one of them (the one with more
+    seeds on it), instead of being dealt out by noise to the nearest of two planes 1 mm apart; two
+    floors apart stay with their own planes."""
     rng = np.random.default_rng(0)
     v, f = grid_plane(60, 30, spacing=0.02)
     v = v + rng.normal(0, 0.002, v.shape) * [0, 0, 1]
-    left, right = v[v[:, 0] < 0.2], v[v[:, 0] > 1.0]
+    left, right = v[v[:, 0] < 0.2], v[v[:, 0] > 0.8]
     tilt = np.array([np.sin(np.radians(0.03)), 0.0, np.cos(np.radians(0.03))])
     planes = PlaneSet(
         [
@@ -187,9 +188,38 @@ def test_twin_planes_split_a_floor_into_two_regions_not_a_speckle():
     res = _assign(v, f, planes, 0.02, config=RefineConfig(max_distance=0.008))
     lab = res.vertex_plane
     assert (lab >= 0).mean() > 0.97
-    assert _components_per_label(v, f, lab, 0) == 1 and _components_per_label(v, f, lab, 1) == 1
-    # the split follows the seeds: left half to plane 0, right half to plane 1
-    assert np.all(lab[v[:, 0] < 0.3] != 1) and np.all(lab[v[:, 0] > 0.9] != 0)
+    assert set(np.unique(lab[lab >= 0]).tolist()) == {1}  # plane 1 has more seeds on the floor
+    assert _components_per_label(v, f, lab, 1) == 1
+    assert res.twins[0] == res.twins[1]
+    # two floors apart (a wall between two rooms): each to its own twin
+    v2 = np.vstack([v, v + [2.0, 0, 0]])
+    f2 = np.vstack([f, f + len(v)])
+    planes2 = PlaneSet(
+        [
+            Plane(id=0, normal=[0, 0, 1], offset=0.0, points=v[::5]),
+            Plane(id=1, normal=tilt, offset=-0.001, points=(v + [2.0, 0, 0])[::5]),
+        ]
+    )
+    lab2 = _assign(v2, f2, planes2, 0.02, config=RefineConfig(max_distance=0.008)).vertex_plane
+    assert (lab2[: len(v)] == 0).mean() > 0.97 and (lab2[len(v) :] == 1).mean() > 0.97
+
+
+def test_a_hidden_twin_facing_away_does_not_take_the_visible_surface():
+    """A table top and, listed with it, the bottom of a box standing on it: the same plane facing
+    down, without member points.  The mesh is oriented, so every table vertex stays with the plane
+    its faces agree with: one region, the twin gets nothing."""
+    rng = np.random.default_rng(1)
+    v, f = grid_plane(40, 30, spacing=0.02)
+    v = v + rng.normal(0, 0.002, v.shape) * [0, 0, 1]
+    planes = PlaneSet(
+        [
+            Plane(id=0, normal=[0, 0, 1], offset=0.0, points=v[::11]),
+            Plane(id=1, normal=[0, 0, -1], offset=0.0),  # the box's bottom: hidden, coplanar, facing away
+        ]
+    )
+    res = _assign(v, f, planes, 0.02, config=RefineConfig(max_distance=0.008))
+    assert (res.vertex_plane == 0).mean() > 0.97 and not (res.vertex_plane == 1).any()
+    assert _components_per_label(v, f, res.vertex_plane, 0) == 1
 
 
 def test_vertex_on_the_plane_next_to_its_region_joins_it_whatever_its_normal():

@@ -307,28 +307,23 @@ def _floor_with_pinch(n=40):
     return v, f[~drop]
 
 
-def test_seams_between_tiles_are_merged():
+def test_a_pinch_is_repaired_in_place_without_tiles():
+    """Two holes touching at one vertex: the patch drops the pinch's minor fan instead of going in tiles
+    (tile seams are tested in test_hard with a defect that does force tiles)."""
     v, f = _floor_with_pinch()
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
-    tiled = dict(max_distance=0.5, tile_size=8.0, min_tile_faces=100, fill_hole_area_factor=0)
-    kept = refine((v, f), planes, config=RefineConfig(merge_seams=False, **tiled))
-    merged = refine((v, f), planes, config=RefineConfig(**tiled))
-    # the pinch made the floor go in tiles, whose shared borders stay without the merge
-    assert sum(p.status == "refined" for p in kept.patches) > 4
-    assert kept.seam_vertices_removed == 0
-    assert merged.seam_vertices_removed > 20
-    assert merged.n_vertices == kept.n_vertices - merged.seam_vertices_removed
-    for res in (kept, merged):
-        # flat, the same area (holes kept, nothing filled or lost), no crack, no degenerate face
-        check_refinement(v, f, planes, res)
-        assert np.all(res.vertices[:, 2] == 0)
-        assert abs(surface_area(res.vertices, res.faces) - surface_area(v, f)) < 1e-9
-    # a seam vertex is one whose faces are all new faces of the plane: none is left
-    topo = build_topology(merged.n_vertices, merged.faces)
-    new_only = np.ones(merged.n_vertices, dtype=bool)
-    new_only[merged.faces[merged.face_source >= 0].ravel()] = False
-    seam = (merged.vertex_source >= 0) & new_only & ~topo.open_vertex_mask & (merged.vertex_plane >= 0)
-    assert seam.sum() <= 4  # at most the pinch corners, whose fans touch
+    res = refine(
+        (v, f),
+        planes,
+        config=RefineConfig(max_distance=0.5, tile_size=8.0, min_tile_faces=100, fill_hole_area_factor=0),
+    )
+    assert [p.status for p in res.patches] == ["refined"]
+    assert res.seam_vertices_removed == 0
+    check_refinement(v, f, planes, res)
+    # flat, the same area (the holes kept, nothing filled or lost)
+    assert np.all(res.vertices[:, 2] == 0)
+    assert abs(surface_area(res.vertices, res.faces) - surface_area(v, f)) < 1e-9
+    assert res.n_vertices < 0.05 * len(v)
 
 
 def _floor_and_wall(n=20, noise=0.004, seed=0):

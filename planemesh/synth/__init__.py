@@ -18,7 +18,7 @@ Marching cubes needs scikit-image (``pip install "gsplane[synthetic]"``).
 from .build import BuiltScene, build_scene
 from .colmap import write_colmap_text
 from .gt import gt_mesh
-from .room import SCENE_SIZES, Scene, plane_table, random_room
+from .room import NOISE_PRESETS, SCENE_SIZES, Scene, noise_preset, plane_table, random_room, scene_preset
 from .sdf_scenes import SceneSpec, SyntheticScene, grid_plane, room_scene, scene_planes, sdf_scene
 from .solids import Box, Cylinder, Solid, Sphere
 from .tsdf import extract_surface, fuse_depths, noisy_depth, tsdf_mesh
@@ -28,6 +28,7 @@ __all__ = [
     "BuiltScene",
     "Box",
     "Cylinder",
+    "NOISE_PRESETS",
     "SCENE_SIZES",
     "Scene",
     "SceneSpec",
@@ -40,6 +41,7 @@ __all__ = [
     "grid_plane",
     "gt_mesh",
     "make_cameras",
+    "noise_preset",
     "noisy_depth",
     "plane_table",
     "random_room",
@@ -47,6 +49,7 @@ __all__ = [
     "render_view",
     "room_scene",
     "scene_planes",
+    "scene_preset",
     "sdf_scene",
     "tsdf_mesh",
     "write_colmap_text",

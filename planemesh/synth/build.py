@@ -13,7 +13,7 @@ from ..planes import Plane, PlaneSet, spread_basis
 from ..topology import compact_vertices
 from .colmap import write_colmap_text
 from .gt import gt_mesh
-from .room import Scene, plane_table
+from .room import NOISE_PRESETS, Scene, plane_table
 from .tsdf import tsdf_mesh
 from .views import make_cameras, render_view, shade, visible
 
@@ -97,6 +97,29 @@ def _gt_planes(planes, gv, gf, gfp, pts, pplane, voxel):
     return PlaneSet(plane_list, voxel_size=voxel), gfp, point_plane
 
 
+def present_table_ids(gfp_table: np.ndarray) -> np.ndarray:
+    """Plane-table indices that have faces in the GT mesh."""
+    return np.unique(gfp_table[gfp_table >= 0])
+
+
+def twin_planes(table: list[dict], gt_planes: PlaneSet, present: np.ndarray, *, angle_deg: float = 0.5) -> list[dict]:
+    """The hidden planar faces coplanar with a visible GT plane and facing the other way, as plane
+    records (``normal``, ``offset``, ``label``, and ``twin_of``: the visible plane's GT id)."""
+    visible = {int(k): i for i, k in enumerate(present.tolist())}
+    out = []
+    cos = np.cos(np.radians(angle_deg))
+    for k, rec in enumerate(table):
+        if k in visible:
+            continue
+        n, d = np.asarray(rec["normal"], float), float(rec["offset"])
+        for kv, gid in visible.items():
+            nv, dv = np.asarray(table[kv]["normal"], float), float(table[kv]["offset"])
+            if n @ nv <= -cos and abs(d + dv) <= 1e-6:
+                out.append({"normal": n.tolist(), "offset": d, "label": f"{rec['label']}_hidden", "twin_of": gid})
+                break
+    return out
+
+
 def build_scene(
     scene: Scene,
     *,
@@ -110,17 +133,23 @@ def build_scene(
     images: bool = True,
     seed: int = 0,
     noise: dict | None = None,
+    twins: bool = False,
 ) -> BuiltScene:
     """Make the GT mesh and planes, the TSDF reconstruction and (with ``out``) the posed-image dataset.
 
     ``noise``: the reconstruction's depth noise, ``white`` (m), ``quad`` (per m², grows with depth
-    squared) and ``bias`` (amplitude of the smooth per-view bias, m); 2 mm, 0 and 2 mm by default.
+    squared) and ``bias`` (amplitude of the smooth per-view bias, m); 2 mm, 0 and 2 mm by default;
+    ``warp`` and ``scale`` as :func:`~planemesh.synth.tsdf.tsdf_mesh` takes them (see
+    :func:`~planemesh.synth.room.noise_preset`).  ``twins``: also ``gt_planes_twins.json``, the GT
+    planes plus the hidden faces that are coplanar with a visible one and face the other way (a box's
+    bottom on the table, a cabinet's on the floor, the legs' tops under a table top): a planes file
+    that lists both sides of a surface, as real ones do.
     """
     rng = np.random.default_rng(seed + 99)
     planes = plane_table(scene)
     cams = make_cameras(scene, n_views, width=width, height=height, seed=seed)
     views = [render_view(scene, c, planes) for c in cams]
-    noise = {"white": 0.002, "quad": 0.0, "bias": 0.002} | (noise or {})
+    noise = NOISE_PRESETS["default"] | (noise or {})
     rv, rf = tsdf_mesh(scene, cams, voxel=voxel, seed=seed, depths=[v[0] for v in views], **noise)
     gv, gf, gfp = gt_mesh(scene, res=gt_res or max(voxel, 0.01), planes=planes)
     # visibility culling (as NeuralRecon's evaluation): keep GT faces some camera saw
@@ -129,6 +158,7 @@ def build_scene(
     gf, gfp = gf[seen], gfp[seen]
     gv, gf, _ = compact_vertices(gv, gf)
     pts, pplane, seen_by, uv_all = _sparse_points(cams, views, rng, points_per_view)
+    gfp_table = gfp.copy()
     gt_planes, gfp, point_plane = _gt_planes(planes, gv, gf, gfp, pts, pplane, voxel)
     meta = {
         "scene": scene.to_dict(),
@@ -144,9 +174,18 @@ def build_scene(
         "normals": "float16 .npy, camera frame, OpenCV axes (x right, y down, z forward), unit, facing the camera",
     }
     built = BuiltScene(scene, cams, gv, gf, gfp, gt_planes, rv, rf, pts, point_plane, meta)
+    if twins:
+        built.meta["twin_planes"] = twin_planes(planes, gt_planes, present_table_ids(gfp_table))
     if out is not None:
         _write_dataset(Path(out), built, views, seen_by, uv_all, images=images)
     return built
+
+
+def _with_twins(gt_planes: PlaneSet, twins: list[dict]) -> PlaneSet:
+    """The GT planes plus the hidden twins (no member points: nothing of them is seen)."""
+    first = int(gt_planes.ids.max()) + 1 if len(gt_planes) else 0
+    extra = [Plane(id=first + i, normal=t["normal"], offset=t["offset"], label=t["label"]) for i, t in enumerate(twins)]
+    return PlaneSet(list(gt_planes.planes) + extra, voxel_size=gt_planes.voxel_size)
 
 
 def _write_dataset(out: Path, built: BuiltScene, views, seen_by, uv_all, *, images: bool) -> None:
@@ -160,6 +199,8 @@ def _write_dataset(out: Path, built: BuiltScene, views, seen_by, uv_all, *, imag
     save_mesh(out / "gt_mesh.ply", built.gt_vertices, built.gt_faces)
     save_mesh(out / "recon_mesh.ply", built.recon_vertices, built.recon_faces)
     write_planes(built.gt_planes, out / "gt_planes.json")
+    if "twin_planes" in built.meta:
+        write_planes(_with_twins(built.gt_planes, built.meta["twin_planes"]), out / "gt_planes_twins.json")
     np.save(out / "gt_face_plane.npy", built.gt_face_plane.astype(np.int32))
     colors = np.full((len(pts), 3), 128, dtype=np.int64)
     if images:

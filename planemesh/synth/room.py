@@ -9,7 +9,16 @@ import numpy as np
 
 from .solids import Box, Cylinder, Solid, Sphere, solid_from_dict
 
-__all__ = ["Scene", "SCENE_SIZES", "random_room", "plane_table", "ROOM_FACE_LABELS"]
+__all__ = [
+    "Scene",
+    "SCENE_SIZES",
+    "NOISE_PRESETS",
+    "noise_preset",
+    "scene_preset",
+    "random_room",
+    "plane_table",
+    "ROOM_FACE_LABELS",
+]
 
 # preset sizes: (room extent range in m, TSDF voxel in m, number of views)
 SCENE_SIZES = {
@@ -18,7 +27,48 @@ SCENE_SIZES = {
     "medium": ((4.0, 5.5), 0.012, 80),
     "large": ((5.0, 7.0), 0.008, 140),
     "xl": ((6.0, 8.0), 0.0065, 200),
+    # the hard reconstruction: a room at a 1 cm voxel with the "hard" noise below (~1.2M vertices)
+    "hard": ((3.5, 4.5), 0.01, 60),
 }
+
+# depth noise of the reconstructions (synth.tsdf.tsdf_mesh), see noise_preset: "default" for every
+# size but "hard"; "hard": white noise of a voxel per view, a smooth per-view bias of 1.05 voxels
+# standard deviation (2.6 voxels at its peaks), a 0.3% depth scale error per view, and a smooth
+# deformation of the world of 1.5 voxels that every view sees (drift that survives fusion)
+NOISE_PRESETS = {
+    "default": {"white": 0.002, "quad": 0.0, "bias": 0.002},
+    "hard": {
+        "white": "1 voxel",
+        "quad": 0.0,
+        "bias": "1.05 voxels",
+        "warp": "1.5 voxels",
+        "scale": 0.003,
+    },
+}
+
+
+def noise_preset(name: str, voxel: float) -> dict:
+    """The depth noise ``name`` of :data:`NOISE_PRESETS` in metres for a TSDF ``voxel`` (lengths given in
+    voxels are multiplied by it)."""
+    if name not in NOISE_PRESETS:
+        raise ValueError(f"noise: expected one of {', '.join(NOISE_PRESETS)}, got {name!r}")
+    out = {}
+    for key, value in NOISE_PRESETS[name].items():
+        out[key] = float(value.split()[0]) * voxel if isinstance(value, str) else value
+    return out
+
+
+def scene_preset(size: str) -> dict:
+    """:func:`~planemesh.synth.build.build_scene`'s arguments for a preset size: ``voxel``, ``n_views``,
+    ``width``, ``height`` and ``noise``.  A 1 cm voxel needs finer depth than 320 px (a pixel's footprint
+    across the room must stay under a voxel), so "hard" renders 640 px; "tiny" renders 160 px."""
+    if size not in SCENE_SIZES:
+        raise ValueError(f"size: expected one of {', '.join(SCENE_SIZES)}, got {size!r}")
+    _, voxel, views = SCENE_SIZES[size]
+    width = {"tiny": 160, "hard": 640}.get(size, 320)
+    noise = noise_preset("hard" if size == "hard" else "default", voxel)
+    return {"voxel": voxel, "n_views": views, "width": width, "height": width * 3 // 4, "noise": noise}
+
 
 ROOM_FACE_LABELS = {
     "x0": "wall_x0",

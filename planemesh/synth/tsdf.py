@@ -36,11 +36,28 @@ def noisy_depth(depth, cam, rng, white, quad, bias):
     return z
 
 
-def fuse_depths(depths, cameras, *, lo: np.ndarray, hi: np.ndarray, voxel: float, trunc_voxels: float = 4.0):
+def _warp_field(amplitude: float, rng):
+    """A smooth scalar field over world points: three plane waves of wavelengths 1.5-4 m."""
+    dirs = rng.normal(size=(3, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    k = dirs * (2 * np.pi / rng.uniform(1.5, 4.0, 3))[:, None]
+    phase = rng.uniform(0, 2 * np.pi, 3)
+
+    def field(p: np.ndarray) -> np.ndarray:
+        return amplitude * np.sin(p @ k.T + phase).sum(axis=1) / math.sqrt(3 / 2)
+
+    return field
+
+
+def fuse_depths(
+    depths, cameras, *, lo: np.ndarray, hi: np.ndarray, voxel: float, trunc_voxels: float = 4.0, min_weight: int = 1
+):
     """TSDF of depth maps (camera z, metres; non-finite or under 0.1 m: none) over the box ``lo..hi``.
 
     Returns ``(tsdf (X, Y, Z) float32 in [-1, 1] (1 where unobserved), observed (X, Y, Z) bool)``;
-    voxel ``(i, j, k)`` sits at ``lo + (i, j, k) * voxel``.
+    voxel ``(i, j, k)`` sits at ``lo + (i, j, k) * voxel``; a voxel is observed with at least
+    ``min_weight`` samples (more than one keeps the slivers a single noisy view leaves in free space,
+    at depth edges, out of the surface).
     """
     shape = tuple(int(x) for x in np.ceil((hi - lo) / voxel) + 1)
     n_vox = int(np.prod(shape))
@@ -83,7 +100,7 @@ def fuse_depths(depths, cameras, *, lo: np.ndarray, hi: np.ndarray, voxel: float
             n_pending += int(keep.sum())
         if n_pending > 20_000_000 or k == len(cameras) - 1:
             flush()
-    seen = w_sum > 0
+    seen = w_sum >= max(min_weight, 1) if min_weight > 1 else w_sum > 0
     tsdf = np.ones(n_vox, dtype=np.float32)
     tsdf[seen] = tsdf_sum[seen] / w_sum[seen]
     return tsdf.reshape(shape), seen.reshape(shape)
@@ -121,9 +138,15 @@ def tsdf_mesh(
     trunc_voxels: float = 4.0,
     seed: int = 0,
     depths: list | None = None,
+    warp: float = 0.0,
+    scale: float = 0.0,
+    min_weight: int = 1,
 ):
     """TSDF fusion of noisy ray-cast depth (projective distance) and marching cubes.
 
+    Noise: ``white`` (+ ``quad`` x depth²) per pixel, a smooth per-view bias of amplitude ``bias``,
+    a per-view depth scale error of mean ``scale``, and ``warp``: the amplitude of a smooth deformation
+    of the world (wavelengths 1.5-4 m) that every view sees alike, so fusion does not average it out.
     Returns ``(vertices, faces)``; faces look into free space.
     """
     rng = np.random.default_rng(seed + 7)
@@ -131,11 +154,22 @@ def tsdf_mesh(
     lo = np.asarray(scene.room_lo, float) - pad
     hi = np.asarray(scene.room_hi, float) + pad
     planes = plane_table(scene)
+    field = _warp_field(warp, np.random.default_rng(seed + 11)) if warp > 0 else None
+    scale_rng = np.random.default_rng(seed + 13)
     noisy = []
     for k, cam in enumerate(cameras):
         depth = depths[k] if depths is not None else render_view(scene, cam, planes)[0]
-        noisy.append(noisy_depth(depth, cam, rng, white, quad, bias))
-    vol, seen = fuse_depths(noisy, cameras, lo=lo, hi=hi, voxel=voxel, trunc_voxels=trunc_voxels)
+        z = noisy_depth(depth, cam, rng, white, quad, bias)
+        if scale > 0:
+            # a depth scale error of this view (mean ``scale``): surfaces sit off their planes systematically
+            z = z * (1.0 + scale_rng.normal(scale, 0.5 * scale))
+        if field is not None:
+            # the same smooth deformation of the world in every view: it survives fusion as drift
+            dirs, zc = cam.world_rays()
+            p = cam.centre + (depth.ravel() / zc)[:, None] * dirs
+            z = z + (field(p) * zc).reshape(z.shape)
+        noisy.append(z)
+    vol, seen = fuse_depths(noisy, cameras, lo=lo, hi=hi, voxel=voxel, trunc_voxels=trunc_voxels, min_weight=min_weight)
     verts, faces = extract_surface(vol, seen, lo=lo, voxel=voxel)
     # keep the surface inside the room (a voxel of slack for noise)
     inside = np.all(

@@ -2,7 +2,7 @@
 
     python bench/run_bench.py                 # writes BENCHMARKS.md (about 15 minutes on 2 cores)
     python bench/run_bench.py --quick         # one small scene, for a smoke run
-    python bench/run_bench.py --scenes small:0,small:1,medium:0 --large large:0   # what BENCHMARKS.md shows
+    python bench/run_bench.py --scenes small:0,small:1,medium:0 --large large:0 --hard hard:0   # BENCHMARKS.md
 
 Needs the bench extra: pip install -e ".[bench,synthetic]".
 
@@ -13,7 +13,11 @@ reached: ``fast_simplification.simplify(target_count=F)`` and pymeshlab
 ``meshing_decimation_quadric_edge_collapse(targetfacenum=F, planarquadric=True, preserveboundary=True)``,
 with F tuned until the vertex count matches within 2%.  Every tool runs 3 times in its own process; the table
 gives the median compute seconds and the largest peak RSS.  ``--large`` scenes (~3M vertices) are timed for
-refine alone, in one process and with the default workers.
+refine alone, in one process and with the default workers.  ``--hard`` scenes (the "hard" preset: 1 cm voxel,
+white noise of a voxel, smooth per-view bias and world warp of several voxels, ~1M vertices) are refined with
+their GT planes (``gt_planes.json``) and with the twin variant (``gt_planes_twins.json``: also the hidden faces
+coplanar with visible ones), the peers at the same vertex count, all scored on the GT planes' interiors, with
+refine's coverage of each big GT plane (``bench/hard_score.py`` scores one scene on its own).
 
 Metrics (planemesh.metrics): planar vertices, RMS distance to their plane of planar vertices and of uniform
 surface samples near the planes (by area: fair between dense and sparse meshes), area-weighted normal
@@ -58,7 +62,7 @@ from planemesh import (  # noqa: E402
 )
 from planemesh.metrics import mesh_quality, planar_reference, scene_metrics  # noqa: E402
 from planemesh.regions import planar_face_labels  # noqa: E402
-from planemesh.synth import SCENE_SIZES, build_scene, random_room  # noqa: E402
+from planemesh.synth import build_scene, random_room, scene_preset  # noqa: E402
 
 
 def run_worker(*args) -> dict:
@@ -112,7 +116,13 @@ def quality_row(name, mesh, refs, gt_mesh, timing=None):
     )
     if refs.get("gt") is not None:
         g = mesh_quality((v, f), gt_planar=refs["gt"], radius=0.01)
-        row.update({"planar_rms_gt": g["planar_rms_area"], "normals_gt": g["normal_consistency"]})
+        row.update(
+            {
+                "planar_rms_gt": g["planar_rms_area"],
+                "normals_gt": g["normal_consistency"],
+                "planar_vertices_gt": g["planar_vertices"],
+            }
+        )
     sm = scene_metrics((v, f), gt_mesh)
     row.update({"f5": sm["fscore@5cm"], "f2": sm["fscore@2cm"]})
     if timing:
@@ -155,14 +165,7 @@ def bench_input(name, mesh_path, work, gt=None, log=print):
         rows.append(
             {**rows[-1], "tool": "planemesh refine (1 process)", "seconds": t1["seconds"], "peak_mb": t1["peak_mb"]}
         )
-    target = tm["vertices"]
-    for tool, label in (("fast_simplification", "fast_simplification"), ("pymeshlab", "pymeshlab quadric (planar)")):
-        out = work / f"{name}.{tool}.ply"
-        faces = match_faces(tool, mesh_path, out, target, len(mesh.faces))
-        t = timed(tool, mesh_path, out, "--faces", faces)
-        log(f"  {tool}: {t['vertices']:,} vertices, {t['seconds']:.2f} s")
-        m = load_mesh(out)
-        rows.append(quality_row(label, (m.vertices, m.faces), refs, gt_mesh, t))
+    rows += peer_rows(name, mesh_path, mesh, tm["vertices"], work, refs, gt_mesh, log)
     return {
         "name": name,
         "input_vertices": len(mesh.vertices),
@@ -175,12 +178,77 @@ def bench_input(name, mesh_path, work, gt=None, log=print):
 def make_scene(size, seed, cache: Path):
     d = cache / f"{size}_{seed}"
     if not (d / "recon_mesh.ply").exists():
-        _, voxel, views = SCENE_SIZES[size]
-        build_scene(random_room(seed, size), voxel=voxel, n_views=views, out=d, images=False, seed=seed)
+        preset = scene_preset(size)
+        build_scene(random_room(seed, size), out=d, images=False, seed=seed, twins=size == "hard", **preset)
     gplanes = read_planes(d / "gt_planes.json")
     gt = load_mesh(d / "gt_mesh.ply")
     gfp = np.load(d / "gt_face_plane.npy").astype(np.int64)
     return d / "recon_mesh.ply", (gt.vertices, gt.faces, gfp, gplanes)
+
+
+def peer_rows(name, mesh_path, mesh, target, work, refs, gt_mesh, log=print) -> list[dict]:
+    """fast_simplification and pymeshlab at ``target`` vertices (within 2%), timed and scored."""
+    rows = []
+    for tool, label in (("fast_simplification", "fast_simplification"), ("pymeshlab", "pymeshlab quadric (planar)")):
+        out = work / f"{name}.{tool}.ply"
+        faces = match_faces(tool, mesh_path, out, target, len(mesh.faces))
+        t = timed(tool, mesh_path, out, "--faces", faces)
+        log(f"  {tool}: {t['vertices']:,} vertices, {t['seconds']:.2f} s")
+        m = load_mesh(out)
+        rows.append(quality_row(label, (m.vertices, m.faces), refs, gt_mesh, t))
+    return rows
+
+
+def bench_hard(size, seed, cache: Path, work: Path, log=print) -> dict:
+    """The hard reconstruction with its GT planes and with the twin variant (hidden coplanar faces listed):
+    refine and the peers at its vertex count, scored on the GT planes' interiors, plus per big GT plane
+    the share refined and the patches it went in."""
+    from hard_score import coverage, gt_plane_areas
+
+    mesh_path, (gv, gf, gfp, gplanes) = make_scene(size, seed, cache)
+    d = mesh_path.parent
+    mesh = load_mesh(mesh_path)
+    gt_ref = planar_reference(gv, gf, gfp, gplanes)
+    areas = gt_plane_areas(load_mesh(d / "gt_mesh.ply"), gfp, len(gplanes))
+    variants = []
+    peers = None
+    for planes_file in ("gt_planes.json", "gt_planes_twins.json"):
+        name = f"{size}_{seed}.{Path(planes_file).stem}"
+        planes = read_planes(d / planes_file)
+        res = refine(mesh, planes)
+        labels = planar_face_labels(mesh.faces, res.input_vertex_plane)
+        refs = {"own": planar_reference(mesh.vertices, mesh.faces, labels, planes, max_distance=0.01), "gt": gt_ref}
+        rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, (gv, gf))]
+        tm = timed("planemesh", mesh_path, work / f"{name}.planemesh.ply", "--planes", d / planes_file)
+        log(f"  {planes_file}: planemesh {tm['vertices']:,} vertices, {tm['seconds']:.2f} s")
+        pm = load_mesh(work / f"{name}.planemesh.ply")
+        label = f"planemesh refine ({tm['workers']} process{'es' if tm['workers'] > 1 else ''})"
+        rows.append(quality_row(label, (pm.vertices, pm.faces), refs, (gv, gf), tm))
+        if peers is None or abs(peers[0] / tm["vertices"] - 1) > 0.02:  # the peers know no planes: once
+            peers = (tm["vertices"], peer_rows(f"{size}_{seed}", mesh_path, mesh, tm["vertices"], work, refs, (gv, gf)))
+        else:  # the same peer meshes, scored against this variant's "own" reference
+            peers = (peers[0], [_rescore(r, work / f"{size}_{seed}.{_tool(r)}.ply", refs, (gv, gf)) for r in peers[1]])
+        rows += peers[1]
+        cov = coverage(res, gplanes, gt_ref, areas, mesh)
+        variants.append({"planes": planes_file, "n_planes": len(planes), "rows": rows, "coverage": cov,
+                         "patches_refined": res.n_patches_refined, "twins": _twin_pairs(res)})  # fmt: skip
+    return {"name": f"{size}_{seed}", "input_vertices": len(mesh.vertices), "variants": variants}
+
+
+def _tool(row) -> str:
+    return "fast_simplification" if row["tool"].startswith("fast") else "pymeshlab"
+
+
+def _rescore(row, path, refs, gt_mesh) -> dict:
+    m = load_mesh(path)
+    timing = {"seconds": row["seconds"], "peak_mb": row["peak_mb"]}
+    return quality_row(row["tool"], (m.vertices, m.faces), refs, gt_mesh, timing)
+
+
+def _twin_pairs(res) -> int:
+    """Planes that share a twin group with another plane."""
+    g = res.twin_group
+    return int(sum((g == x).sum() > 1 for x in g.tolist()))
 
 
 def tile(mesh_path, planes_path, copies, out_dir: Path):
@@ -244,6 +312,57 @@ def fmt_table(result) -> list[str]:
     return lines
 
 
+def hard_section(h) -> list[str]:
+    """The hard reconstruction's tables: every tool per planes variant, then refine's big-plane coverage."""
+    lines = [
+        "",
+        f"## {h['name']}: the hard reconstruction ({h['input_vertices']:,} input vertices; GT planes, "
+        "then GT planes plus the hidden twin faces)",
+        "",
+        "1 cm voxel, white depth noise of a voxel, a smooth per-view bias peaking at 2.6 voxels, a 0.3% depth "
+        "scale error per view and a smooth world warp of 1.5 voxels (`planemesh.synth.noise_preset('hard')`). "
+        "Refine gets the scene's `gt_planes.json` (member points: the sparse points of each plane), or "
+        "`gt_planes_twins.json`, which also lists the faces hidden against a coplanar visible one, facing "
+        "away (a box's bottom on the table), without points. Planar vertices and normals on the GT planes' "
+        "interiors (1 cm).",
+        "",
+    ]
+    for var in h["variants"]:
+        rows = var["rows"]
+        base = rows[0]["planar_vertices_gt"]
+        lines += [
+            f"### {var['planes']} ({var['n_planes']} planes; {var['twins']} in twin groups)",
+            "",
+            "| tool | vertices | planar vertices (GT) | of the input's | normals GT | planar RMS GT, area (mm) | "
+            "normals own | F@5cm | F@2cm | open edges | non-manifold | median s | peak MB |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in rows:
+            lines.append(
+                f"| {r['tool']} | {r['vertices']:,} | {r['planar_vertices_gt']:,} | "
+                f"{100 * r['planar_vertices_gt'] / max(base, 1):.1f}% | {r['normals_gt']:.4f} | "
+                f"{1000 * r['planar_rms_gt']:.3f} | {r['normals_own']:.4f} | {r['f5']:.3f} | {r['f2']:.3f} | "
+                f"{r['open']:,} | {r['non_manifold']:,} | "
+                + (f"{r['seconds']:.2f} | {r['peak_mb']:.0f} |" if "seconds" in r else "– | – |")
+            )
+        lines += [
+            "",
+            "Big GT planes (over 1 m²), refine's output: the share of the plane's interior that the input "
+            "reconstructs (an input face within 2 cm) lying on refined faces of that plane, on its largest "
+            "refined patch, and the patches it went in.",
+            "",
+            "| plane | m² | refined | largest patch | patches |",
+            "|---|---|---|---|---|",
+        ]
+        for c in var["coverage"]:
+            lines.append(
+                f"| {c['label']} | {c['area_m2']:.2f} | {100 * c['covered']:.1f}% | "
+                f"{100 * c['largest_patch']:.1f}% | {c['patches']} |"
+            )
+        lines.append("")
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", default=str(HERE / ".cache"))
@@ -256,6 +375,11 @@ def main() -> None:
         "--large",
         default="",
         help="comma-separated size:seed scenes timed for refine only (one process and the default), e.g. large:0",
+    )
+    ap.add_argument(
+        "--hard",
+        default="",
+        help="comma-separated size:seed hard reconstructions scored with their GT planes and twin planes, e.g. hard:0",
     )
     a = ap.parse_args()
     cache = Path(a.cache)
@@ -301,11 +425,17 @@ def main() -> None:
         large.append({"name": f"{size}_{seed}", "vertices": n_in, "one": one, "auto": auto})
         print(f"  {n_in:,} vertices: {one['seconds']:.2f} s (1 process), {auto['seconds']:.2f} s ({auto['workers']})")
 
+    hard = []
+    for spec in [x for x in a.hard.split(",") if x]:
+        size, seed = spec.split(":")[0], int(spec.split(":")[1])
+        print(f"hard scene {size}_{seed}")
+        hard.append(bench_hard(size, seed, cache, work))
+
     lines = [
         "# Benchmarks",
         "",
         f"Made by `python bench/run_bench.py{' --quick' if a.quick else ' --scenes ' + a.scenes}"
-        f"{' --large ' + a.large if a.large else ''}` on "
+        f"{' --large ' + a.large if a.large else ''}{' --hard ' + a.hard if a.hard else ''}` on "
         f"{datetime.date.today()} "
         f"({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}); "
         "all numbers below come from that one run.",
@@ -368,6 +498,8 @@ def main() -> None:
                     f"| {g['name']} | {g['vertices']:,} | {t['vertices']:,} | {t['workers']} | {t['seconds']:.2f} | "
                     f"{t['peak_mb']:.0f} | {1e5 * t['seconds'] / g['vertices']:.3f} |"
                 )
+    for h in hard:
+        lines += hard_section(h)
     out = Path(a.out)
     tail = ""
     if out.exists():  # keep the sections other benchmarks wrote (gsplane-train ...)
@@ -375,7 +507,9 @@ def main() -> None:
         at = old.find("\n## gsplane-train")
         tail = old[at:] if at >= 0 else ""
     out.write_text("\n".join(lines) + "\n" + tail)
-    (cache / "results.json").write_text(json.dumps({"results": results, "scaling": scaling, "large": large}, indent=1))
+    (cache / "results.json").write_text(
+        json.dumps({"results": results, "scaling": scaling, "large": large, "hard": hard}, indent=1)
+    )
     print(f"wrote {a.out}")
 
 

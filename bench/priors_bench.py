@@ -2,13 +2,17 @@
 
     python bench/priors_bench.py                       # small scenes, seeds 0 1 2, normals from depth
     python bench/priors_bench.py --speed               # plus the speed case: 100 views at 320x240
+    python bench/priors_bench.py --rgb-only            # the RGB-only export: no depths, no normals (stereo)
 
 Recall: GT planes larger than --min-gt-area (0.5 m², the issue's protocol) with a predicted plane
 within 3 degrees and 2 cm (median distance of the GT plane's surface points to the predicted
 plane).  Spurious: predicted planes whose member points lie within 2 cm (median) of no GT plane
 that is within 3 degrees.  Coverage: GT planar pixels (ray-cast plane ids) inside some plane
 instance, over all views.  Normals are computed from the depth maps (``--normals depth``), not
-taken from the scenes' exact normal maps, and proposals are the classical default.
+taken from the scenes' exact normal maps, and proposals are the classical default.  With
+``--rgb-only`` the scenes are written without depth and normal maps (COLMAP text, images and the
+sparse points, as an ordinary COLMAP run gives) and the priors take the default path for such data:
+plane-sweep stereo depth, normals from it.
 """
 
 from __future__ import annotations
@@ -73,16 +77,21 @@ def main() -> None:
     ap.add_argument("--min-gt-area", type=float, default=0.5)
     ap.add_argument("--speed", action="store_true", help="also time 100 views at 320x240 with ~100k points")
     ap.add_argument("--runs", type=int, default=3, help="runs of the speed case (median reported)")
+    ap.add_argument("--rgb-only", action="store_true", help="scenes without depth or normal maps (stereo depth)")
+    ap.add_argument("--width", type=int, default=320, help="image width of the scenes (height 3/4 of it)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="priors_bench_"))
     rows = []
     for seed in args.seeds:
         scene = random_room(seed, args.size)
         out = tmp / f"{args.size}_{seed}"
-        built = build_scene(scene, voxel=0.03, n_views=args.views, out=out, width=320, height=240, seed=seed)
+        built = build_scene(
+            scene, voxel=0.03, n_views=args.views, out=out, width=args.width, height=args.width * 3 // 4, seed=seed,
+            maps=not args.rgb_only,
+        )  # fmt: skip
         ds = load_dataset(out)
         t0 = time.perf_counter()
-        res = compute_priors(ds, normals_dir="depth", keep_masks=True)
+        res = compute_priors(ds, normals_dir=None if args.rgb_only else "depth", keep_masks=True)
         dt = time.perf_counter() - t0
         found, big, spurious, n_pred, cover = _score(built, ds, res, args.min_gt_area)
         rows.append((seed, found, big, spurious, n_pred, cover, dt))

@@ -31,7 +31,6 @@ __all__ = ["main", "build_parser"]
 
 
 def _add_priors(sub) -> None:
-    from gsplane_train.lift import LiftConfig
     from gsplane_train.masks import PriorsConfig
 
     p = sub.add_parser(
@@ -47,7 +46,7 @@ def _add_priors(sub) -> None:
         "--normals",
         metavar="DIR|depth",
         help="normal maps by image stem (.npy or PNG, camera frame, OpenCV axes); 'depth': compute them from the "
-        "depth maps (default: the dataset's normals/, else from depth)",
+        "depth maps (default: the dataset's normals/, else from depth, else from plane-sweep stereo on the images)",
     )
     p.add_argument(
         "--masks", metavar="DIR", help="mask proposals by image stem (.npz masks/labels, .npy, PNG label map)"
@@ -68,8 +67,8 @@ def _add_priors(sub) -> None:
     p.add_argument(
         "--min-area",
         type=positive,
-        default=default_of(LiftConfig, "min_area"),
-        help="smallest plane kept, m² (default: %(default)s)",
+        help="smallest plane kept, in squared scene units (default: 1/80 of the squared median view depth, "
+        "0.05 m² in a room seen from 2 m, whatever the model's unit)",
     )
     p.add_argument("--no-overlays", action="store_true", help="do not write the per-view PNGs")
     add_common_options(p)
@@ -108,12 +107,43 @@ def _add_fit(sub) -> None:
     add_common_options(f)
 
 
+def _add_colmap(sub) -> None:
+    from gsplane_train.sfm import SfmConfig
+
+    c = sub.add_parser(
+        "colmap",
+        help="photos in, a posed dataset out (pycolmap structure from motion on the CPU)",
+        description="Register a folder of photos with pycolmap (SIFT, exhaustive or sequential matching, incremental "
+        "mapping, undistortion to PINHOLE) and write DATA/images/, DATA/sparse/0/ and DATA/colmap.json, the input "
+        'of gsplane-train priors and fit. Needs the colmap extra: pip install "gsplane[colmap]".',
+    )
+    c.add_argument("images", help="folder of photos (.jpg, .png, ...; not recursive)")
+    c.add_argument("-o", "--output", required=True, help="dataset folder to write")
+    c.add_argument(
+        "--max-size",
+        type=count,
+        default=default_of(SfmConfig, "max_size"),
+        help="downscale the photos to this longest side in pixels, 0 = keep (default: %(default)s)",
+    )
+    c.add_argument(
+        "--matcher",
+        choices=["auto", "exhaustive", "sequential"],
+        default="auto",
+        help=f"auto: exhaustive up to {default_of(SfmConfig, 'exhaustive_up_to')} photos, else sequential by name "
+        "(default: %(default)s)",
+    )
+    c.add_argument("--camera-model", default=default_of(SfmConfig, "camera_model"), help="COLMAP camera model")
+    c.add_argument("--per-image-camera", action="store_true", help="one camera per photo (mixed devices or zoom)")
+    add_common_options(c)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
         prog="gsplane-train",
         description="GSPlane training: planar priors from posed images, planar Gaussian splatting.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_colmap(sub)
     _add_priors(sub)
     _add_fit(sub)
     return parser
@@ -238,7 +268,34 @@ def _cmd_fit(args) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"priors": _cmd_priors, "fit": _cmd_fit}
+def _cmd_colmap(args) -> int:
+    from gsplane_train.sfm import SfmConfig, run_colmap
+
+    images, out = Path(args.images), Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"{out}: exists and is not a folder")
+    if out.resolve() == images.resolve():
+        raise BadInput(f"{out}: refusing to write the dataset into the photos' folder itself")
+    for part in ("sparse", "images"):
+        if (out / part).exists():
+            raise BadInput(f"{out}: already holds {part}/ (an earlier dataset?); choose an empty -o")
+    cfg = SfmConfig(
+        max_size=args.max_size,
+        matcher=args.matcher,
+        camera_model=args.camera_model,
+        single_camera=not args.per_image_camera,
+    )
+    res = run_colmap(images, out, config=cfg, progress=not args.quiet)
+    if not args.quiet:
+        r = res.report
+        print(
+            f"{images}: {r['registered']} of {r['photos']} photos registered, {r['points']:,} points, "
+            f"reprojection error {r['mean_reprojection_error_px']:.2f} px, {r['seconds']['total']:.0f} s; wrote {out}"
+        )
+    return EXIT_OK
+
+
+_COMMANDS = {"colmap": _cmd_colmap, "priors": _cmd_priors, "fit": _cmd_fit}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -39,6 +39,7 @@ __all__ = [
     "read_normal_map",
     "orient_normals",
     "backproject_depths",
+    "scene_depth",
 ]
 
 log = logging.getLogger(__name__)
@@ -289,6 +290,26 @@ def backproject_depths(ds: Dataset, *, per_view: int = 2000, seed: int = 0) -> t
     if not pts:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.uint8)
     return np.vstack(pts), np.vstack(cols).astype(np.uint8)
+
+
+def scene_depth(points: np.ndarray, views) -> float:
+    """The scene's own length scale: the median, over (up to 40 of) the views, of the median depth of
+    the points each one sees.  Every length default of the priors and the lifting is a fraction of it,
+    so an SfM model in any unit gives the same planes; 1.0 when no view sees a point."""
+    pts = np.asarray(points, dtype=np.float64)
+    if not len(pts) or not len(views):
+        return 1.0
+    step = max(1, len(views) // 40)
+    med = []
+    for v in list(views)[::step]:
+        uv, z = v.project(pts)
+        c = v.camera
+        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
+        ok &= np.isfinite(z)
+        if ok.any():
+            med.append(float(np.median(z[ok])))
+    value = float(np.median(med)) if med else 0.0
+    return value if math.isfinite(value) and value > 0 else 1.0
 
 
 def check_points(ds: Dataset) -> None:

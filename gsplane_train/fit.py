@@ -87,6 +87,21 @@ def _priors(ds, out: Path, priors_dir, written: _Written, progress: bool):
     return planes, labels
 
 
+def _has_priors(out: Path, priors_dir) -> bool:
+    return (Path(priors_dir) if priors_dir else out / "priors").joinpath("planes.json").is_file()
+
+
+def _priors_seconds(out: Path, priors_dir, now: float, *, fresh: bool) -> float:
+    """The priors' time: this run's, or on --resume the one the earlier run recorded in priors.json."""
+    if fresh or priors_dir:
+        return now
+    try:
+        rec = json.loads((out / "priors" / "priors.json").read_text()).get("seconds", {})
+        return now + float(sum(v for v in rec.values() if isinstance(v, (int, float))))
+    except (OSError, ValueError, AttributeError):
+        return now
+
+
 def fit(
     ds: Dataset,
     out: str | Path,
@@ -123,9 +138,11 @@ def _fit(ds, out, written: _Written, config: TrainConfig, priors_dir, resume, re
     times = {}
     t0 = time.perf_counter()
     planes, labels = None, None
-    if config.planar or refine:  # the ablation refines with the priors' planes
+    if config.planar:
         planes, labels = _priors(ds, out, priors_dir, written, progress)
-    times["priors"] = time.perf_counter() - t0
+    elif _has_priors(out, priors_dir):  # the ablation refines with the priors' planes when there are some
+        planes, labels = _priors(ds, out, priors_dir, written, progress)
+    times["priors"] = _priors_seconds(out, priors_dir, time.perf_counter() - t0, fresh=state is None)
     model = init_model(ds, labels, planes, planar=config.planar, seed=config.seed)
     trainer = Trainer(ds, model, config)
     if state is not None:
@@ -134,9 +151,8 @@ def _fit(ds, out, written: _Written, config: TrainConfig, priors_dir, resume, re
     if not written.checkpoint_before:
         written.mark(ckpt)
     out.mkdir(parents=True, exist_ok=True)
-    t1 = time.perf_counter()
     trainer.train(progress=progress, checkpoint=ckpt)
-    times["train"] = time.perf_counter() - t1
+    times["train"] = trainer.train_seconds  # every run's, across --resume
     with StagedFolder(out) as stage:
         report = _finish(ds, trainer, planes, config, stage.path, refine, progress, times)
         commit(stage)
@@ -185,7 +201,7 @@ def _finish(ds, trainer, planes, config, stage: Path, refine: bool, progress: bo
         "planes": 0 if opt_planes is None else len(opt_planes),
         "mesh": {"vertices": int(len(v)), "faces": int(len(f))},
         "refine": refine_report,
-        "seconds": {k: round(x, 2) for k, x in times.items()},
+        "seconds": {k: round(x, 2) for k, x in times.items()} | {"total": round(sum(times.values()), 2)},
         "config": asdict(config),
         "history": trainer.history,
     }

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
@@ -33,6 +33,7 @@ from scipy.spatial import ConvexHull, cKDTree
 from planemesh.fitting import fit_plane_lstsq, fit_plane_ransac
 from planemesh.planes import Plane, PlaneSet, spread_basis
 
+from .data import scene_depth
 from .errors import DatasetError, MissingDependencyError
 from .masks import PlaneMasks, kmeans2
 
@@ -48,6 +49,11 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+# scene-relative length defaults as fractions of the scene depth (3 cm, 0.05 m² and 1 cm at 2 m)
+OCCLUSION_FRACTION = 0.015
+AREA_FRACTION = 1 / 80
+RANSAC_FLOOR_FRACTION = 0.005
+
 
 @dataclass(frozen=True)
 class LiftConfig:
@@ -56,30 +62,52 @@ class LiftConfig:
     Attributes:
         knn: spatial neighbours per point in the candidate graph.
         pairs_per_view: random same-instance partners per point and view in the candidate graph.
-        occlusion_tol: metres a point may lie off the view's depth map and still count as seen.
+        occlusion_tol: how far a point may lie off the view's depth map and still count as seen, in
+            scene units; None: 1.5% of the scene depth (:func:`data.scene_depth`; 3 cm at 2 m).
         occlusion_rel: plus this fraction of its depth.
         kmeans_gap: without depth, K-means(2) on depths drops the far cluster only when the gap
             between the clusters exceeds this fraction of the near cluster's median depth.
         resolution: Leiden modularity resolution.
-        ransac_threshold: inlier distance (metres) of the per-community RANSAC; 0 = 1% of the
-            median camera-to-point distance, at least 1 cm.
+        ransac_threshold: inlier distance (scene units) of the per-community RANSAC; 0 = 1% of the
+            median camera-to-point distance, at least 0.5% of the scene depth (1 cm at 2 m).
         merge_angle_deg: planes closer than this in normal are merge candidates.
         min_points: smallest plane kept, in member points.
-        min_area: smallest plane kept, in square metres of its members' convex hull.
+        min_area: smallest plane kept, by its members' convex hull, in square scene units; None:
+            1/80 of the squared scene depth (0.05 m² at 2 m).
         seed: random seed (pair sampling, RANSAC, Leiden).
     """
 
     knn: int = 10
     pairs_per_view: int = 1
-    occlusion_tol: float = 0.03
+    occlusion_tol: float | None = None
     occlusion_rel: float = 0.02
     kmeans_gap: float = 0.1
     resolution: float = 1.0
     ransac_threshold: float = 0.0
     merge_angle_deg: float = 3.0
     min_points: int = 30
-    min_area: float = 0.05
+    min_area: float | None = None
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("occlusion_tol", "min_area"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise DatasetError(f"{name}: expected a non-negative number or None (scene-relative), got {value}")
+
+    def at_scale(self, depth: float) -> LiftConfig:
+        """This configuration with its scene-relative lengths (None) fixed for a scene of median view depth ``depth``."""
+        return replace(
+            self,
+            occlusion_tol=OCCLUSION_FRACTION * depth if self.occlusion_tol is None else self.occlusion_tol,
+            min_area=AREA_FRACTION * depth * depth if self.min_area is None else self.min_area,
+        )
+
+    def resolved(self, points, views) -> LiftConfig:
+        """:meth:`at_scale` at the scene depth of ``points`` seen by ``views`` (itself when nothing is relative)."""
+        if self.occlusion_tol is not None and self.min_area is not None:
+            return self
+        return self.at_scale(scene_depth(points, views))
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,8 +133,8 @@ def instance_labels(
     points: np.ndarray, views, masks: list[PlaneMasks], *, depths=None, config: LiftConfig | None = None
 ) -> np.ndarray:
     """``[N, V]`` int32: the instance of view v each point falls in (after occlusion filtering), -1 none."""
-    cfg = config or LiftConfig()
     pts = np.asarray(points, dtype=np.float64)
+    cfg = (config or LiftConfig()).resolved(pts, views)
     labels = np.full((len(pts), len(views)), -1, dtype=np.int32)
     for v, (view, pm) in enumerate(zip(views, masks)):
         h, w = pm.instance.shape
@@ -257,8 +285,8 @@ def lift_planes(
     Returns:
         Planes and per-point labels.
     """
-    cfg = config or LiftConfig()
     pts = _check_points(points)
+    cfg = (config or LiftConfig()).resolved(pts, views)
     if len(views) != len(masks):
         raise DatasetError(f"masks: {len(masks)} plane-mask maps for {len(views)} views")
     labels = instance_labels(pts, views, masks, depths=depths, config=cfg)
@@ -278,8 +306,9 @@ def lift_from_labels(
     points: np.ndarray, views, labels: np.ndarray, *, config: LiftConfig | None = None, voxel_size: float | None = None
 ) -> LiftResult:
     """Steps 2-3 of the lifting from the ``[N, V]`` point-instance labels of :func:`instance_labels`."""
-    cfg = config or LiftConfig()
     pts = _check_points(points)
+    depth = scene_depth(pts, views)
+    cfg = (config or LiftConfig()).resolved(pts, views)
     if labels.shape != (len(pts), len(views)):
         raise DatasetError(f"labels: expected shape {(len(pts), len(views))}, got {labels.shape}")
     n = len(pts)
@@ -296,7 +325,7 @@ def lift_from_labels(
         dist = np.median(
             np.min(np.linalg.norm(pts[:, None, :] - centres[None, :: max(1, len(views) // 20)], axis=2), axis=1)
         )
-        thr = max(0.01, 0.01 * float(dist))
+        thr = max(RANSAC_FLOOR_FRACTION * depth, 0.01 * float(dist))
     rng_seed = cfg.seed
     cand = []  # (equation, member point ids)
     ids_all, counts = np.unique(comm[comm >= 0], return_counts=True)

@@ -27,8 +27,9 @@ They overlap, as SAM's multi-granularity masks do, and step 3 resolves the overl
 from __future__ import annotations
 
 import logging
+import math
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,7 @@ __all__ = [
     "PlaneMasks",
     "normals_from_depth",
     "classical_proposals",
+    "segment_labels",
     "load_mask_proposals",
     "planar_masks",
     "kmeans2",
@@ -50,6 +52,16 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+# scene-relative length defaults, as fractions of the scene depth (data.scene_depth); they give the
+# metric values of before in a room seen from 2 m (2 cm, 2 mm)
+OFFSET_FRACTION = 0.01
+DEPTH_NOISE_FRACTION = 0.001
+
+
+def _median_depth(depth) -> float:
+    d = None if depth is None else np.asarray(depth)[np.asarray(depth) > 0]
+    return float(np.median(d)) if d is not None and len(d) else 1.0
 
 
 @dataclass(frozen=True)
@@ -61,8 +73,15 @@ class PriorsConfig:
         ratio: fraction of a proposal's pixels that must agree for it to be a plane (paper: 0.7).
         sigma: proposals larger than this many pixels that fail the rule are split by K-means(2) (paper: 200).
         min_pixels: smallest plane instance kept, in pixels; 0 = 0.1% of the image.
-        offset_tol: metres a pixel's plane offset may differ from the proposal's (with depth only).
+        offset_tol: how far a pixel's plane offset may differ from the proposal's (with depth only), in
+            scene units; None: 1% of the scene depth (:func:`data.scene_depth`; 2 cm in a 2 m room).
         offset_rel: plus this fraction of the pixel's depth.
+        depth_noise: absolute part of the depth-to-normal fit's residual test, in scene units; None:
+            0.1% of the scene depth (2 mm in a 2 m room).
+        fill_unknown: sparse normals (stereo): a proposal's pixels without a normal join the plane
+            instance that holds at least ``ratio`` of its known pixels, when it has at least
+            ``fill_min_known`` of them known.
+        fill_min_known: see ``fill_unknown``.
         normal_window: window (pixels) of the depth-to-normal fit; 0 = image height / 32, at least 5.
         felzenszwalb_scale: scale of the RGB segmentation (larger = fewer, larger segments).
         normal_scale: scale of the normal-map segmentation.
@@ -72,11 +91,14 @@ class PriorsConfig:
     ratio: float = 0.7
     sigma: int = 200
     min_pixels: int = 0
-    offset_tol: float = 0.02
+    offset_tol: float | None = None
     offset_rel: float = 0.01
     normal_window: int = 0
     felzenszwalb_scale: float = 200.0
     normal_scale: float = 300.0
+    depth_noise: float | None = None
+    fill_unknown: bool = False
+    fill_min_known: float = 0.15
 
     def __post_init__(self) -> None:
         if not 0 < self.alpha < 1:
@@ -85,6 +107,18 @@ class PriorsConfig:
             raise PriorsError(f"ratio: expected a value in (0, 1], got {self.ratio}")
         if self.sigma < 0 or self.min_pixels < 0:
             raise PriorsError("sigma, min_pixels: expected non-negative pixel counts")
+        for name in ("offset_tol", "depth_noise"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise PriorsError(f"{name}: expected a non-negative length or None (scene-relative), got {value}")
+
+    def at_scale(self, depth: float) -> PriorsConfig:
+        """This configuration with its scene-relative lengths (None) fixed for a scene of median view depth ``depth``."""
+        return replace(
+            self,
+            offset_tol=OFFSET_FRACTION * depth if self.offset_tol is None else self.offset_tol,
+            depth_noise=DEPTH_NOISE_FRACTION * depth if self.depth_noise is None else self.depth_noise,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,17 +146,21 @@ class PlaneMasks:
 # normals
 
 
-def normals_from_depth(depth: np.ndarray, rays: np.ndarray, *, window: int = 0) -> np.ndarray:
+def normals_from_depth(
+    depth: np.ndarray, rays: np.ndarray, *, window: int = 0, noise: float | None = None
+) -> np.ndarray:
     """Camera-frame unit normals ``[H, W, 3]`` from a depth map by a windowed plane fit (PCA).
 
     Args:
         depth: ``[H, W]`` depth along z in metres, 0 = unknown.
         rays: ``[H, W, 3]`` camera rays with z = 1 (``View.rays()``).
         window: fit window in pixels; 0 = ``max(5, H // 32)``.
+        noise: absolute part of the residual test, in the depth's units; None: 0.1% of the map's
+            median depth (2 mm at 2 m).
 
     Returns:
         Normals facing the camera; 0 where the depth is unknown, the window is mostly empty or its
-        points are not a plane within 0.5% of the depth + 2 mm (RMS) (depth jumps, creases).
+        points are not a plane within 0.5% of the depth + ``noise`` (RMS) (depth jumps, creases).
     """
     depth = np.asarray(depth, dtype=np.float64)
     h, w = depth.shape
@@ -157,7 +195,8 @@ def normals_from_depth(depth: np.ndarray, rays: np.ndarray, *, window: int = 0) 
         n = np.einsum("hwij,hwj->hwi", shifted, n)
         n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
     resid = np.sqrt(np.maximum(np.einsum("hwi,hwij,hwj->hw", n, cov, n), 0.0))
-    ok = (depth > 0) & (s0 > 0.5) & (resid < 0.005 * depth + 0.002)
+    noise = DEPTH_NOISE_FRACTION * _median_depth(depth) if noise is None else noise
+    ok = (depth > 0) & (s0 > 0.5) & (resid < 0.005 * depth + noise)
     n[~ok] = 0.0
     flip = np.einsum("hwc,hwc->hw", n, rays) > 0
     n[flip] *= -1
@@ -203,32 +242,34 @@ def classical_proposals(
     rgb: np.ndarray, normals: np.ndarray | None = None, *, config: PriorsConfig | None = None
 ) -> list[Proposal]:
     """Mask proposals without network weights: graph-based segmentations of the RGB image and of the normals."""
+    cfg = config or PriorsConfig()
+    h, w = rgb.shape[:2]
+    min_size = max(20, h * w // 2000)
+    out = _from_labels(segment_labels(np.asarray(rgb, dtype=np.float64) / 255.0, cfg.felzenszwalb_scale), min_size)
+    if normals is not None:
+        lab = segment_labels((np.asarray(normals, dtype=np.float64) + 1.0) * 127.5, cfg.normal_scale)
+        lab = np.where(np.any(normals != 0, axis=-1), lab, 0)
+        out += _from_labels(lab, min_size)
+    return out
+
+
+def segment_labels(img: np.ndarray, scale: float) -> np.ndarray:
+    """``[H, W]`` labels >= 1 of a graph-based segmentation (Felzenszwalb & Huttenlocher) of ``img``
+    ``[H, W, C]``; images over 200 px are segmented at half resolution (4x faster; no fine detail needed)."""
     try:
         from skimage.segmentation import felzenszwalb
     except ImportError:  # pragma: no cover - scikit-image comes with the train extra
         from planemesh.errors import MissingDependencyError
 
         raise MissingDependencyError(
-            'classical mask proposals need scikit-image: pip install "gsplane[train]"'
+            'classical segmentations need scikit-image: pip install "gsplane[train]"'
         ) from None
-    cfg = config or PriorsConfig()
-    h, w = rgb.shape[:2]
-    # images over 200 px are segmented at half resolution (4x faster; proposals need no fine detail)
+    h, w = img.shape[:2]
     f = 2 if max(h, w) > 200 else 1
-
-    def segment(img, scale):
-        small = img[: h - h % f, : w - w % f].reshape(h // f, f, w // f, f, -1).mean(axis=(1, 3))
-        lab = felzenszwalb(small, scale=scale, sigma=0.8, min_size=max(20, h * w // (2000 * f * f)))
-        full = np.repeat(np.repeat(lab, f, axis=0), f, axis=1)
-        return np.pad(full, ((0, h - full.shape[0]), (0, w - full.shape[1])), mode="edge") + 1
-
-    min_size = max(20, h * w // 2000)
-    out = _from_labels(segment(np.asarray(rgb, dtype=np.float64) / 255.0, cfg.felzenszwalb_scale), min_size)
-    if normals is not None:
-        lab = segment((np.asarray(normals, dtype=np.float64) + 1.0) * 127.5, cfg.normal_scale)
-        lab = np.where(np.any(normals != 0, axis=-1), lab, 0)
-        out += _from_labels(lab, min_size)
-    return out
+    small = img[: h - h % f, : w - w % f].reshape(h // f, f, w // f, f, -1).mean(axis=(1, 3))
+    lab = felzenszwalb(small, scale=scale, sigma=0.8, min_size=max(20, h * w // (2000 * f * f)))
+    full = np.repeat(np.repeat(lab, f, axis=0), f, axis=1)
+    return np.pad(full, ((0, h - full.shape[0]), (0, w - full.shape[1])), mode="edge") + 1
 
 
 def load_mask_proposals(path: str | Path, shape: tuple[int, int]) -> list[Proposal]:
@@ -398,6 +439,8 @@ def planar_masks(
         The view's mutually exclusive plane instances.
     """
     cfg = config or PriorsConfig()
+    if cfg.offset_tol is None or cfg.depth_noise is None:
+        cfg = cfg.at_scale(_median_depth(depth))
     normals = np.asarray(normals, dtype=np.float64)
     h, w = normals.shape[:2]
     min_px = cfg.min_pixels or max(20, h * w // 1000)
@@ -442,7 +485,31 @@ def planar_masks(
             if len(rest) > max(cfg.sigma, min_px):
                 queue.append(rest)
     merged = _merge(cands, cfg, use_depth, max(2, h // 80))
-    return _exclusive(merged, normals, nvalid, pts if use_depth else None, cfg, (h, w), min_px, len(proposals))
+    pm = _exclusive(merged, normals, nvalid, pts if use_depth else None, cfg, (h, w), min_px, len(proposals))
+    if cfg.fill_unknown and pm.n_planes:
+        _fill_unknown(pm.instance, proposals, nvalid, cfg)
+    return pm
+
+
+def _fill_unknown(inst: np.ndarray, proposals: list[Proposal], nvalid: np.ndarray, cfg: PriorsConfig) -> None:
+    """In place: the pixels without a normal of each proposal whose known pixels mostly (``ratio``)
+    carry one instance take that instance (largest proposals first, so smaller ones refine them)."""
+    order = sorted(range(len(proposals)), key=lambda i: -int(proposals[i][2].sum()))
+    for i in order:
+        y0, x0, crop = proposals[i]
+        sub = inst[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]]
+        known = crop & nvalid[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]]
+        n_known = int(known.sum())
+        if n_known < cfg.fill_min_known * crop.sum() or n_known == 0:
+            continue
+        lab = sub[known]
+        lab = lab[lab >= 0]
+        if not len(lab):
+            continue
+        top = np.bincount(lab).argmax()
+        if (lab == top).sum() < cfg.ratio * n_known:
+            continue
+        sub[crop & ~nvalid[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]] & (sub < 0)] = top
 
 
 def _full(c: _Cand, shape) -> np.ndarray:

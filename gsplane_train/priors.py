@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +21,7 @@ from planemesh.planes import write_planes
 from planemesh.progress import progress_bar
 
 from . import masks as _masks
-from .data import Dataset, find_map
+from .data import Dataset, find_map, scene_depth
 from .errors import DatasetError
 from .lift import LiftConfig, LiftResult, instance_labels, lift_from_labels
 from .masks import (
@@ -32,7 +32,9 @@ from .masks import (
     normals_from_depth,
     overlay,
     planar_masks,
+    segment_labels,
 )
+from .stereo import StereoConfig, segment_planes, stereo_maps
 
 __all__ = ["PriorsResult", "compute_priors", "write_priors"]
 
@@ -70,12 +72,16 @@ def _by_stem(folder: Path, name: str, exts) -> Path | None:
     return find_map(folder, str(stem), exts) or find_map(folder, stem.name, exts)
 
 
+def _from_depth(depth, view, cfg: PriorsConfig) -> np.ndarray:
+    return normals_from_depth(depth, view.rays(), window=cfg.normal_window, noise=cfg.depth_noise)
+
+
 def _view_normals(ds: Dataset, k: int, depth, normals_dir: Path | None, cfg: PriorsConfig):
     view = ds.views[k]
     if normals_dir == "depth":
         if depth is None:
             raise DatasetError(f"{ds.root}: view {view.name} has no depth map to compute normals from")
-        return normals_from_depth(depth, view.rays(), window=cfg.normal_window), "depth"
+        return _from_depth(depth, view, cfg), "depth"
     if normals_dir is not None:
         p = _by_stem(normals_dir, view.name, (".npy", ".png"))
         if p is None:
@@ -92,11 +98,18 @@ def _view_normals(ds: Dataset, k: int, depth, normals_dir: Path | None, cfg: Pri
     if n is not None:
         return n, "dataset"
     if depth is not None:
-        return normals_from_depth(depth, view.rays(), window=cfg.normal_window), "depth"
-    raise DatasetError(
+        return _from_depth(depth, view, cfg), "depth"
+    raise DatasetError(  # compute_priors gives such views stereo depth first; a caller that did not
         f"{ds.root}: view {view.name} has neither a normal map nor a depth map; pass --normals DIR "
         "(e.g. Metric3D outputs) or add depths/"
     )
+
+
+def _needs_stereo(ds: Dataset, normals_dir) -> list[int]:
+    """The views that bring neither normals nor depth (an RGB-only capture): they get stereo depth."""
+    if normals_dir is not None:
+        return []
+    return [k for k, v in enumerate(ds.views) if v.normal_path is None and v.depth_path is None]
 
 
 def compute_priors(
@@ -109,13 +122,15 @@ def compute_priors(
     progress: bool = False,
     stage_dir: str | Path | None = None,
     keep_masks: bool = False,
+    stereo: StereoConfig | None = None,
 ) -> PriorsResult:
     """Planar priors of every view, lifted to 3D planes.
 
     Args:
         ds: the dataset (``data.load_dataset``).
         normals_dir: normal maps by image stem (``.npy`` or PNG), camera frame; ``"depth"``: always
-            computed from the depth maps; default: the dataset's ``normals/``, else from its depth maps.
+            computed from the depth maps; default: the dataset's ``normals/``, else from its depth
+            maps, else (RGB only) from plane-sweep stereo depth (:mod:`gsplane_train.stereo`).
         masks_dir: mask proposals by image stem (``.npz``/``.npy``/PNG, see ``load_mask_proposals``);
             default: the classical proposals.
         priors: Algorithm 1 options.
@@ -123,15 +138,22 @@ def compute_priors(
         progress: show a progress bar.
         stage_dir: when given, per-view ``plane_masks/`` and ``overlays/`` PNGs are written there.
         keep_masks: keep every view's :class:`PlaneMasks` in the result (tests, small datasets).
+        stereo: options of the stereo depth of RGB-only views.
+
+    Lengths the configurations leave None follow the scene's own scale (:func:`data.scene_depth`).
     """
-    pcfg = priors or PriorsConfig()
-    lcfg = lift or LiftConfig()
+    scale = scene_depth(ds.points, ds.views)
+    pcfg = (priors or PriorsConfig()).at_scale(scale)
+    lcfg = (lift or LiftConfig()).at_scale(scale)
     normals_dir = "depth" if normals_dir == "depth" else (Path(normals_dir) if normals_dir else None)
     masks_dir = Path(masks_dir) if masks_dir else None
     for d, what in ((normals_dir, "--normals"), (masks_dir, "--masks")):
         if isinstance(d, Path) and not d.is_dir():
             raise DatasetError(f"{d}: {what} folder does not exist")
     t0 = time.perf_counter()
+    need = _needs_stereo(ds, normals_dir)
+    mvs = stereo_maps(ds, views=need, config=stereo, progress=progress) if need else None
+    t_stereo = time.perf_counter() - t0
     labels = np.full((len(ds.points), len(ds)), -1, dtype=np.int32)
     stats, kept = [], []
     bar = progress_bar(enabled=progress, total=len(ds), desc="planar priors", unit="view")
@@ -139,16 +161,22 @@ def compute_priors(
         for k, view in enumerate(ds.views):
             rgb = ds.image(k)
             depth = ds.depth(k)
-            normals, nsrc = _view_normals(ds, k, depth, normals_dir, pcfg)
+            if mvs is not None and k in need:
+                rgb_labels = segment_labels(rgb.astype(np.float64) / 255.0, pcfg.felzenszwalb_scale)
+                normals, depth = segment_planes(mvs.depth[k], view.rays(), rgb_labels)
+                nsrc = "stereo"
+            else:
+                normals, nsrc = _view_normals(ds, k, depth, normals_dir, pcfg)
+            vcfg = replace(pcfg, fill_unknown=True) if nsrc == "stereo" else pcfg
             if masks_dir is not None:
                 mp = _by_stem(masks_dir, view.name, (".npz", ".npy", ".png"))
                 if mp is None:
                     raise DatasetError(f"{masks_dir}: no mask proposals for image {view.name}")
                 props, msrc = load_mask_proposals(mp, rgb.shape[:2]), "file"
             else:
-                props, msrc = classical_proposals(rgb, normals, config=pcfg), "classical"
+                props, msrc = classical_proposals(rgb, normals, config=vcfg), "classical"
             rays = view.rays()
-            pm = planar_masks(normals, props, depth=depth, rays=rays if depth is not None else None, config=pcfg)
+            pm = planar_masks(normals, props, depth=depth, rays=rays if depth is not None else None, config=vcfg)
             labels[:, k] = instance_labels(ds.points, [view], [pm], depths=[depth], config=lcfg)[:, 0]
             if stage_dir is not None:
                 _write_view_pngs(Path(stage_dir), view.name, rgb, pm)
@@ -170,7 +198,8 @@ def compute_priors(
     t1 = time.perf_counter()
     res = lift_from_labels(ds.points, ds.views, labels, config=lcfg)
     t2 = time.perf_counter()
-    return PriorsResult(res, stats, {"priors": t1 - t0, "lift": t2 - t1}, kept)
+    seconds = {"priors": t1 - t0, "lift": t2 - t1} | ({"stereo": t_stereo} if need else {})
+    return PriorsResult(res, stats, seconds, kept)
 
 
 def _write_view_pngs(stage: Path, name: str, rgb: np.ndarray, pm: PlaneMasks) -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import random
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -141,6 +142,7 @@ class Trainer:
         self.optimizer = self._optimizer()
         self.step = 0
         self.history: list[dict] = []
+        self.train_seconds = 0.0  # training time of every run that led here (kept across --resume)
 
     def _load(self, k: int) -> _ViewData:
         v = self.ds.views[k]
@@ -217,6 +219,7 @@ class Trainer:
     def train(self, *, progress: bool = False, checkpoint: Path | None = None) -> None:
         """Run until ``config.iterations`` (from the current step: resumable)."""
         bar = progress_bar(enabled=progress, total=self.cfg.iterations - self.step, desc="training", unit="it")
+        started = time.perf_counter() - self.train_seconds
         order: list[int] = []
         rng = random.Random(self.cfg.seed + self.step)
         try:
@@ -233,6 +236,7 @@ class Trainer:
                 self.optimizer.zero_grad(set_to_none=True)
                 self._normalise_quats()
                 self.step += 1
+                self.train_seconds = time.perf_counter() - started
                 if self.step % 50 == 0 or self.step == self.cfg.iterations:
                     self.history.append(
                         {
@@ -282,6 +286,7 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "strategy_stats": {k: v for k, v in self.strategy.stats.items() if not torch.is_tensor(v)},
             "history": self.history,
+            "train_seconds": float(self.train_seconds),
         }
         atomic_write(path, lambda fh: torch.save(state, fh))
 
@@ -334,6 +339,10 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = step
         self.history = list(state.get("history", []))
+        secs = state.get("train_seconds", 0.0)
+        self.train_seconds = (
+            float(secs) if isinstance(secs, (int, float)) and math.isfinite(secs) and secs >= 0 else 0.0
+        )
         self.strategy.stats = dict(state.get("strategy_stats", {}))
         self.strategy.reset_stats(len(m), self.device)
 

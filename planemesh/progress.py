@@ -19,6 +19,9 @@ class _NoBar:
     def refresh(self) -> None:
         pass
 
+    def set_postfix_str(self, s: str = "", refresh: bool = True) -> None:
+        pass
+
 
 def progress_bar(*, enabled: bool, total: int, desc: str, unit: str = "patch"):
     """A tqdm bar writing to stderr, or a silent stand-in with the same methods."""

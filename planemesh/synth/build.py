@@ -134,6 +134,7 @@ def build_scene(
     seed: int = 0,
     noise: dict | None = None,
     twins: bool = False,
+    maps: bool = True,
 ) -> BuiltScene:
     """Make the GT mesh and planes, the TSDF reconstruction and (with ``out``) the posed-image dataset.
 
@@ -143,7 +144,8 @@ def build_scene(
     :func:`~planemesh.synth.room.noise_preset`).  ``twins``: also ``gt_planes_twins.json``, the GT
     planes plus the hidden faces that are coplanar with a visible one and face the other way (a box's
     bottom on the table, a cabinet's on the floor, the legs' tops under a table top): a planes file
-    that lists both sides of a surface, as real ones do.
+    that lists both sides of a surface, as real ones do.  ``maps=False``: an RGB-only export (images,
+    COLMAP text with the sparse points, no ``depths/`` or ``normals/``), as an ordinary COLMAP run gives.
     """
     rng = np.random.default_rng(seed + 99)
     planes = plane_table(scene)
@@ -177,7 +179,7 @@ def build_scene(
     if twins:
         built.meta["twin_planes"] = twin_planes(planes, gt_planes, present_table_ids(gfp_table))
     if out is not None:
-        _write_dataset(Path(out), built, views, seen_by, uv_all, images=images)
+        _write_dataset(Path(out), built, views, seen_by, uv_all, images=images, maps=maps)
     return built
 
 
@@ -188,7 +190,7 @@ def _with_twins(gt_planes: PlaneSet, twins: list[dict]) -> PlaneSet:
     return PlaneSet(list(gt_planes.planes) + extra, voxel_size=gt_planes.voxel_size)
 
 
-def _write_dataset(out: Path, built: BuiltScene, views, seen_by, uv_all, *, images: bool) -> None:
+def _write_dataset(out: Path, built: BuiltScene, views, seen_by, uv_all, *, images: bool, maps: bool = True) -> None:
     """The scene on disk: meshes, planes, per-view images and maps, the COLMAP model, ``scene.json``."""
     from ..io import save_mesh
     from ..planes import write_planes
@@ -207,10 +209,12 @@ def _write_dataset(out: Path, built: BuiltScene, views, seen_by, uv_all, *, imag
         for k, (cam, (depth, normal, solid, _plane)) in enumerate(zip(cams, views)):
             rgb = shade(built.scene, cam, depth, normal, solid)
             write_png(out / "images" / f"{k:04d}.png", rgb)
-            write_png(out / "depths" / f"{k:04d}.png", np.clip(np.round(depth * 1000), 0, 65535).astype(np.uint16))
-            n_cam = normal.reshape(-1, 3) @ cam.R.T
-            (out / "normals").mkdir(exist_ok=True)
-            np.save(out / "normals" / f"{k:04d}.npy", n_cam.reshape(cam.height, cam.width, 3).astype(np.float16))
+            if maps:
+                mm = np.clip(np.round(depth * 1000), 0, 65535).astype(np.uint16)
+                write_png(out / "depths" / f"{k:04d}.png", mm)
+                n_cam = normal.reshape(-1, 3) @ cam.R.T
+                (out / "normals").mkdir(exist_ok=True)
+                np.save(out / "normals" / f"{k:04d}.npy", n_cam.reshape(cam.height, cam.width, 3).astype(np.float16))
             ids = np.flatnonzero(seen_by[:, k])
             ui = np.clip(uv_all[ids, k, 0].astype(np.int64), 0, cam.width - 1)
             vi = np.clip(uv_all[ids, k, 1].astype(np.int64), 0, cam.height - 1)

@@ -1,0 +1,157 @@
+"""RGB-only captures: plane-sweep stereo depth, priors without depth or normals, scale-free defaults,
+COLMAP 4 models and ``gsplane-train colmap`` on real photographs."""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gsplane_cli.gsplane_train_cmd import main as train_main
+from gsplane_train.data import load_dataset, scene_depth
+from gsplane_train.lift import LiftConfig
+from gsplane_train.masks import PriorsConfig
+from gsplane_train.priors import compute_priors
+from gsplane_train.stereo import StereoConfig, select_sources, stereo_maps
+from planemesh.planes import read_planes
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "data" / "scenes" / "tiny_0"
+HERZJESU = ROOT.parent / "shared" / "data" / "real" / "herzjesu_p8"
+
+
+@pytest.fixture(scope="module")
+def rgb_only(tmp_path_factory) -> Path:
+    """The shipped tiny scene as an ordinary COLMAP run leaves it: images and the sparse model only."""
+    out = tmp_path_factory.mktemp("rgb") / "tiny_rgb"
+    shutil.copytree(TINY / "images", out / "images")
+    shutil.copytree(TINY / "sparse", out / "sparse")
+    return out
+
+
+def test_stereo_depth_agrees_with_the_true_depth():
+    ds = load_dataset(TINY)  # it has true depth maps: the stereo must not look at them
+    views = [0, 12]
+    maps = stereo_maps(ds, views=views)
+    for k in views:
+        est, gt = maps.depth[k], ds.depth(k)
+        both = (est > 0) & (gt > 0)
+        assert both.mean() > 0.15, f"view {k}: stereo depth on only {both.mean():.0%} of the pixels"
+        rel = np.abs(est[both] - gt[both]) / gt[both]
+        assert np.median(rel) < 0.02
+        assert (rel > 0.1).mean() < 0.1  # few gross outliers survive the consistency check
+        assert len(maps.sources[k]) == StereoConfig().n_sources and k not in maps.sources[k]
+    assert not maps.depth[5].any()  # views not asked for stay empty
+
+
+def test_source_views_share_points_with_parallax():
+    ds = load_dataset(TINY)
+    src = select_sources(ds.views, ds.points, 0, 3)
+    assert len(src) == 3 and 0 not in src
+    c0 = ds.views[0].centre
+    for s in src:  # a useful baseline: neither the same centre nor the far side of the room
+        assert 0.05 < np.linalg.norm(ds.views[s].centre - c0) < 3.0
+
+
+def test_priors_on_rgb_only_data_find_the_big_planes(rgb_only):
+    ds = load_dataset(rgb_only)
+    assert all(v.depth_path is None and v.normal_path is None for v in ds.views)
+    res = compute_priors(ds)
+    assert {s["normals"] for s in res.view_stats} == {"stereo"}
+    gt = read_planes(TINY / "gt_planes.json")
+    gt_lab = np.load(TINY / "points_plane.npy")
+    big = [p for p in gt if (gt_lab == p.id).sum() >= 400]  # walls, floor, ceiling
+    found = 0
+    for g in big:
+        m = ds.points[gt_lab == g.id]
+        for q in res.lift.planes:
+            ang = np.degrees(np.arccos(min(1.0, abs(float(g.normal @ q.normal)))))
+            if ang < 3 and np.median(np.abs(m @ q.normal + q.offset)) < 0.02:
+                found += 1
+                break
+    assert len(big) >= 4 and found >= 0.8 * len(big), f"{found} of {len(big)} big GT planes found"
+    for q in res.lift.planes:  # no plane made of points off every GT plane
+        assert np.median(np.abs(q.points @ q.normal + q.offset)) < 0.02
+
+
+def test_a_scaled_copy_gives_the_same_planes(rgb_only):
+    ds = load_dataset(rgb_only)
+    k = 37.0  # an SfM model in some unit: same photos, every length times k
+    scaled = replace(ds, views=[replace(v, t=v.t * k) for v in ds.views], points=ds.points * k)
+    assert scene_depth(scaled.points, scaled.views) == pytest.approx(k * scene_depth(ds.points, ds.views))
+    a, b = compute_priors(ds), compute_priors(scaled)
+    assert len(a.lift.planes) == len(b.lift.planes) >= 4
+    for p, q in zip(a.lift.planes, b.lift.planes):
+        assert float(p.normal @ q.normal) > np.cos(np.radians(0.5))
+        assert q.offset == pytest.approx(k * p.offset, rel=0.02, abs=1e-3 * k)
+    assert np.array_equal(a.lift.point_labels, b.lift.point_labels)
+
+
+def test_scene_relative_defaults_resolve_to_the_old_metric_values_at_two_metres():
+    p = PriorsConfig().at_scale(2.0)
+    assert p.offset_tol == pytest.approx(0.02) and p.depth_noise == pytest.approx(0.002)
+    q = LiftConfig().at_scale(2.0)
+    assert q.occlusion_tol == pytest.approx(0.03) and q.min_area == pytest.approx(0.05)
+    assert LiftConfig(min_area=0.2).at_scale(100.0).min_area == 0.2  # given values are kept
+
+
+def test_priors_cli_on_rgb_only_data(rgb_only, tmp_path):
+    out = tmp_path / "priors"
+    assert train_main(["priors", str(rgb_only), "-o", str(out), "-q", "--no-overlays"]) == 0
+    assert len(read_planes(out / "planes.json")) >= 4
+    assert not (rgb_only / "depths").exists()  # nothing written into the dataset
+
+
+def _umeyama(src: np.ndarray, dst: np.ndarray):
+    """Similarity ``dst ~ s R src + t`` (least squares)."""
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    a, b = src - mu_s, dst - mu_d
+    u, sig, vt = np.linalg.svd(b.T @ a / len(src))
+    d = np.eye(3)
+    d[2, 2] = np.sign(np.linalg.det(u @ vt))
+    r = u @ d @ vt
+    s = np.trace(np.diag(sig) @ d) / (a**2).sum(axis=1).mean()
+    return s, r, mu_d - s * r @ mu_s
+
+
+def _gt_centres() -> dict[str, np.ndarray]:
+    out = {}
+    for f in sorted((HERZJESU / "gt_dense_cameras").glob("*.camera")):
+        rows = [list(map(float, line.split())) for line in f.read_text().split("\n") if line.strip()]
+        out[f.name.replace(".camera", "")] = np.array(rows[7])  # K (3 rows), 0 0 0, R (3 rows), centre
+    return out
+
+
+@pytest.mark.slow
+def test_colmap_on_real_photos_registers_all_and_matches_the_ground_truth(tmp_path):
+    pytest.importorskip("pycolmap")
+    if not HERZJESU.exists():
+        pytest.skip("real photos not available")
+    data = tmp_path / "hj"
+    assert train_main(["colmap", str(HERZJESU / "images"), "-o", str(data), "-q", "--max-size", "640"]) == 0
+    ds = load_dataset(data)
+    assert len(ds) == 8 and len(ds.points) > 1000
+    assert max(ds.views[0].camera.width, ds.views[0].camera.height) <= 640
+    gt = _gt_centres()
+    est = np.array([v.centre for v in ds.views])
+    ref = np.array([gt[v.name] for v in ds.views])
+    s, r, t = _umeyama(est, ref)
+    err = np.linalg.norm((s * est @ r.T + t) - ref, axis=1)
+    spread = np.linalg.norm(ref - ref.mean(0), axis=1).max()
+    assert err.max() < 0.02 * spread, f"camera centres off by {err.max():.3f} m after alignment"
+    # photos to planes: RGB only, stereo depth; the facade and the ground are big planes
+    out = tmp_path / "priors"
+    assert train_main(["priors", str(data), "-o", str(out), "-q", "--no-overlays"]) == 0
+    planes = read_planes(out / "planes.json")
+    assert len(planes) >= 2
+    # the refused cases: not enough photos, an output that already holds a dataset
+    few = tmp_path / "two"
+    few.mkdir()
+    for name in ("0000.jpg", "0001.jpg"):
+        shutil.copy(HERZJESU / "images" / name, few / name)
+    assert train_main(["colmap", str(few), "-o", str(tmp_path / "x"), "-q"]) == 2
+    assert not (tmp_path / "x").exists()
+    assert train_main(["colmap", str(HERZJESU / "images"), "-o", str(data), "-q"]) == 2

@@ -38,6 +38,7 @@ from scipy import ndimage
 from planemesh.io import read_array
 
 from .errors import DatasetError, PriorsError
+from .segments import fill_unknown, segment_labels
 
 __all__ = [
     "PriorsConfig",
@@ -251,25 +252,6 @@ def classical_proposals(
         lab = np.where(np.any(normals != 0, axis=-1), lab, 0)
         out += _from_labels(lab, min_size)
     return out
-
-
-def segment_labels(img: np.ndarray, scale: float) -> np.ndarray:
-    """``[H, W]`` labels >= 1 of a graph-based segmentation (Felzenszwalb & Huttenlocher) of ``img``
-    ``[H, W, C]``; images over 200 px are segmented at half resolution (4x faster; no fine detail needed)."""
-    try:
-        from skimage.segmentation import felzenszwalb
-    except ImportError:  # pragma: no cover - scikit-image comes with the train extra
-        from planemesh.errors import MissingDependencyError
-
-        raise MissingDependencyError(
-            'classical segmentations need scikit-image: pip install "gsplane[train]"'
-        ) from None
-    h, w = img.shape[:2]
-    f = 2 if max(h, w) > 200 else 1
-    small = img[: h - h % f, : w - w % f].reshape(h // f, f, w // f, f, -1).mean(axis=(1, 3))
-    lab = felzenszwalb(small, scale=scale, sigma=0.8, min_size=max(20, h * w // (2000 * f * f)))
-    full = np.repeat(np.repeat(lab, f, axis=0), f, axis=1)
-    return np.pad(full, ((0, h - full.shape[0]), (0, w - full.shape[1])), mode="edge") + 1
 
 
 def load_mask_proposals(path: str | Path, shape: tuple[int, int]) -> list[Proposal]:
@@ -487,29 +469,8 @@ def planar_masks(
     merged = _merge(cands, cfg, use_depth, max(2, h // 80))
     pm = _exclusive(merged, normals, nvalid, pts if use_depth else None, cfg, (h, w), min_px, len(proposals))
     if cfg.fill_unknown and pm.n_planes:
-        _fill_unknown(pm.instance, proposals, nvalid, cfg)
+        fill_unknown(pm.instance, proposals, nvalid, cfg.ratio, cfg.fill_min_known)
     return pm
-
-
-def _fill_unknown(inst: np.ndarray, proposals: list[Proposal], nvalid: np.ndarray, cfg: PriorsConfig) -> None:
-    """In place: the pixels without a normal of each proposal whose known pixels mostly (``ratio``)
-    carry one instance take that instance (largest proposals first, so smaller ones refine them)."""
-    order = sorted(range(len(proposals)), key=lambda i: -int(proposals[i][2].sum()))
-    for i in order:
-        y0, x0, crop = proposals[i]
-        sub = inst[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]]
-        known = crop & nvalid[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]]
-        n_known = int(known.sum())
-        if n_known < cfg.fill_min_known * crop.sum() or n_known == 0:
-            continue
-        lab = sub[known]
-        lab = lab[lab >= 0]
-        if not len(lab):
-            continue
-        top = np.bincount(lab).argmax()
-        if (lab == top).sum() < cfg.ratio * n_known:
-            continue
-        sub[crop & ~nvalid[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]] & (sub < 0)] = top
 
 
 def _full(c: _Cand, shape) -> np.ndarray:

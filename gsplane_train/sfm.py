@@ -156,14 +156,7 @@ def run_colmap(images: str | Path, out: str | Path, *, config: SfmConfig | None 
             if matcher == "auto":
                 matcher = "exhaustive" if len(photos) <= cfg.exhaustive_up_to else "sequential"
             bar.set_postfix_str(f"{matcher} matching")
-            if matcher == "exhaustive":
-                pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
-            else:
-                pairing = pycolmap.SequentialPairingOptions()
-                pairing.overlap = cfg.sequential_overlap
-                pairing.quadratic_overlap = True
-                pairing.loop_detection = False  # needs a vocabulary tree (a download)
-                pycolmap.match_sequential(db, pairing_options=pairing, device=pycolmap.Device.cpu)
+            _match(pycolmap, db, matcher, cfg)
             bar.update()
             seconds["matching"] = time.perf_counter() - t0 - sum(seconds.values())
             bar.set_postfix_str("mapping")
@@ -194,26 +187,42 @@ def run_colmap(images: str | Path, out: str | Path, *, config: SfmConfig | None 
         finally:
             bar.close()
         unregistered = sorted({p.name for p in raw.iterdir()} - set(registered))
-        report = {
-            "images": str(images),
-            "photos": len(photos),
-            "registered": len(registered),
-            "unregistered": unregistered,
-            "points": int(rec.num_points3D()),
-            "mean_reprojection_error_px": round(float(rec.compute_mean_reprojection_error()), 4),
-            "max_size": cfg.max_size,
-            "image_size": list(size),
-            "matcher": matcher,
-            "camera_model": cfg.camera_model,
-            "pycolmap": getattr(pycolmap, "__version__", "?"),
-            "seconds": {k: round(v, 2) for k, v in seconds.items()} | {"total": round(time.perf_counter() - t0, 2)},
-        }
+        seconds["total"] = time.perf_counter() - t0
+        report = _report(pycolmap, images, photos, registered, unregistered, rec, cfg, size, matcher, seconds)
         shutil.rmtree(work)
         (stage.path / "colmap.json").write_text(json.dumps(report, indent=1) + "\n")
         stage.commit()
     if unregistered:
         log.warning("%d of %d photos did not register: %s", len(unregistered), len(photos), ", ".join(unregistered))
     return SfmResult(out, report)
+
+
+def _match(pycolmap, db: Path, matcher: str, cfg: SfmConfig) -> None:
+    if matcher == "exhaustive":
+        pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+        return
+    pairing = pycolmap.SequentialPairingOptions()
+    pairing.overlap = cfg.sequential_overlap
+    pairing.quadratic_overlap = True
+    pairing.loop_detection = False  # needs a vocabulary tree (a download)
+    pycolmap.match_sequential(db, pairing_options=pairing, device=pycolmap.Device.cpu)
+
+
+def _report(pycolmap, images, photos, registered, unregistered, rec, cfg: SfmConfig, size, matcher, seconds) -> dict:
+    return {
+        "images": str(images),
+        "photos": len(photos),
+        "registered": len(registered),
+        "unregistered": unregistered,
+        "points": int(rec.num_points3D()),
+        "mean_reprojection_error_px": round(float(rec.compute_mean_reprojection_error()), 4),
+        "max_size": cfg.max_size,
+        "image_size": list(size),
+        "matcher": matcher,
+        "camera_model": cfg.camera_model,
+        "pycolmap": getattr(pycolmap, "__version__", "?"),
+        "seconds": {k: round(v, 2) for k, v in seconds.items()},
+    }
 
 
 def _largest(recs: dict):

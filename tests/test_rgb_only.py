@@ -3,6 +3,7 @@ COLMAP 4 models and ``gsplane-train colmap`` on real photographs."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -56,24 +57,28 @@ def test_source_views_share_points_with_parallax():
         assert 0.05 < np.linalg.norm(ds.views[s].centre - c0) < 3.0
 
 
-def test_priors_on_rgb_only_data_find_the_big_planes(rgb_only):
+def test_priors_on_rgb_only_data_find_the_big_planes(rgb_only, tmp_path):
     ds = load_dataset(rgb_only)
     assert all(v.depth_path is None and v.normal_path is None for v in ds.views)
-    res = compute_priors(ds)
-    assert {s["normals"] for s in res.view_stats} == {"stereo"}
+    out = tmp_path / "priors"
+    assert train_main(["priors", str(rgb_only), "-o", str(out), "-q", "--no-overlays"]) == 0
+    report = json.loads((out / "priors.json").read_text())
+    assert {s["normals"] for s in report["per_view"]} == {"stereo"}
+    assert not (rgb_only / "depths").exists()  # nothing written into the dataset
+    planes = read_planes(out / "planes.json")
     gt = read_planes(TINY / "gt_planes.json")
     gt_lab = np.load(TINY / "points_plane.npy")
     big = [p for p in gt if (gt_lab == p.id).sum() >= 400]  # walls, floor, ceiling
     found = 0
     for g in big:
         m = ds.points[gt_lab == g.id]
-        for q in res.lift.planes:
+        for q in planes:
             ang = np.degrees(np.arccos(min(1.0, abs(float(g.normal @ q.normal)))))
             if ang < 3 and np.median(np.abs(m @ q.normal + q.offset)) < 0.02:
                 found += 1
                 break
     assert len(big) >= 4 and found >= 0.8 * len(big), f"{found} of {len(big)} big GT planes found"
-    for q in res.lift.planes:  # no plane made of points off every GT plane
+    for q in planes:  # no plane made of points off every GT plane
         assert np.median(np.abs(q.points @ q.normal + q.offset)) < 0.02
 
 
@@ -82,7 +87,8 @@ def test_a_scaled_copy_gives_the_same_planes(rgb_only):
     k = 37.0  # an SfM model in some unit: same photos, every length times k
     scaled = replace(ds, views=[replace(v, t=v.t * k) for v in ds.views], points=ds.points * k)
     assert scene_depth(scaled.points, scaled.views) == pytest.approx(k * scene_depth(ds.points, ds.views))
-    a, b = compute_priors(ds), compute_priors(scaled)
+    fast = StereoConfig(n_depths=32)  # the property does not need the default's precision
+    a, b = compute_priors(ds, stereo=fast), compute_priors(scaled, stereo=fast)
     assert len(a.lift.planes) == len(b.lift.planes) >= 4
     for p, q in zip(a.lift.planes, b.lift.planes):
         assert float(p.normal @ q.normal) > np.cos(np.radians(0.5))
@@ -96,13 +102,6 @@ def test_scene_relative_defaults_resolve_to_the_old_metric_values_at_two_metres(
     q = LiftConfig().at_scale(2.0)
     assert q.occlusion_tol == pytest.approx(0.03) and q.min_area == pytest.approx(0.05)
     assert LiftConfig(min_area=0.2).at_scale(100.0).min_area == 0.2  # given values are kept
-
-
-def test_priors_cli_on_rgb_only_data(rgb_only, tmp_path):
-    out = tmp_path / "priors"
-    assert train_main(["priors", str(rgb_only), "-o", str(out), "-q", "--no-overlays"]) == 0
-    assert len(read_planes(out / "planes.json")) >= 4
-    assert not (rgb_only / "depths").exists()  # nothing written into the dataset
 
 
 def _umeyama(src: np.ndarray, dst: np.ndarray):

@@ -99,7 +99,7 @@ def _view_normals(ds: Dataset, k: int, depth, normals_dir: Path | None, cfg: Pri
         return n, "dataset"
     if depth is not None:
         return _from_depth(depth, view, cfg), "depth"
-    raise DatasetError(  # compute_priors gives such views stereo depth first; a caller that did not
+    raise DatasetError(  # compute_priors gives such views stereo depth before it gets here
         f"{ds.root}: view {view.name} has neither a normal map nor a depth map; pass --normals DIR "
         "(e.g. Metric3D outputs) or add depths/"
     )

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,8 @@ __all__ = [
     "orient_normals",
     "backproject_depths",
     "scene_depth",
+    "check_scene_lengths",
+    "at_scene_depth",
 ]
 
 log = logging.getLogger(__name__)
@@ -302,14 +304,27 @@ def scene_depth(points: np.ndarray, views) -> float:
     step = max(1, len(views) // 40)
     med = []
     for v in list(views)[::step]:
-        uv, z = v.project(pts)
-        c = v.camera
-        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
+        _, z, ok = v.project_in_image(pts)
         ok &= np.isfinite(z)
         if ok.any():
             med.append(float(np.median(z[ok])))
     value = float(np.median(med)) if med else 0.0
     return value if math.isfinite(value) and value > 0 else 1.0
+
+
+def check_scene_lengths(config, names, error) -> None:
+    """Refuse a length field of ``config`` that is neither None (scene-relative) nor a finite
+    non-negative number; ``error``: the exception class to raise."""
+    for name in names:
+        value = getattr(config, name)
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise error(f"{name}: expected a non-negative number or None (scene-relative), got {value}")
+
+
+def at_scene_depth(config, depth: float, rules: dict):
+    """``config`` with each field of ``rules`` that is None (scene-relative) fixed to
+    ``fraction * depth ** power``, ``rules = {name: (fraction, power)}``; given values are kept."""
+    return replace(config, **{k: f * depth**p for k, (f, p) in rules.items() if getattr(config, k) is None})
 
 
 def check_points(ds: Dataset) -> None:

@@ -138,9 +138,7 @@ def _fit(ds, out, written: _Written, config: TrainConfig, priors_dir, resume, re
     times = {}
     t0 = time.perf_counter()
     planes, labels = None, None
-    if config.planar:
-        planes, labels = _priors(ds, out, priors_dir, written, progress)
-    elif _has_priors(out, priors_dir):  # the ablation refines with the priors' planes when there are some
+    if config.planar or _has_priors(out, priors_dir):  # the ablation refines with existing priors' planes
         planes, labels = _priors(ds, out, priors_dir, written, progress)
     times["priors"] = _priors_seconds(out, priors_dir, time.perf_counter() - t0, fresh=state is None)
     model = init_model(ds, labels, planes, planar=config.planar, seed=config.seed)

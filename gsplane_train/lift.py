@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
@@ -33,7 +33,7 @@ from scipy.spatial import ConvexHull, cKDTree
 from planemesh.fitting import fit_plane_lstsq, fit_plane_ransac
 from planemesh.planes import Plane, PlaneSet, spread_basis
 
-from .data import scene_depth
+from .data import at_scene_depth, check_scene_lengths, scene_depth
 from .errors import DatasetError, MissingDependencyError
 from .masks import PlaneMasks, kmeans2
 
@@ -53,6 +53,7 @@ log = logging.getLogger(__name__)
 OCCLUSION_FRACTION = 0.015
 AREA_FRACTION = 1 / 80
 RANSAC_FLOOR_FRACTION = 0.005
+_SCENE_LENGTHS = {"occlusion_tol": (OCCLUSION_FRACTION, 1), "min_area": (AREA_FRACTION, 2)}
 
 
 @dataclass(frozen=True)
@@ -90,22 +91,15 @@ class LiftConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("occlusion_tol", "min_area"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise DatasetError(f"{name}: expected a non-negative number or None (scene-relative), got {value}")
+        check_scene_lengths(self, _SCENE_LENGTHS, DatasetError)
 
     def at_scale(self, depth: float) -> LiftConfig:
         """This configuration with its scene-relative lengths (None) fixed for a scene of median view depth ``depth``."""
-        return replace(
-            self,
-            occlusion_tol=OCCLUSION_FRACTION * depth if self.occlusion_tol is None else self.occlusion_tol,
-            min_area=AREA_FRACTION * depth * depth if self.min_area is None else self.min_area,
-        )
+        return at_scene_depth(self, depth, _SCENE_LENGTHS)
 
     def resolved(self, points, views) -> LiftConfig:
         """:meth:`at_scale` at the scene depth of ``points`` seen by ``views`` (itself when nothing is relative)."""
-        if self.occlusion_tol is not None and self.min_area is not None:
+        if all(getattr(self, k) is not None for k in _SCENE_LENGTHS):
             return self
         return self.at_scale(scene_depth(points, views))
 
@@ -307,7 +301,6 @@ def lift_from_labels(
 ) -> LiftResult:
     """Steps 2-3 of the lifting from the ``[N, V]`` point-instance labels of :func:`instance_labels`."""
     pts = _check_points(points)
-    depth = scene_depth(pts, views)
     cfg = (config or LiftConfig()).resolved(pts, views)
     if labels.shape != (len(pts), len(views)):
         raise DatasetError(f"labels: expected shape {(len(pts), len(views))}, got {labels.shape}")
@@ -325,7 +318,7 @@ def lift_from_labels(
         dist = np.median(
             np.min(np.linalg.norm(pts[:, None, :] - centres[None, :: max(1, len(views) // 20)], axis=2), axis=1)
         )
-        thr = max(RANSAC_FLOOR_FRACTION * depth, 0.01 * float(dist))
+        thr = max(RANSAC_FLOOR_FRACTION * scene_depth(pts, views), 0.01 * float(dist))
     rng_seed = cfg.seed
     cand = []  # (equation, member point ids)
     ids_all, counts = np.unique(comm[comm >= 0], return_counts=True)

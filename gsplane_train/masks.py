@@ -27,9 +27,8 @@ They overlap, as SAM's multi-granularity masks do, and step 3 resolves the overl
 from __future__ import annotations
 
 import logging
-import math
 import zipfile
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +36,7 @@ from scipy import ndimage
 
 from planemesh.io import read_array
 
+from .data import at_scene_depth, check_scene_lengths
 from .errors import DatasetError, PriorsError
 from .segments import fill_unknown, segment_labels
 
@@ -58,11 +58,16 @@ log = logging.getLogger(__name__)
 # metric values of before in a room seen from 2 m (2 cm, 2 mm)
 OFFSET_FRACTION = 0.01
 DEPTH_NOISE_FRACTION = 0.001
+_SCENE_LENGTHS = {"offset_tol": (OFFSET_FRACTION, 1), "depth_noise": (DEPTH_NOISE_FRACTION, 1)}
 
 
 def _median_depth(depth) -> float:
-    d = None if depth is None else np.asarray(depth)[np.asarray(depth) > 0]
-    return float(np.median(d)) if d is not None and len(d) else 1.0
+    """Median of the known (positive) depths, 1.0 without any."""
+    if depth is None:
+        return 1.0
+    d = np.asarray(depth)
+    d = d[d > 0]
+    return float(np.median(d)) if len(d) else 1.0
 
 
 @dataclass(frozen=True)
@@ -108,18 +113,11 @@ class PriorsConfig:
             raise PriorsError(f"ratio: expected a value in (0, 1], got {self.ratio}")
         if self.sigma < 0 or self.min_pixels < 0:
             raise PriorsError("sigma, min_pixels: expected non-negative pixel counts")
-        for name in ("offset_tol", "depth_noise"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise PriorsError(f"{name}: expected a non-negative length or None (scene-relative), got {value}")
+        check_scene_lengths(self, _SCENE_LENGTHS, PriorsError)
 
     def at_scale(self, depth: float) -> PriorsConfig:
         """This configuration with its scene-relative lengths (None) fixed for a scene of median view depth ``depth``."""
-        return replace(
-            self,
-            offset_tol=OFFSET_FRACTION * depth if self.offset_tol is None else self.offset_tol,
-            depth_noise=DEPTH_NOISE_FRACTION * depth if self.depth_noise is None else self.depth_noise,
-        )
+        return at_scene_depth(self, depth, _SCENE_LENGTHS)
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,13 +238,22 @@ def _from_stack(masks: np.ndarray, min_pixels: int) -> list[Proposal]:
 
 
 def classical_proposals(
-    rgb: np.ndarray, normals: np.ndarray | None = None, *, config: PriorsConfig | None = None
+    rgb: np.ndarray,
+    normals: np.ndarray | None = None,
+    *,
+    config: PriorsConfig | None = None,
+    rgb_labels: np.ndarray | None = None,
 ) -> list[Proposal]:
-    """Mask proposals without network weights: graph-based segmentations of the RGB image and of the normals."""
+    """Mask proposals without network weights: graph-based segmentations of the RGB image and of the normals.
+
+    ``rgb_labels``: the RGB segmentation (:func:`segment_labels` at ``felzenszwalb_scale``) when the
+    caller has it already."""
     cfg = config or PriorsConfig()
     h, w = rgb.shape[:2]
     min_size = max(20, h * w // 2000)
-    out = _from_labels(segment_labels(np.asarray(rgb, dtype=np.float64) / 255.0, cfg.felzenszwalb_scale), min_size)
+    if rgb_labels is None:
+        rgb_labels = segment_labels(np.asarray(rgb, dtype=np.float64) / 255.0, cfg.felzenszwalb_scale)
+    out = _from_labels(rgb_labels, min_size)
     if normals is not None:
         lab = segment_labels((np.asarray(normals, dtype=np.float64) + 1.0) * 127.5, cfg.normal_scale)
         lab = np.where(np.any(normals != 0, axis=-1), lab, 0)

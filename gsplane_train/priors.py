@@ -105,11 +105,11 @@ def _view_normals(ds: Dataset, k: int, depth, normals_dir: Path | None, cfg: Pri
     )
 
 
-def _needs_stereo(ds: Dataset, normals_dir) -> list[int]:
+def _needs_stereo(ds: Dataset, normals_dir) -> set[int]:
     """The views that bring neither normals nor depth (an RGB-only capture): they get stereo depth."""
     if normals_dir is not None:
-        return []
-    return [k for k, v in enumerate(ds.views) if v.normal_path is None and v.depth_path is None]
+        return set()
+    return {k for k, v in enumerate(ds.views) if v.normal_path is None and v.depth_path is None}
 
 
 def compute_priors(
@@ -161,7 +161,8 @@ def compute_priors(
         for k, view in enumerate(ds.views):
             rgb = ds.image(k)
             depth = ds.depth(k)
-            if mvs is not None and k in need:
+            rgb_labels = None
+            if k in need:
                 rgb_labels = segment_labels(rgb.astype(np.float64) / 255.0, pcfg.felzenszwalb_scale)
                 normals, depth = segment_planes(mvs.depth[k], view.rays(), rgb_labels)
                 nsrc = "stereo"
@@ -174,7 +175,7 @@ def compute_priors(
                     raise DatasetError(f"{masks_dir}: no mask proposals for image {view.name}")
                 props, msrc = load_mask_proposals(mp, rgb.shape[:2]), "file"
             else:
-                props, msrc = classical_proposals(rgb, normals, config=vcfg), "classical"
+                props, msrc = classical_proposals(rgb, normals, config=vcfg, rgb_labels=rgb_labels), "classical"
             rays = view.rays()
             pm = planar_masks(normals, props, depth=depth, rays=rays if depth is not None else None, config=vcfg)
             labels[:, k] = instance_labels(ds.points, [view], [pm], depths=[depth], config=lcfg)[:, 0]

@@ -129,7 +129,11 @@ def run_colmap(images: str | Path, out: str | Path, *, config: SfmConfig | None 
     if not log.isEnabledFor(logging.DEBUG):
         pycolmap.logging.minloglevel = 2  # warnings of COLMAP's own log off unless debugging
     t0 = time.perf_counter()
-    seconds = {}
+    seconds: dict[str, float] = {}
+
+    def lap(name: str) -> None:  # the step's seconds: what the steps before it did not take
+        seconds[name] = time.perf_counter() - t0 - sum(seconds.values())
+
     with StagedFolder(out) as stage:
         work = stage.path / "_work"
         raw = work / "input"
@@ -138,7 +142,7 @@ def run_colmap(images: str | Path, out: str | Path, *, config: SfmConfig | None 
             bar.set_postfix_str("downscale")
             size = _downscale(photos, raw, cfg.max_size)
             bar.update()
-            seconds["downscale"] = time.perf_counter() - t0
+            lap("downscale")
             db = work / "database.db"
             reader = pycolmap.ImageReaderOptions()
             reader.camera_model = cfg.camera_model
@@ -151,21 +155,21 @@ def run_colmap(images: str | Path, out: str | Path, *, config: SfmConfig | None 
                 device=pycolmap.Device.cpu,
             )  # fmt: skip
             bar.update()
-            seconds["features"] = time.perf_counter() - t0 - sum(seconds.values())
+            lap("features")
             matcher = cfg.matcher
             if matcher == "auto":
                 matcher = "exhaustive" if len(photos) <= cfg.exhaustive_up_to else "sequential"
             bar.set_postfix_str(f"{matcher} matching")
             _match(pycolmap, db, matcher, cfg)
             bar.update()
-            seconds["matching"] = time.perf_counter() - t0 - sum(seconds.values())
+            lap("matching")
             bar.set_postfix_str("mapping")
             opts = pycolmap.IncrementalPipelineOptions()
             opts.random_seed = cfg.seed
             opts.num_threads = cfg.threads
             recs = pycolmap.incremental_mapping(db, raw, work / "sparse", options=opts)
             bar.update()
-            seconds["mapping"] = time.perf_counter() - t0 - sum(seconds.values())
+            lap("mapping")
             rec_id, rec = _largest(recs)
             registered = sorted(rec.images[i].name for i in rec.reg_image_ids()) if rec is not None else []
             need = max(3, int(round(cfg.min_registered * len(photos) + 0.4999)))
@@ -183,7 +187,7 @@ def run_colmap(images: str | Path, out: str | Path, *, config: SfmConfig | None 
             shutil.move(str(dense / "sparse"), str(stage.path / "sparse" / "0"))
             shutil.move(str(dense / "images"), str(stage.path / "images"))
             bar.update()
-            seconds["undistort"] = time.perf_counter() - t0 - sum(seconds.values())
+            lap("undistort")
         finally:
             bar.close()
         unregistered = sorted({p.name for p in raw.iterdir()} - set(registered))

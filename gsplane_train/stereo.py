@@ -22,13 +22,12 @@ unit gives the same maps.  Maps come back at the image resolution (nearest upsam
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
-from planemesh.camera import Camera
+from planemesh.camera import Camera, PosedCamera
 from planemesh.progress import progress_bar
 
 from .errors import PriorsError
@@ -81,18 +80,10 @@ class StereoMaps:
     sources: list[list[int]]
 
 
-def _visible(view, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    uv, z = view.project(points)
-    c = view.camera
-    ok = (z > 1e-9) & (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
-    return ok, z
-
-
 def select_sources(views, points: np.ndarray, k: int, n: int) -> list[int]:
     """The ``n`` views that best see view ``k``'s sparse points: shared points weighted by their
     triangulation angle (full weight from 5 degrees, none past 60)."""
-    ok_k, _ = _visible(views[k], points)
-    idx = np.flatnonzero(ok_k)
+    idx = np.flatnonzero(views[k].project_in_image(points)[2])
     if not len(idx):
         return []
     p = points[idx]
@@ -102,7 +93,7 @@ def select_sources(views, points: np.ndarray, k: int, n: int) -> list[int]:
     for s, v in enumerate(views):
         if s == k:
             continue
-        ok_s, _ = _visible(v, p)
+        ok_s = v.project_in_image(p)[2]
         if ok_s.sum() < 3:
             continue
         ray_s = p[ok_s] - v.centre
@@ -131,7 +122,7 @@ def _working_camera(cam: Camera, max_size: int) -> Camera:
 
 
 def _depth_range(view, points: np.ndarray) -> tuple[float, float] | None:
-    ok, z = _visible(view, points)
+    _, z, ok = view.project_in_image(points)
     z = z[ok]
     if len(z) < 5:
         return None
@@ -186,7 +177,7 @@ def _sweep_view(ds, k: int, sources: list[int], cams: list[Camera], greys: dict,
         vol.append(sweep.scores(R_rel, t_rel, greys[s], cams[s], depths))
     vol = np.stack(vol)  # [S, D, H, W]
     b = min(cfg.best_of, len(sources))
-    agg = np.sort(vol, axis=0)[-b:].mean(axis=0) if len(sources) > 1 else vol[0]  # [D, H, W]
+    agg = np.sort(vol, axis=0)[-b:].mean(axis=0)  # [D, H, W]
     best = np.argmax(agg, axis=0)
     score = np.take_along_axis(agg, best[None], axis=0)[0]
     # parabola through the neighbouring scores, in inverse depth
@@ -218,16 +209,10 @@ def _consistent(views, cams, depths: list[np.ndarray], k: int, sources: list[int
     pw = (pc - views[k].t) @ views[k].R
     votes = np.zeros(int(valid.sum()), dtype=np.int32)
     for s in sources:
-        ds_ = depths[s]
-        c = cams[s]
-        x = pw @ views[s].R.T + views[s].t
-        z = x[:, 2]
-        zs = np.where(z > 1e-12, z, 1e-12)
-        u = np.floor(c.fx * x[:, 0] / zs + c.cx).astype(np.int64)
-        v = np.floor(c.fy * x[:, 1] / zs + c.cy).astype(np.int64)
-        inside = (z > 1e-12) & (u >= 0) & (u < c.width) & (v >= 0) & (v < c.height)
+        uv, z, inside = PosedCamera(cams[s], views[s].R, views[s].t).project_in_image(pw, min_depth=1e-12)
+        u, v = np.floor(uv[inside]).astype(np.int64).T
         other = np.zeros(len(z))
-        other[inside] = ds_[v[inside], u[inside]]
+        other[inside] = depths[s][v, u]
         votes += (other > 0) & (np.abs(other - z) < cfg.consistency * np.maximum(z, 1e-12))
     out = np.zeros_like(valid)
     out[valid] = votes >= min(cfg.min_consistent, len(sources))
@@ -252,17 +237,19 @@ def stereo_maps(ds, *, config: StereoConfig | None = None, views=None, progress:
         raise PriorsError(f"{ds.root}: stereo needs the model's sparse points (none)")
     cams = [_working_camera(v.camera, cfg.max_size) for v in ds.views]
     sources = {k: select_sources(ds.views, ds.points, k, cfg.n_sources) for k in want}
-    need = sorted(set(want) | {s for k in want for s in sources[k]})
+    need = sorted(set(want) | {s for k in want for s in sources[k]})  # the consistency check reads the sources' maps
+    for k in need:
+        if k not in sources:
+            sources[k] = select_sources(ds.views, ds.points, k, cfg.n_sources)
     greys: dict[int, np.ndarray] = {}
     work: list[np.ndarray] = [np.zeros((c.height, c.width)) for c in cams]
     bar = progress_bar(enabled=progress, total=len(need), desc="stereo depth", unit="view")
     try:
         for k in need:
-            for j in [k, *select_sources(ds.views, ds.points, k, cfg.n_sources)]:
+            src = sources[k]
+            for j in (k, *src):
                 if j not in greys:
                     greys[j] = _grey(ds, j, cams[j])
-            src = sources.get(k) or select_sources(ds.views, ds.points, k, cfg.n_sources)
-            sources[k] = src
             rng = _depth_range(ds.views[k], ds.points)
             if not src or rng is None:
                 log.warning("view %s: no source view or sparse points to sweep; no stereo depth", ds.views[k].name)
@@ -282,14 +269,6 @@ def stereo_maps(ds, *, config: StereoConfig | None = None, views=None, progress:
         log.info("view %s: stereo depth on %.0f%% of the pixels", ds.views[k].name, 100 * frac)
         out.append(_upsample(d, c.width, c.height))
     return StereoMaps(out, [sources.get(k, []) for k in range(n)])
-
-
-def relative_depth_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """Median relative error of ``a`` against ``b`` where both are known, and the fraction of ``b`` covered."""
-    both = (a > 0) & (b > 0)
-    if not both.any():
-        return math.inf, 0.0
-    return float(np.median(np.abs(a[both] - b[both]) / b[both])), float(both.sum() / max((b > 0).sum(), 1))
 
 
 def segment_planes(

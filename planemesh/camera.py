@@ -67,6 +67,14 @@ class Posed:
         uv = np.stack([c.fx * pc[:, 0] / zs + c.cx, c.fy * pc[:, 1] / zs + c.cy], axis=1)
         return uv, z
 
+    def project_in_image(self, points: np.ndarray, *, min_depth: float = 0.0):
+        """:meth:`project`, plus ``(N,)`` bool: in front of the camera (depth over ``min_depth``) and
+        inside the image."""
+        uv, z = self.project(points)
+        c = self.camera
+        inside = (z > min_depth) & (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
+        return uv, z, inside
+
     def rays(self) -> np.ndarray:
         """Camera-frame ray directions ``(H, W, 3)`` with z = 1, through the pixel centres."""
         return self.camera.pixel_rays()

@@ -76,6 +76,13 @@ def _robust_cells(cell_id: np.ndarray, d: np.ndarray, n_cells: int, min_count: i
     return mean, count >= min_count
 
 
+def _neighbour_sum(a: np.ndarray) -> np.ndarray:
+    """Sum over each cell's 3 x 3 neighbourhood (itself included; zero outside the grid)."""
+    pad = np.pad(a, 1)
+    h, w = a.shape
+    return sum(pad[1 + di : 1 + di + h, 1 + dj : 1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1))
+
+
 def _fill_and_smooth(grid: np.ndarray, known: np.ndarray) -> np.ndarray:
     """Fill unknown cells from their known neighbours (growing out ring by ring), then one [1 2 1] blur."""
     g = np.where(known, grid, 0.0)
@@ -83,22 +90,11 @@ def _fill_and_smooth(grid: np.ndarray, known: np.ndarray) -> np.ndarray:
     for _ in range(max(grid.shape)):
         if w.all():
             break
-        pad_g, pad_w = np.pad(g * (w > 0), 1), np.pad((w > 0).astype(np.float64), 1)
-        s = sum(
-            pad_g[1 + di : pad_g.shape[0] - 1 + di, 1 + dj : pad_g.shape[1] - 1 + dj]
-            for di in (-1, 0, 1)
-            for dj in (-1, 0, 1)
-        )
-        c = sum(
-            pad_w[1 + di : pad_w.shape[0] - 1 + di, 1 + dj : pad_w.shape[1] - 1 + dj]
-            for di in (-1, 0, 1)
-            for dj in (-1, 0, 1)
-        )
+        s = _neighbour_sum(g * (w > 0))
+        c = _neighbour_sum((w > 0).astype(np.float64))
         grow = (w == 0) & (c > 0)
         g = np.where(grow, s / np.maximum(c, 1), g)
         w = np.where(grow, 1.0, w)
-    if not w.all():
-        g = np.where(w > 0, g, 0.0)
     for axis in (0, 1):
         if g.shape[axis] >= 3:
             pad = np.pad(g, [(1, 1) if a == axis else (0, 0) for a in (0, 1)], mode="edge")
@@ -175,15 +171,7 @@ class PlaneSurfaces:
         """(P,) signed distance of each point to the surface of its plane ``ks`` (P,)."""
         eq = self.equations
         ks = np.asarray(ks, dtype=np.int64)
-        r = np.einsum("ij,ij->i", points, eq[ks, :3]) + eq[ks, 3]
-        if len(ks) == 0:
-            return r
-        for k in np.unique(ks).tolist():
-            field = self.fields[k]
-            if field is not None:
-                at = ks == k
-                r[at] -= field.at(points[at])
-        return r
+        return np.einsum("ij,ij->i", points, eq[ks, :3]) + eq[ks, 3] - self.offset(points, ks)
 
     def distance(self, points: np.ndarray, ks: np.ndarray) -> np.ndarray:
         """(P,) unsigned :meth:`residual`."""

@@ -14,6 +14,7 @@ import shutil
 import stat
 import tempfile
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -272,6 +273,22 @@ def atomic_write(path: str | os.PathLike, writer: Callable) -> None:
         raise
 
 
+@contextmanager
+def _sigint_held():
+    """Hold SIGINT back (where the platform can) while the body runs: a Ctrl-C during a commit's renames
+    arrives after the last one."""
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class OutputSet:
     """The outputs of one command, written to staging folders beside their targets and renamed into
     place together by :meth:`commit`; leaving the ``with`` block without a commit removes everything
@@ -314,13 +331,8 @@ class OutputSet:
 
     def commit(self) -> list[Path]:
         """Rename every staged file into its folder (SIGINT held back meanwhile); returns the new paths."""
-        import signal
-
         written = []
-        blocked = hasattr(signal, "pthread_sigmask")
-        if blocked:
-            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        try:
+        with _sigint_held():
             for folder, stage in self._stages.items():
                 for src in sorted(stage.iterdir()):
                     if src.is_file():
@@ -329,9 +341,6 @@ class OutputSet:
                         written.append(dst)
                 shutil.rmtree(stage, ignore_errors=True)
             self.committed = True
-        finally:
-            if blocked:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old)
         return written
 
     def discard(self) -> None:
@@ -385,26 +394,19 @@ class StagedFolder:
 
     def commit(self) -> list[Path]:
         """Move every staged file into ``target`` (SIGINT held back meanwhile); returns their new paths (sorted)."""
-        import signal
-
         written = []
-        blocked = hasattr(signal, "pthread_sigmask")
-        if blocked:
-            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
-            self.target.mkdir(exist_ok=True)
-            for src in sorted(self.path.rglob("*")):
-                if src.is_file():
-                    dst = check_output_path(self.target / src.relative_to(self.path))
-                    dst.parent.mkdir(parents=True, exist_ok=True)
-                    os.replace(src, dst)
-                    written.append(dst)
-            self.committed = True
+            with _sigint_held():
+                self.target.mkdir(exist_ok=True)
+                for src in sorted(self.path.rglob("*")):
+                    if src.is_file():
+                        dst = check_output_path(self.target / src.relative_to(self.path))
+                        dst.parent.mkdir(parents=True, exist_ok=True)
+                        os.replace(src, dst)
+                        written.append(dst)
+                self.committed = True
         except OSError as exc:
             raise OutputError(f"{self.target}: cannot write: {exc.strerror or exc}") from None
-        finally:
-            if blocked:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old)
         return written
 
     def discard(self) -> None:

@@ -32,3 +32,17 @@ def check_refinement(vin, fin, planes, result, *, hausdorff_bound=None, sample=N
         assert h <= hausdorff_bound, f"Hausdorff {h:.4g} > {hausdorff_bound:.4g}"
         out["hausdorff"] = h
     return out
+
+
+def gt_planes_found(gt_planes, gt_labels, points, predicted, *, angle_deg=3.0, dist=0.02) -> int:
+    """How many of ``gt_planes`` some predicted plane matches: normals within ``angle_deg`` and the GT
+    plane's labelled ``points`` (``gt_labels == id``) within ``dist`` of it (median)."""
+    found = 0
+    for g in gt_planes:
+        m = points[gt_labels == g.id]
+        for q in predicted:
+            ang = np.degrees(np.arccos(min(1.0, abs(float(g.normal @ q.normal)))))
+            if ang < angle_deg and np.median(np.abs(m @ q.normal + q.offset)) < dist:
+                found += 1
+                break
+    return found

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from checks import gt_planes_found
 
 from gsplane_cli.gsplane_train_cmd import main as train_main
 from gsplane_train.data import load_dataset, scene_depth
@@ -69,14 +70,7 @@ def test_priors_on_rgb_only_data_find_the_big_planes(rgb_only, tmp_path):
     gt = read_planes(TINY / "gt_planes.json")
     gt_lab = np.load(TINY / "points_plane.npy")
     big = [p for p in gt if (gt_lab == p.id).sum() >= 400]  # walls, floor, ceiling
-    found = 0
-    for g in big:
-        m = ds.points[gt_lab == g.id]
-        for q in planes:
-            ang = np.degrees(np.arccos(min(1.0, abs(float(g.normal @ q.normal)))))
-            if ang < 3 and np.median(np.abs(m @ q.normal + q.offset)) < 0.02:
-                found += 1
-                break
+    found = gt_planes_found(big, gt_lab, ds.points, planes)
     assert len(big) >= 4 and found >= 0.8 * len(big), f"{found} of {len(big)} big GT planes found"
     for q in planes:  # no plane made of points off every GT plane
         assert np.median(np.abs(q.points @ q.normal + q.offset)) < 0.02

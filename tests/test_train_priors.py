@@ -13,6 +13,8 @@ import pytest
 pytest.importorskip("igraph")
 pytest.importorskip("skimage")
 
+from checks import gt_planes_found  # noqa: E402
+
 from gsplane_cli.gsplane_train_cmd import main as train_main  # noqa: E402
 from gsplane_train.colmap import read_colmap  # noqa: E402
 from gsplane_train.data import Camera, View, load_dataset, read_image  # noqa: E402
@@ -414,17 +416,9 @@ def test_priors_on_the_shipped_scene_recover_the_big_gt_planes():
     gt = read_planes(TINY / "gt_planes.json")
     gt_lab = np.load(TINY / "points_plane.npy")
     pred = list(res.lift.planes)
-    found = 0
     big = [p for p in gt if (gt_lab == p.id).sum() >= 200]  # walls, floor, ceiling, table top, cabinet sides
     assert len(big) >= 6
-    for g in big:
-        m = ds.points[gt_lab == g.id]
-        for q in pred:
-            ang = np.degrees(np.arccos(min(1.0, abs(float(g.normal @ q.normal)))))
-            if ang < 3 and np.median(np.abs(m @ q.normal + q.offset)) < 0.02:
-                found += 1
-                break
-    assert found == len(big)
+    assert gt_planes_found(big, gt_lab, ds.points, pred) == len(big)
     # planes' member points lie on their planes; labels agree with the GT labels of the points
     for q in pred:
         assert np.median(np.abs(q.points @ q.normal + q.offset)) < 0.01

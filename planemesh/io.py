@@ -56,6 +56,10 @@ class MeshData:
     vertex_colors: np.ndarray | None = None
 
 
+# largest coordinate magnitude a mesh may have (a kilometre in nanometres is 1e12)
+MAX_COORDINATE = 1e15
+
+
 def _validate(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
     try:
         v = np.asarray(vertices, dtype=np.float64)
@@ -69,6 +73,13 @@ def _validate(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
     if bad.size:
         raise InvalidMeshError(
             f"{name}vertices[{bad[0]}]: non-finite coordinate {v[bad[0]].tolist()} ({bad.size} such vertices)"
+        )
+    # squared lengths and areas of larger coordinates overflow (a corrupted file, not a scene in any unit)
+    huge = np.flatnonzero(np.any(np.abs(v) > MAX_COORDINATE, axis=1))
+    if huge.size:
+        raise InvalidMeshError(
+            f"{name}vertices[{huge[0]}]: coordinate {v[huge[0]].tolist()} beyond ±{MAX_COORDINATE:g} "
+            f"({huge.size} such vertices)"
         )
     f = np.asarray(faces)
     if f.size == 0:

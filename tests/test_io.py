@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from gsplane_cli.planemesh_cmd import main as planemesh_main
 from planemesh import InvalidMeshError, load_mesh, save_mesh
 from planemesh.io import as_mesh_arrays, atomic_write
 from planemesh.synth import grid_plane
@@ -53,6 +54,27 @@ def test_nan_vertices_rejected(tmp_path):
     )
     with pytest.raises(InvalidMeshError, match=r"nan\.ply: vertices\[1\]"):
         load_mesh(path)
+
+
+def test_astronomic_coordinates_rejected(tmp_path, capsys):
+    """A finite coordinate whose square overflows (a flipped exponent byte) is an input error, not a crash."""
+    v, f = grid_plane(2, 2)
+    v[3, 1] = 2.6e158
+    with pytest.raises(InvalidMeshError, match=r"vertices\[3\]: coordinate .* beyond"):
+        as_mesh_arrays((v, f))
+    v[3, 1] = 1e12  # a kilometre in nanometres is a mesh
+    assert as_mesh_arrays((v, f))[0].shape == v.shape
+    mesh, planes, out = tmp_path / "huge.ply", tmp_path / "planes.json", tmp_path / "out.ply"
+    mesh.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty double x\nproperty double y\nproperty double z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 2.6e158 0\n0 1 0\n3 0 1 2\n"
+    )
+    planes.write_text(
+        '{"format": "gsplane.planes", "version": 1, "planes": [{"id": 0, "normal": [0, 0, 1], "offset": 0}]}'
+    )
+    assert planemesh_main(["refine", str(mesh), str(planes), "-o", str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "huge.ply" in err[0] and "beyond" in err[0] and not out.exists()
 
 
 def test_bad_face_index_rejected():

@@ -89,6 +89,12 @@ def _add_refine(sub) -> None:
         help="keep the vertices where refined patches of one plane meet (tiles, repaired parts)",
     )
     r.add_argument(
+        "--thin-seams",
+        action="store_true",
+        help="thin the vertices where planes meet each other or the rest (creases onto the planes' line, "
+        "borders collapsed within one voxel of the input; experimental)",
+    )
+    r.add_argument(
         "--soft-creases",
         action="store_true",
         help="leave vertices between two planes where they are (default: onto the planes' common line)",
@@ -301,6 +307,7 @@ def _cmd_refine(args) -> int:
             max_distance=args.max_distance,
             open_boundary_tolerance_factor=args.open_boundary_tolerance,
             merge_seams=not args.keep_seams,
+            concise_seams=args.thin_seams and not args.keep_seams,
             snap_creases=not args.soft_creases,
             snap_flaps=not args.keep_flaps,
         )

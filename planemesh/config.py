@@ -122,6 +122,15 @@ class RefineConfig:
         After stitching, drop the seams between refined patches of one plane (tiles, quarters,
         repaired parts): vertices whose faces are all new faces on their plane are removed and
         those faces re-triangulated, without moving anything.
+    concise_seams : bool
+        After that, thin the seams where planes meet each other or the rest of the mesh
+        (:mod:`planemesh.concise`): vertices of plane borders, creases and the band of unassigned
+        vertices next to a plane are removed by collapses into a neighbour (nothing moves, planar
+        vertices stay on their planes, a crease vertex only slides along its line), each within
+        ``seam_tolerance_factor * δ`` of the input, and the rows of two planes that meet go onto
+        their intersection line.  False: every border vertex stays (``--keep-seams``).
+    seam_tolerance_factor : float
+        Bound on the distance to the input of what the seam thinning changes, in δ.
     snap_leftovers : bool
         Assigned vertices that no refined patch took (patches skipped, faces shed by
         repairs) are moved onto their plane in place where that flips or collapses
@@ -170,6 +179,8 @@ class RefineConfig:
     snap_creases: bool = True
     snap_flaps: bool = True
     merge_seams: bool = True
+    concise_seams: bool = False
+    seam_tolerance_factor: float = 1.0
     weld_duplicates: bool | None = None
 
     def __post_init__(self) -> None:

@@ -27,7 +27,9 @@ import numpy as np
 
 from ._alloc import heap_allocation
 from .assign import Assignment, assign_vertices_to_planes
+from .concise import ConciseOptions, concise_seams
 from .config import RefineConfig, RunOptions
+from .drift import PlaneSurfaces
 from .errors import PlanesSchemaError
 from .guards import EdgeGuard, FlipGuard, PatchTracker
 from .io import as_mesh_arrays
@@ -153,7 +155,40 @@ def refine(
     n_seam = 0
     if config.merge_seams:
         stitched, attr, n_seam = merge_seams(stitched, attr, planes, delta)
+    if config.concise_seams:
+        stitched, attr, n_concise, _ = concise_seams(
+            stitched,
+            attr,
+            planes,
+            _surfaces(assignment, planes),
+            _concise_options(config, assignment, results, delta),
+            input_vertices=vertices,
+        )
+        n_seam += n_concise
     return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0)
+
+
+def _surfaces(assignment: Assignment, planes: PlaneSet) -> PlaneSurfaces:
+    if assignment.surfaces is not None:
+        return assignment.surfaces
+    return PlaneSurfaces(planes.as_array(), assignment.tolerance, [None] * len(planes))
+
+
+def _concise_options(config: RefineConfig, assignment: Assignment, results, delta: float) -> ConciseOptions:
+    """Limits of the seam thinning: the longest new edge next to a plane is its grid spacing (the
+    largest of its refined patches; ``grid_spacing_factor`` δ where it has none), the band of
+    unassigned vertices that may go is the plane's tolerance τ."""
+    k = len(assignment.tolerance)
+    spacing = np.zeros(k)
+    for r in results:
+        spacing[r.patch.plane_index] = max(spacing[r.patch.plane_index], r.tri.spacing)
+    spacing[spacing <= 0] = config.grid_spacing_factor * delta
+    return ConciseOptions(
+        tolerance=config.seam_tolerance_factor * delta,
+        spacing=spacing,
+        band=np.asarray(assignment.tolerance, dtype=np.float64),
+        snap_creases=config.snap_creases,
+    )
 
 
 def _repair(runner: PatchRunner, queue, results: list[RefinedPatch], reports, bar, face_normal):

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .concise import min_angles
 from .io import as_mesh_arrays
 from .regions import planar_face_labels
 from .topology import compact_vertices
@@ -161,8 +162,25 @@ class RefineResult:
             "patches_skipped": self.n_patches_skipped,
             "patches_small": sum(p.status == "small" for p in self.patches),
             "seam_vertices_removed": self.seam_vertices_removed,
+            **self.triangle_quality(),
             "voxel_size": self.voxel_size,
             "seconds": round(self.seconds, 3),
+        }
+
+    def triangle_quality(self) -> dict:
+        """Smallest angle (degrees) of the faces on refined planes (all three vertices on one plane):
+        5th percentile and median, and the number of such faces."""
+        if len(self.faces) == 0:
+            return {"refined_faces": 0, "min_angle_p5_deg": None, "min_angle_median_deg": None}
+        fp = self.vertex_plane[self.faces]
+        on = (fp[:, 0] >= 0) & (fp[:, 0] == fp[:, 1]) & (fp[:, 1] == fp[:, 2])
+        if not on.any():
+            return {"refined_faces": 0, "min_angle_p5_deg": None, "min_angle_median_deg": None}
+        ang = min_angles(self.vertices, self.faces[on])
+        return {
+            "refined_faces": int(on.sum()),
+            "min_angle_p5_deg": round(float(np.percentile(ang, 5)), 2),
+            "min_angle_median_deg": round(float(np.median(ang)), 2),
         }
 
     def report(self) -> dict:

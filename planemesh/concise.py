@@ -1,0 +1,554 @@
+"""Concise seams: thinning the vertices a refinement leaves where planes meet each other or the rest.
+
+Refined plane interiors are sparse, but every boundary vertex of a patch stays, and so does the
+rounded band of unassigned vertices between two planes (a floor meeting a wall).  This stage runs
+on the stitched mesh, after the seams of one plane are merged:
+
+1. **Band collapse**: vertices of the seam zone (members of planes, and unassigned vertices
+   within a tolerance of a nearby plane) are removed by *half-edge collapses* into a neighbour.
+   Nothing moves, so planar vertices stay exactly on their planes; a vertex on planes P may only
+   go into a neighbour that lies on all of P (a crease vertex slides along its line, a corner
+   stays).  A collapse is taken when it flips no face (normals turn less than ``max_turn_deg``),
+   makes no sliver worse than the fan had (``min_angle_deg``), keeps the link condition (no
+   non-manifold edge, no pinch), moves an open border only along itself, makes no edge longer
+   than the grid spacing of the planes around it, and keeps a bound on the distance to the input
+   (the removed vertex's distance to the new fan, plus what its fan had already absorbed) within
+   ``tolerance``.  Collapses run in rounds of independent vertices (no two within two rings of
+   each other), cheapest first, vectorised.
+2. **Crisp creases**: a vertex on plane A next to vertices of plane B (angle at least 20°) moves
+   onto the line A∩B (or the corner of three planes) where it lies within B's tolerance and no
+   face flips: the faces between the two rows then lie on B exactly, and the crease is the
+   planes' intersection.  Only the vertices of the lower-index plane of a pair move, so the faces
+   between the rows do not collapse onto the line.
+3. Band collapse again: the line is sampled where the crease allows (its ends, where a third
+   surface meets it, and at the grid spacing), and the row of B that became interior goes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .topology import build_topology, face_normals
+
+__all__ = ["ConciseOptions", "plane_membership", "concise_seams", "point_triangle_distance", "min_angles"]
+
+
+@dataclass(frozen=True)
+class ConciseOptions:
+    """Limits of :func:`concise_seams` (lengths absolute, in the mesh's units)."""
+
+    tolerance: float
+    spacing: np.ndarray  # (K,) longest new edge next to each plane
+    band: np.ndarray  # (K,) unassigned vertices within this of plane k (near its members) may go
+    cap_factor: float = 1.5
+    max_turn_deg: float = 45.0
+    min_angle_deg: float = 8.0
+    max_rounds: int = 60
+    snap_creases: bool = True
+
+
+def min_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(M,) smallest interior angle of each face, in degrees (0 for a degenerate face)."""
+    p = vertices[faces]
+    out = np.full(len(faces), 180.0)
+    for i in range(3):
+        a, b, c = p[:, i], p[:, (i + 1) % 3], p[:, (i + 2) % 3]
+        u, w = b - a, c - a
+        nu, nw = np.linalg.norm(u, axis=1), np.linalg.norm(w, axis=1)
+        cos = np.einsum("ij,ij->i", u, w) / np.maximum(nu * nw, 1e-300)
+        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        ang[(nu == 0) | (nw == 0)] = 0.0
+        np.minimum(out, ang, out=out)
+    return out
+
+
+def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(N,) distance from each point ``p`` to the triangle ``(a, b, c)`` of its row (Ericson's regions)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    bp = p - b
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    cp = p - c
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # edges ab, ac, bc: the nearest point of each segment
+        t_ab = np.nan_to_num(np.clip(d1 / (d1 - d3), 0, 1))
+        t_ac = np.nan_to_num(np.clip(d2 / (d2 - d6), 0, 1))
+        t_bc = np.nan_to_num(np.clip((d4 - d3) / ((d4 - d3) + (d5 - d6)), 0, 1))
+    dist = np.linalg.norm(p - (a + ab * t_ab[:, None]), axis=1)
+    np.minimum(dist, np.linalg.norm(p - (a + ac * t_ac[:, None]), axis=1), out=dist)
+    np.minimum(dist, np.linalg.norm(p - (b + (c - b) * t_bc[:, None]), axis=1), out=dist)
+    inside = (va >= 0) & (vb >= 0) & (vc >= 0) & (denom > 0)
+    if inside.any():  # the projection falls inside the face: the distance to its plane
+        i = np.flatnonzero(inside)
+        q = a[i] + ab[i] * (vb[i] / denom[i])[:, None] + ac[i] * (vc[i] / denom[i])[:, None]
+        dist[i] = np.minimum(dist[i], np.linalg.norm(p[i] - q, axis=1))
+    return dist
+
+
+def _dot(x, y):
+    return np.einsum("ij,ij->i", x, y)
+
+
+def _reach(vertices, topology, vertex_plane, n_planes: int, rings: int):
+    """``(vertex, plane)`` pairs of the plane labels within ``rings`` rings of each vertex."""
+    n = len(vertices)
+    lab = np.flatnonzero(vertex_plane >= 0)
+    if lab.size == 0 or n_planes == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    reach = sp.csr_matrix((np.ones(lab.size), (lab, vertex_plane[lab])), shape=(n, n_planes))
+    adj = topology.adjacency.astype(np.float64)
+    for _ in range(rings):
+        reach = reach + adj @ reach
+    reach = reach.tocoo()
+    return reach.row.astype(np.int64), reach.col.astype(np.int64)
+
+
+def plane_membership(vertices, topology, vertex_plane, equations, eps: float, rings: int = 2) -> np.ndarray:
+    """(N, 3) planes each vertex lies on exactly (within ``eps``), sorted, -1 padded; candidates are
+    the plane labels within ``rings`` rings (a crease vertex carries no label of its own)."""
+    r, c = _reach(vertices, topology, vertex_plane, len(equations), rings)
+    return _membership(vertices, r, c, equations, eps)
+
+
+def _membership(vertices, r, c, equations, eps):
+    out = np.full((len(vertices), 3), -1, dtype=np.int64)
+    on = np.abs(np.einsum("ij,ij->i", vertices[r], equations[c, :3]) + equations[c, 3]) <= eps
+    r, c = r[on], c[on]
+    order = np.lexsort((c, r))
+    r, c = r[order], c[order]
+    if r.size == 0:
+        return out
+    first = np.r_[0, np.flatnonzero(np.diff(r)) + 1]
+    slot = np.arange(r.size) - np.repeat(first, np.diff(np.r_[first, r.size]))
+    keep = slot < 3
+    out[r[keep], slot[keep]] = c[keep]
+    return out
+
+
+def _subset(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(C,) whether every plane of each row of ``a`` (C, 3) is in the matching row of ``b``."""
+    hit = (a[:, :, None] == b[:, None, :]).any(axis=2) | (a < 0)
+    return hit.all(axis=1)
+
+
+@dataclass
+class _Region:
+    """The faces the collapses may touch (global vertex ids), and per-vertex state."""
+
+    faces: np.ndarray  # (R, 3)
+    source: np.ndarray  # (R,) input face, -1 new or changed
+    alive: np.ndarray  # (R,) bool
+    removable: np.ndarray  # (N,) bool
+    frozen: np.ndarray  # (N,) bool: touches faces outside the region
+    member: np.ndarray  # (N, 3)
+    cap: np.ndarray  # (N,) longest edge a collapse of the vertex may make
+    err: np.ndarray  # (N,) bound on the distance to the input absorbed around the vertex
+    origin: np.ndarray  # (N, 3) where each vertex was in the input (removed ones are measured from there)
+    dirty: np.ndarray = None  # (N,) bool: vertices whose candidates must be evaluated again
+    best_w: np.ndarray = None  # (N,) each vertex's cheapest collapse target ...
+    best_cost: np.ndarray = None  # (N,) ... and its cost (inf: none)
+
+    def __post_init__(self):
+        n = len(self.removable)
+        self.reset()
+        self.best_w = np.full(n, -1, dtype=np.int64)
+
+    def reset(self):
+        """Evaluate every removable vertex again (positions or planes changed)."""
+        self.dirty = self.removable.copy()
+        self.best_cost = np.full(len(self.removable), np.inf)
+
+
+def _vertex_faces(n: int, faces: np.ndarray):
+    """CSR (indptr, face ids) of the faces around each vertex."""
+    flat = faces.ravel()
+    order = np.argsort(flat, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
+    return ptr, order // 3
+
+
+def _expand(ptr: np.ndarray, rows: np.ndarray):
+    """For each of ``rows``, the positions ``ptr[r]..ptr[r+1]``: ``(row index, position)`` pairs."""
+    lo, hi = ptr[rows], ptr[rows + 1]
+    count = hi - lo
+    owner = np.repeat(np.arange(rows.size), count)
+    pos = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count) + np.repeat(lo, count)
+    return owner, pos
+
+
+def _candidates(v, faces, reg: _Region, topo):
+    """Directed edges (u, w) a collapse u -> w may take, by topology and planes alone."""
+    n = len(v)
+    e, cnt = topo.edges, topo.edge_face_count
+    n_nb = np.diff(topo.adjacency.indptr)
+    open_count = np.bincount(e[cnt == 1].ravel(), minlength=n)
+    bad = np.zeros(n, dtype=bool)
+    bad[e[cnt > 2].ravel()] = True
+    deg = topo.vertex_face_count
+    # one disk or one half-disk around the vertex
+    manifold = ~bad & ((open_count == 0) & (deg == n_nb) | (open_count == 2) & (deg == n_nb - 1))
+    ok_u = reg.removable & reg.dirty & manifold & ~reg.frozen & (deg > 0)
+    u = np.r_[e[:, 0], e[:, 1]]
+    w = np.r_[e[:, 1], e[:, 0]]
+    eid = np.r_[np.arange(len(e)), np.arange(len(e))]
+    keep = ok_u[u] & ~reg.frozen[w] & ~bad[w]
+    u, w, eid = u[keep], w[keep], eid[keep]
+    # open borders move only along themselves; an inner vertex of degree 3 would close a tetrahedron
+    border = open_count[u] > 0
+    keep = np.where(border, cnt[eid] == 1, (open_count[w] == 0) | (cnt[eid] == 2)) & ~(~border & (deg[u] == 3))
+    u, w, eid = u[keep], w[keep], eid[keep]
+    keep = _subset(reg.member[u], reg.member[w])
+    u, w, eid = u[keep], w[keep], eid[keep]
+    # link condition: u and w share exactly the neighbours opposite their common edge
+    adj = topo.adjacency
+    owner, pos = _expand(adj.indptr, u)
+    x = adj.indices[pos]
+    ekey = e[:, 0] * np.int64(n) + e[:, 1]
+    a, b = np.minimum(x, w[owner]), np.maximum(x, w[owner])
+    key = a * np.int64(n) + b
+    at = np.minimum(np.searchsorted(ekey, key), len(ekey) - 1)
+    common = np.bincount(owner, weights=(ekey[at] == key) & (x != w[owner]), minlength=u.size)
+    keep = common == cnt[eid]
+    return u[keep], w[keep]
+
+
+def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions):
+    """Cost of each candidate collapse (inf where it is not allowed)."""
+    n = len(v)
+    ptr, vf = _vertex_faces(n, faces)
+    owner, pos = _expand(ptr, u)
+    g = vf[pos]
+    tri = faces[g]
+    wo = w[owner]
+    gone = (tri == wo[:, None]).any(axis=1)
+    new = np.where(tri == u[owner][:, None], wo[:, None], tri)
+    n0 = face_normals(v, tri)
+    n1 = face_normals(v, new)
+    l0, l1 = np.linalg.norm(n0, axis=1), np.linalg.norm(n1, axis=1)
+    scale = float(np.ptp(v[faces.ravel()], axis=0).max()) if faces.size else 1.0
+    tiny = 1e-14 * scale * scale
+    cos_turn = math.cos(math.radians(opts.max_turn_deg))
+    turned = np.einsum("ij,ij->i", n0, n1) < cos_turn * np.maximum(l0 * l1, tiny)
+    fail = ~gone & ((l1 <= tiny) | (turned & (l0 > tiny)))
+    ang0 = min_angles(v, tri)
+    ang1 = np.where(gone, 180.0, min_angles(v, new))
+    m = u.size
+    old_min = np.full(m, 180.0)
+    np.minimum.at(old_min, owner, ang0)
+    new_min = np.full(m, 180.0)
+    np.minimum.at(new_min, owner, ang1)
+    # the two edges of a new face at w
+    p_w = v[wo]
+    longest = np.zeros(m)
+    for j in range(3):
+        d = np.where(gone | (new[:, j] == wo), 0.0, np.linalg.norm(v[new[:, j]] - p_w, axis=1))
+        np.maximum.at(longest, owner, d)
+    ref = reg.origin[u[owner]]
+    dist = np.where(gone, np.inf, point_triangle_distance(ref, v[new[:, 0]], v[new[:, 1]], v[new[:, 2]]))
+    near = np.full(m, np.inf)
+    np.minimum.at(near, owner, dist)
+    absorbed = np.zeros(m)
+    np.maximum.at(absorbed, owner, reg.err[tri].max(axis=1))
+    cost = absorbed + near
+    bad = np.bincount(owner, weights=fail, minlength=m) > 0
+    bad |= new_min < np.minimum(opts.min_angle_deg, old_min)
+    bad |= longest > reg.cap[u]
+    bad |= ~(cost <= opts.tolerance)
+    return np.where(bad, np.inf, cost)
+
+
+def _ring_min(adj, m):
+    """Each vertex's smallest value of ``m`` over itself and its neighbours."""
+    out = m.copy()
+    rows = np.flatnonzero(np.diff(adj.indptr) > 0)
+    if rows.size:
+        vals = np.minimum.reduceat(m[adj.indices], adj.indptr[:-1][rows])
+        out[rows] = np.minimum(out[rows], vals)
+    return out
+
+
+def _grow(adj, mask, rings: int):
+    for _ in range(rings):
+        mask = mask | (adj @ mask.astype(np.int8) > 0)
+    return mask
+
+
+def _independent(adj, u, cost, tolerance: float):
+    """Among vertices ``u`` (one candidate each), a set no two of which lie within two rings of each
+    other: cheap ones first (cost in quarters of the tolerance), in hashed order within a quarter
+    (so a chain of equal costs does not go one by one from its end), passes until none is left."""
+    n = adj.shape[0]
+    bucket = np.minimum(np.floor(4.0 * cost / max(tolerance, 1e-300) + 1e-6), 4).astype(np.int64)
+    scramble = (u * np.int64(2654435761)) % np.int64(4294967291)
+    order = np.lexsort((u, scramble, bucket))
+    big = np.iinfo(np.int64).max
+    prio = np.full(n, big)
+    prio[u[order]] = np.arange(u.size)
+    chosen = np.zeros(u.size, dtype=bool)
+    blocked = np.zeros(n, dtype=bool)
+    for _ in range(4):
+        p = np.where(blocked, big, prio)
+        m = _ring_min(adj, _ring_min(adj, p))
+        sel = (p[u] == m[u]) & (p[u] < big) & ~chosen
+        if not sel.any():
+            break
+        chosen |= sel
+        hit = np.zeros(n, dtype=bool)
+        hit[u[sel]] = True
+        blocked |= _grow(adj, hit, 2)
+    return chosen
+
+
+def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
+    """One round of independent collapses on ``reg``; returns how many were made.  Candidates are
+    evaluated again only around the last round's collapses (``reg.dirty``)."""
+    n = len(v)
+    live = np.flatnonzero(reg.alive)
+    faces = reg.faces[live]
+    topo = build_topology(n, faces)
+    u, w = _candidates(v, faces, reg, topo)
+    reg.best_cost[reg.dirty] = np.inf
+    if u.size:
+        cost = _evaluate(v, faces, reg, u, w, opts)
+        ok = np.isfinite(cost)
+        u, w, cost = u[ok], w[ok], cost[ok]
+    if u.size:
+        # each vertex's cheapest collapse (ties: the shorter edge, then the lower id); both rounded,
+        # so that a rotated copy of the mesh makes the same choices
+        unit = 1e-9 * max(float(np.ptp(v[faces.ravel()], axis=0).max()), 1e-300)
+        length = np.round(np.linalg.norm(v[u] - v[w], axis=1) / unit)
+        order = np.lexsort((w, length, np.round(cost / unit), u))
+        first = np.r_[True, u[order][1:] != u[order][:-1]]
+        pick = order[first]
+        reg.best_w[u[pick]] = w[pick]
+        reg.best_cost[u[pick]] = cost[pick]
+    u = np.flatnonzero(np.isfinite(reg.best_cost))
+    if u.size == 0:
+        return 0
+    w, cost = reg.best_w[u], reg.best_cost[u]
+    sel = _independent(topo.adjacency, u, cost, opts.tolerance)
+    u, w, cost = u[sel], w[sel], cost[sel]
+    target = np.full(n, -1, dtype=np.int64)
+    target[u] = w
+    ptr, vf = _vertex_faces(n, faces)
+    _, pos = _expand(ptr, u)
+    tri = faces[vf[pos]]
+    ring_cost = np.repeat(cost, np.diff(ptr)[u])
+    for j in range(3):
+        np.maximum.at(reg.err, tri[:, j], ring_cost)
+    has_u = target[faces] >= 0
+    touched = has_u.any(axis=1)
+    moved = np.where(has_u, target[faces], faces)
+    gone = touched & ((moved[:, 0] == moved[:, 1]) | (moved[:, 1] == moved[:, 2]) | (moved[:, 0] == moved[:, 2]))
+    reg.faces[live] = moved
+    reg.source[live[touched]] = -1
+    reg.alive[live[gone]] = False
+    reg.removable[u] = False
+    reg.best_cost[u] = np.inf
+    changed = np.zeros(n, dtype=bool)
+    changed[tri.ravel()] = True
+    reg.dirty = _grow(topo.adjacency, changed, 1) & reg.removable
+    return int(u.size)
+
+
+def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOptions, input_vertices=None):
+    """Thin the seams of a stitched refinement (see the module docstring).  A removed vertex is
+    measured from its place in ``input_vertices`` (default: where it is now).
+
+    Returns ``(stitched, attribute_source, vertices removed, vertices moved onto creases)``.
+    """
+    from .stitch import StitchedMesh
+
+    v = np.array(stitched.vertices, dtype=np.float64, copy=True)
+    f = stitched.faces
+    if len(f) == 0 or len(planes) == 0:
+        return stitched, attr, 0, 0
+    eq = planes.as_array()
+    vp = stitched.vertex_plane
+    scale = float(np.ptp(v, axis=0).max())
+    eps = 1e-9 * scale
+    topo = build_topology(len(v), f)
+    r, c = _reach(v, topo, vp, len(eq), rings=2)
+    member = _membership(v, r, c, eq, eps)
+    near = surfaces.distance(v[r], c) <= opts.band[c]
+    zone = np.zeros(len(v), dtype=bool)
+    zone[r[near]] = True
+    zone |= member[:, 0] >= 0
+    zone &= (stitched.vertex_source >= 0) & (topo.vertex_face_count > 0)
+    if not zone.any():
+        return stitched, attr, 0, 0
+    cap = np.full(len(v), np.inf)
+    np.minimum.at(cap, r, opts.cap_factor * opts.spacing[c])
+    # the region: faces within two rings of the zone; vertices with faces outside it stay
+    ring = zone.copy()
+    adj = topo.adjacency
+    for _ in range(2):
+        ring = ring | (adj @ ring.astype(np.int8) > 0)
+    in_region = ring[f].any(axis=1)
+    frozen = np.zeros(len(v), dtype=bool)
+    frozen[f[~in_region].ravel()] = True
+    reg = _Region(
+        faces=f[in_region].copy(),
+        source=stitched.face_source[in_region].copy(),
+        alive=np.ones(int(in_region.sum()), dtype=bool),
+        removable=zone & ~frozen,
+        frozen=frozen,
+        member=member,
+        cap=cap,
+        err=np.zeros(len(v)),
+        origin=v.copy() if input_vertices is None else _origin(v, stitched.vertex_source, input_vertices),
+    )
+    _rounds(v, reg, opts)
+    n_snapped = 0
+    if opts.snap_creases:
+        n_snapped = _snap_creases(v, reg, eq, surfaces, scale)
+        if n_snapped:
+            topo = build_topology(len(v), reg.faces[reg.alive])
+            reg.member = plane_membership(v, topo, _labels(vp, reg.member, len(v)), eq, eps)
+            reg.removable = zone & ~frozen & (np.bincount(reg.faces[reg.alive].ravel(), minlength=len(v)) > 0)
+            reg.reset()
+            _rounds(v, reg, opts)
+    faces = f.copy()
+    source = stitched.face_source.copy()
+    idx = np.flatnonzero(in_region)
+    faces[idx] = reg.faces
+    source[idx] = reg.source
+    keep = np.ones(len(f), dtype=bool)
+    keep[idx[~reg.alive]] = False
+    faces, source = faces[keep], source[keep]
+    used = np.zeros(len(v), dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    out = StitchedMesh(
+        vertices=v[used],
+        faces=remap[faces],
+        face_source=source,
+        vertex_source=stitched.vertex_source[used],
+        vertex_plane=vp[used],
+    )
+    return out, attr[used], int(len(v) - used.sum()), n_snapped
+
+
+def _origin(v, source, input_vertices):
+    out = v.copy()
+    has = source >= 0
+    out[has] = input_vertices[source[has]]
+    return out
+
+
+def _labels(vp, member, n):
+    """A plane label per vertex for :func:`plane_membership`: its own, else its first exact plane."""
+    out = vp.copy()
+    none = out < 0
+    out[none] = member[none, 0]
+    return out
+
+
+def _rounds(v, reg: _Region, opts: ConciseOptions) -> int:
+    total = 0
+    first = None
+    for _ in range(opts.max_rounds):
+        k = _collapse_round(v, reg, opts)
+        total += k
+        first = first or k
+        if k == 0 or k < 0.002 * first:
+            break
+    return total
+
+
+def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: float = 20.0) -> int:
+    """Move plane vertices next to another plane's vertices onto the planes' common line or corner
+    (see the module docstring); ``v`` is changed in place.  Returns how many moved."""
+    from .guards import spoiled_faces
+
+    n = len(v)
+    faces = reg.faces[reg.alive]
+    topo = build_topology(n, faces)
+    e = topo.edges
+    a, b = np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]]
+    mem = reg.member
+    ok = (mem[a, 0] >= 0) & ~reg.frozen[a]
+    a, b = a[ok], b[ok]
+    pu, pq = [], []
+    for j in range(3):
+        q = mem[b, j]
+        other = (q >= 0) & ~(mem[a] == q[:, None]).any(axis=1)
+        pu.append(a[other])
+        pq.append(q[other])
+    pu, pq = np.concatenate(pu), np.concatenate(pq)
+    if pu.size == 0:
+        return 0
+    k = np.int64(len(eq))
+    qk = np.unique(pu * k + pq)
+    qu, qq = qk // k, qk % k
+    min_q = np.full(n, k)
+    np.minimum.at(min_q, qu, qq)
+    own = mem[:, 0]  # sorted: the lowest own plane
+    # all planes of the crease: own and the neighbours'
+    pairs = [qk]
+    for j in range(3):
+        has = np.flatnonzero((mem[:, j] >= 0) & (min_q < k))
+        pairs.append(has * k + mem[has, j])
+    tk = np.unique(np.concatenate(pairs))
+    tu, tp = tk // k, tk % k
+    count = np.bincount(tu, minlength=n)
+    starts = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(count, out=starts[1:])
+    cos_max = math.cos(math.radians(min_angle_deg))
+    ids, targets = [], []
+    for m in (2, 3):
+        rows = np.flatnonzero((count == m) & (own >= 0) & (own < min_q))
+        if rows.size == 0:
+            continue
+        ks = tp[starts[rows][:, None] + np.arange(m)]
+        normals, offsets = eq[ks, :3], eq[ks, 3]
+        p = v[rows]
+        gram = np.einsum("rik,rjk->rij", normals, normals)
+        resid = np.einsum("rik,rk->ri", normals, p) + offsets
+        iu = np.triu_indices(m, 1)
+        good = (np.abs(gram[:, iu[0], iu[1]]).max(axis=1) < cos_max) & (np.linalg.det(gram) > 1e-6)
+        if not good.any():
+            continue
+        coef = np.linalg.solve(gram[good], resid[good][:, :, None])[:, :, 0]
+        x = p[good] - np.einsum("rik,ri->rk", normals[good], coef)
+        kg, pg = ks[good], p[good]
+        flat = np.repeat(pg, m, axis=0)
+        tol = surfaces.tolerance[kg]
+        close = np.all(surfaces.distance(flat, kg.ravel()).reshape(kg.shape) <= tol, axis=1)
+        drift = np.abs(surfaces.offset(flat, kg.ravel())).reshape(kg.shape)
+        move = np.linalg.norm(x - pg, axis=1)
+        close &= move <= (tol + drift).min(axis=1)
+        ids.append(rows[good][close])
+        targets.append(x[close])
+    if not ids:
+        return 0
+    ids, targets = np.concatenate(ids), np.vstack(targets)
+    active = np.ones(ids.size, dtype=bool)
+    mask = np.zeros(n, dtype=bool)
+    mask[ids] = True
+    touch = faces[mask[faces].any(axis=1)]
+    before = v.copy()
+    for _ in range(20):
+        trial = before.copy()
+        trial[ids[active]] = targets[active]
+        bad = spoiled_faces(before, trial, touch, scale * scale)
+        if not bad.any():
+            break
+        active &= ~np.isin(ids, touch[bad].ravel())
+    else:
+        return 0
+    moved, where = ids[active], targets[active]
+    v[moved] = where
+    dist = np.linalg.norm(where - before[moved], axis=1)
+    reg.err[moved] = reg.err[moved] + dist
+    return int(moved.size)

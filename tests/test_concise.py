@@ -1,0 +1,102 @@
+"""Thinning the seams (``RefineConfig(concise_seams=True)``, ``planemesh refine --thin-seams``)."""
+
+import numpy as np
+import pytest
+from checks import check_refinement
+from scipy.spatial.transform import Rotation
+
+from planemesh import Plane, PlaneSet, RefineConfig, refine
+from planemesh.concise import min_angles, point_triangle_distance
+from planemesh.synth import scene_planes
+
+THIN = RefineConfig(concise_seams=True)
+
+
+def _bound(scene):
+    # as tests/test_refine.py: noise (white 3 sigma + bias amplitude) + δ
+    return 3 * scene.noise + 2 * 0.05 * scene.voxel_size + scene.voxel_size
+
+
+def test_point_triangle_distance_matches_dense_sampling():
+    rng = np.random.default_rng(3)
+    a, b, c, p = (rng.normal(size=(40, 3)) for _ in range(4))
+    d = point_triangle_distance(p, a, b, c)
+    s = np.linspace(0, 1, 161)
+    uu, vv = np.meshgrid(s, s)
+    keep = uu + vv <= 1
+    uu, vv = uu[keep], vv[keep]
+    for i in range(len(p)):
+        q = a[i] + np.outer(uu, b[i] - a[i]) + np.outer(vv, c[i] - a[i])
+        brute = np.linalg.norm(q - p[i], axis=1).min()
+        assert d[i] <= brute + 1e-12 and d[i] >= brute - 0.02 * np.linalg.norm(b[i] - a[i])
+
+
+def test_min_angles_of_known_triangles():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]], dtype=float)
+    ang = min_angles(v, np.array([[0, 1, 2], [0, 1, 3]]))
+    assert ang[0] == pytest.approx(45.0) and ang[1] == 0.0
+
+
+def test_thin_seams_keep_the_invariants_and_drop_vertices(room):
+    planes = scene_planes(room)
+    base = refine((room.vertices, room.faces), planes)
+    res = refine((room.vertices, room.faces), planes, config=THIN)
+    check_refinement(room.vertices, room.faces, planes, res, hausdorff_bound=_bound(room), sample=room.voxel_size / 2)
+    assert res.n_vertices < 0.95 * base.n_vertices  # 0.91 measured
+    assert res.n_planar_vertices < base.n_planar_vertices
+    q = res.triangle_quality()
+    assert q["refined_faces"] > 0 and q["min_angle_median_deg"] > 5
+
+
+def test_crease_rows_go_onto_the_planes_line():
+    # a floor and a wall meeting at a rounded, noisy crease (a quarter circle of radius 2 voxels)
+    rng = np.random.default_rng(0)
+    voxel = 0.02
+    n_along, n_floor, n_arc, n_wall = 40, 30, 6, 30
+    r = 2 * voxel
+    prof = [(x, 0.0) for x in np.linspace(0.6 + r, r, n_floor, endpoint=False)]
+    prof += [(r - r * np.sin(t), r - r * np.cos(t)) for t in np.linspace(0, np.pi / 2, n_arc, endpoint=False)]
+    prof += [(0.0, z) for z in np.linspace(r, 0.6 + r, n_wall)]
+    prof = np.array(prof)
+    ys = np.linspace(0, 0.8, n_along)
+    v = np.array([[x, y, z] for y in ys for x, z in prof])
+    v += rng.normal(scale=0.1 * voxel, size=v.shape)
+    m = len(prof)
+    f = []
+    for i in range(n_along - 1):
+        for j in range(m - 1):
+            a, b, c, d = i * m + j, i * m + j + 1, (i + 1) * m + j, (i + 1) * m + j + 1
+            f += [[a, c, b], [b, c, d]]
+    f = np.array(f)
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0), Plane(id=1, normal=[1, 0, 0], offset=0.0)])
+    cfg = RefineConfig(voxel_size=voxel, concise_seams=True)
+    base = refine((v, f), planes, config=RefineConfig(voxel_size=voxel))
+    res = refine((v, f), planes, config=cfg)
+    check_refinement(v, f, planes, res)
+    on_line = (np.abs(res.vertices[:, 0]) < 1e-9) & (np.abs(res.vertices[:, 2]) < 1e-9)
+    assert on_line.sum() >= 2  # the crease is the planes' line, sampled along it ...
+    assert on_line.sum() < n_along / 2  # ... far more sparsely than one vertex per row
+    assert res.n_vertices < base.n_vertices
+
+
+def test_thin_seams_are_the_same_on_a_rotated_copy(small_scene):
+    planes = scene_planes(small_scene)
+    base = refine((small_scene.vertices, small_scene.faces), planes, config=THIN)
+    rot = Rotation.from_euler("xyz", [0.3, -0.2, 1.1])
+    t = np.array([1.5, -2.0, 0.25])
+    v2 = rot.apply(small_scene.vertices) + t
+    eq = planes.as_array()
+    moved = PlaneSet(
+        [
+            Plane(
+                id=p.id,
+                normal=rot.apply(np.array(p.normal)),
+                offset=float(p.offset - rot.apply(np.array(p.normal)) @ t),
+            )
+            for p in planes.planes
+        ]
+    )
+    assert len(eq) == len(moved)
+    res = refine((v2, small_scene.faces), moved, config=THIN)
+    assert abs(res.n_vertices - base.n_vertices) <= 0.01 * base.n_vertices
+    check_refinement(v2, small_scene.faces, moved, res)

@@ -244,3 +244,15 @@ def test_refine_without_planes_on_a_curved_mesh(tmp_path, capsys):
     mesh = tmp_path / "tube.ply"
     save_mesh(mesh, v, f)
     _bad(capsys, ["refine", str(mesh), "-o", str(tmp_path / "o.ply")], "no planes detected", tmp_path)
+
+
+def test_thin_seams_option_and_triangle_quality_in_the_report(tmp_path, inputs):
+    mesh, planes = inputs
+    a, b = tmp_path / "a.ply", tmp_path / "b.ply"
+    ra, rb = tmp_path / "a.json", tmp_path / "b.json"
+    assert main(["refine", str(mesh), str(planes), "-o", str(a), "--report", str(ra), "-q"]) == 0
+    assert main(["refine", str(mesh), str(planes), "-o", str(b), "--report", str(rb), "-q", "--thin-seams"]) == 0
+    sa, sb = json.loads(ra.read_text())["summary"], json.loads(rb.read_text())["summary"]
+    assert sb["vertices_after"] == len(load_mesh(b).vertices) < sa["vertices_after"]
+    for s in (sa, sb):
+        assert s["refined_faces"] > 0 and 0 <= s["min_angle_p5_deg"] <= s["min_angle_median_deg"] <= 60

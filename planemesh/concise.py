@@ -32,6 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .guards import spoiled_faces
+from .snapping import crease_points
+from .stitch import StitchedMesh
 from .topology import build_topology, face_normals
 
 __all__ = ["ConciseOptions", "plane_membership", "concise_seams", "point_triangle_distance", "min_angles"]
@@ -186,7 +189,7 @@ def _expand(ptr: np.ndarray, rows: np.ndarray):
     return owner, pos
 
 
-def _candidates(v, faces, reg: _Region, topo):
+def _candidates(v, reg: _Region, topo):
     """Directed edges (u, w) a collapse u -> w may take, by topology and planes alone."""
     n = len(v)
     e, cnt = topo.edges, topo.edge_face_count
@@ -316,7 +319,7 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     live = np.flatnonzero(reg.alive)
     faces = reg.faces[live]
     topo = build_topology(n, faces)
-    u, w = _candidates(v, faces, reg, topo)
+    u, w = _candidates(v, reg, topo)
     reg.best_cost[reg.dirty] = np.inf
     if u.size:
         cost = _evaluate(v, faces, reg, u, w, opts)
@@ -367,8 +370,6 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
 
     Returns ``(stitched, attribute_source, vertices removed, vertices moved onto creases)``.
     """
-    from .stitch import StitchedMesh
-
     v = np.array(stitched.vertices, dtype=np.float64, copy=True)
     f = stitched.faces
     if len(f) == 0 or len(planes) == 0:
@@ -390,11 +391,7 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
     cap = np.full(len(v), np.inf)
     np.minimum.at(cap, r, opts.cap_factor * opts.spacing[c])
     # the region: faces within two rings of the zone; vertices with faces outside it stay
-    ring = zone.copy()
-    adj = topo.adjacency
-    for _ in range(2):
-        ring = ring | (adj @ ring.astype(np.int8) > 0)
-    in_region = ring[f].any(axis=1)
+    in_region = _grow(topo.adjacency, zone, 2)[f].any(axis=1)
     frozen = np.zeros(len(v), dtype=bool)
     frozen[f[~in_region].ravel()] = True
     reg = _Region(
@@ -414,7 +411,7 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
         n_snapped = _snap_creases(v, reg, eq, surfaces, scale)
         if n_snapped:
             topo = build_topology(len(v), reg.faces[reg.alive])
-            reg.member = plane_membership(v, topo, _labels(vp, reg.member, len(v)), eq, eps)
+            reg.member = plane_membership(v, topo, _labels(vp, reg.member), eq, eps)
             reg.removable = zone & ~frozen & (np.bincount(reg.faces[reg.alive].ravel(), minlength=len(v)) > 0)
             reg.reset()
             _rounds(v, reg, opts)
@@ -446,7 +443,7 @@ def _origin(v, source, input_vertices):
     return out
 
 
-def _labels(vp, member, n):
+def _labels(vp, member):
     """A plane label per vertex for :func:`plane_membership`: its own, else its first exact plane."""
     out = vp.copy()
     none = out < 0
@@ -469,8 +466,6 @@ def _rounds(v, reg: _Region, opts: ConciseOptions) -> int:
 def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: float = 20.0) -> int:
     """Move plane vertices next to another plane's vertices onto the planes' common line or corner
     (see the module docstring); ``v`` is changed in place.  Returns how many moved."""
-    from .guards import spoiled_faces
-
     n = len(v)
     faces = reg.faces[reg.alive]
     topo = build_topology(n, faces)
@@ -504,32 +499,15 @@ def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: fl
     count = np.bincount(tu, minlength=n)
     starts = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(count, out=starts[1:])
-    cos_max = math.cos(math.radians(min_angle_deg))
     ids, targets = [], []
     for m in (2, 3):
         rows = np.flatnonzero((count == m) & (own >= 0) & (own < min_q))
         if rows.size == 0:
             continue
         ks = tp[starts[rows][:, None] + np.arange(m)]
-        normals, offsets = eq[ks, :3], eq[ks, 3]
-        p = v[rows]
-        gram = np.einsum("rik,rjk->rij", normals, normals)
-        resid = np.einsum("rik,rk->ri", normals, p) + offsets
-        iu = np.triu_indices(m, 1)
-        good = (np.abs(gram[:, iu[0], iu[1]]).max(axis=1) < cos_max) & (np.linalg.det(gram) > 1e-6)
-        if not good.any():
-            continue
-        coef = np.linalg.solve(gram[good], resid[good][:, :, None])[:, :, 0]
-        x = p[good] - np.einsum("rik,ri->rk", normals[good], coef)
-        kg, pg = ks[good], p[good]
-        flat = np.repeat(pg, m, axis=0)
-        tol = surfaces.tolerance[kg]
-        close = np.all(surfaces.distance(flat, kg.ravel()).reshape(kg.shape) <= tol, axis=1)
-        drift = np.abs(surfaces.offset(flat, kg.ravel())).reshape(kg.shape)
-        move = np.linalg.norm(x - pg, axis=1)
-        close &= move <= (tol + drift).min(axis=1)
-        ids.append(rows[good][close])
-        targets.append(x[close])
+        sel, x = crease_points(v[rows], ks, eq, surfaces, min_angle_deg)
+        ids.append(rows[sel])
+        targets.append(x)
     if not ids:
         return 0
     ids, targets = np.concatenate(ids), np.vstack(targets)

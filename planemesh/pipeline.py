@@ -29,7 +29,6 @@ from ._alloc import heap_allocation
 from .assign import Assignment, assign_vertices_to_planes
 from .concise import ConciseOptions, concise_seams
 from .config import RefineConfig, RunOptions
-from .drift import PlaneSurfaces
 from .errors import PlanesSchemaError
 from .guards import EdgeGuard, FlipGuard, PatchTracker
 from .io import as_mesh_arrays
@@ -160,18 +159,12 @@ def refine(
             stitched,
             attr,
             planes,
-            _surfaces(assignment, planes),
+            assignment.surfaces,
             _concise_options(config, assignment, results, delta),
             input_vertices=vertices,
         )
         n_seam += n_concise
     return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0)
-
-
-def _surfaces(assignment: Assignment, planes: PlaneSet) -> PlaneSurfaces:
-    if assignment.surfaces is not None:
-        return assignment.surfaces
-    return PlaneSurfaces(planes.as_array(), assignment.tolerance, [None] * len(planes))
 
 
 def _concise_options(config: RefineConfig, assignment: Assignment, results, delta: float) -> ConciseOptions:

@@ -20,7 +20,7 @@ from .islands import island_planes
 from .stitch import moved_positions
 from .topology import gather_rows
 
-__all__ = ["onto_planes", "snap_leftovers", "leftover_targets", "crease_targets"]
+__all__ = ["onto_planes", "snap_leftovers", "leftover_targets", "crease_targets", "crease_points"]
 
 
 def onto_planes(points: np.ndarray, eq: np.ndarray) -> np.ndarray:
@@ -131,8 +131,6 @@ def crease_targets(vertices, topology, vertex_plane, planes, surfaces, min_angle
     pair = np.unique(row[on] * np.int64(len(planes)) + lab[on])  # (vertex row, plane), each once
     r_, k_ = pair // len(planes), pair % len(planes)
     count = np.bincount(r_, minlength=free.size)
-    eq = planes.as_array()
-    cos_max = math.cos(math.radians(min_angle_deg))
     ids, targets = [], []
     starts = np.r_[0, np.cumsum(count)[:-1]]
     for n_planes in (2, 3):
@@ -140,30 +138,36 @@ def crease_targets(vertices, topology, vertex_plane, planes, surfaces, min_angle
         if rows.size == 0:
             continue
         ks = k_[starts[rows][:, None] + np.arange(n_planes)]  # (R, n) plane indices
-        normals = eq[ks, :3]
-        offsets = eq[ks, 3]
-        p = vertices[free[rows]]
-        # nearest point on the intersection: x = p - N^T (N N^T)^-1 (N p + d)
-        gram = np.einsum("rik,rjk->rij", normals, normals)
-        resid = np.einsum("rik,rk->ri", normals, p) + offsets
-        det = np.linalg.det(gram)
-        off = np.abs(gram[:, 0, 1])
-        if n_planes == 3:
-            off = np.maximum(off, np.maximum(np.abs(gram[:, 0, 2]), np.abs(gram[:, 1, 2])))
-        good = (off < cos_max) & (det > 1e-6)
-        if not good.any():
-            continue
-        coef = np.linalg.solve(gram[good], resid[good][:, :, None])[:, :, 0]
-        x = p[good] - np.einsum("rik,ri->rk", normals[good], coef)
-        kg, pg = ks[good], p[good]
-        flat_p = np.repeat(pg, n_planes, axis=0)
-        tol = surfaces.tolerance[kg]
-        to_surface = surfaces.distance(flat_p, kg.ravel()).reshape(kg.shape)
-        drift = np.abs(surfaces.offset(flat_p, kg.ravel())).reshape(kg.shape)
-        close = np.all(to_surface <= tol, axis=1)
-        close &= np.linalg.norm(x - pg, axis=1) <= (tol + drift).min(axis=1)
-        ids.append(free[rows[good][close]])
-        targets.append(x[close])
+        sel, x = crease_points(vertices[free[rows]], ks, planes.as_array(), surfaces, min_angle_deg)
+        ids.append(free[rows[sel]])
+        targets.append(x)
     if not ids:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
     return np.concatenate(ids), np.vstack(targets)
+
+
+def crease_points(points: np.ndarray, ks: np.ndarray, equations: np.ndarray, surfaces, min_angle_deg: float = 20.0):
+    """The nearest point of the common line (two planes) or point (three) of each row's planes ``ks``
+    (R, n), for the rows whose planes meet at ``min_angle_deg`` or more, whose point lies within each
+    plane's tolerance of its surface (:class:`planemesh.drift.PlaneSurfaces`), and whose move is no
+    longer than the planes' drift there plus their tolerance.  Returns ``(rows, targets)``."""
+    n = ks.shape[1]
+    normals, offsets = equations[ks, :3], equations[ks, 3]
+    # nearest point on the intersection: x = p - N^T (N N^T)^-1 (N p + d)
+    gram = np.einsum("rik,rjk->rij", normals, normals)
+    resid = np.einsum("rik,rk->ri", normals, points) + offsets
+    iu = np.triu_indices(n, 1)
+    off = np.abs(gram[:, iu[0], iu[1]]).max(axis=1)
+    good = np.flatnonzero((off < math.cos(math.radians(min_angle_deg))) & (np.linalg.det(gram) > 1e-6))
+    if good.size == 0:
+        return good, np.zeros((0, 3))
+    coef = np.linalg.solve(gram[good], resid[good][:, :, None])[:, :, 0]
+    x = points[good] - np.einsum("rik,ri->rk", normals[good], coef)
+    kg, pg = ks[good], points[good]
+    flat_p = np.repeat(pg, n, axis=0)
+    tol = surfaces.tolerance[kg]
+    to_surface = surfaces.distance(flat_p, kg.ravel()).reshape(kg.shape)
+    drift = np.abs(surfaces.offset(flat_p, kg.ravel())).reshape(kg.shape)
+    close = np.all(to_surface <= tol, axis=1)
+    close &= np.linalg.norm(x - pg, axis=1) <= (tol + drift).min(axis=1)
+    return good[close], x[close]

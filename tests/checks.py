@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from planemesh import Plane, PlaneSet
 from planemesh.testing import (
     assert_no_new_cracks,
     degenerate_face_count,
@@ -11,6 +12,22 @@ from planemesh.testing import (
     hausdorff_distance,
     orientation_conflicts,
 )
+
+
+def refine_bound(scene) -> float:
+    """Hausdorff bound of a refinement of a generated scene: noise (white 3 sigma + bias amplitude) + δ."""
+    return 3 * scene.noise + 2 * 0.05 * scene.voxel_size + scene.voxel_size
+
+
+def transform_planes(planes, rot, t, s=1.0):
+    """``planes`` under ``x -> s R x + t`` (``rot`` a scipy Rotation), member points included."""
+    out = []
+    for p in planes:
+        n = rot.apply(np.array(p.normal))  # scipy's apply needs writable arrays
+        pts = s * rot.apply(np.array(p.points)) + t
+        # n . (s R x + t) + d' = 0  <=>  d' = s d - n . t
+        out.append(Plane(id=p.id, normal=n, offset=s * p.offset - n @ t, points=pts, label=p.label))
+    return PlaneSet(out, voxel_size=planes.voxel_size * s)
 
 
 def check_refinement(vin, fin, planes, result, *, hausdorff_bound=None, sample=None):

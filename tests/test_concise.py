@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from checks import check_refinement
+from checks import check_refinement, refine_bound, transform_planes
 from scipy.spatial.transform import Rotation
 
 from planemesh import Plane, PlaneSet, RefineConfig, refine
@@ -10,11 +10,6 @@ from planemesh.concise import min_angles, point_triangle_distance
 from planemesh.synth import scene_planes
 
 THIN = RefineConfig(concise_seams=True)
-
-
-def _bound(scene):
-    # as tests/test_refine.py: noise (white 3 sigma + bias amplitude) + δ
-    return 3 * scene.noise + 2 * 0.05 * scene.voxel_size + scene.voxel_size
 
 
 def test_point_triangle_distance_matches_dense_sampling():
@@ -41,7 +36,9 @@ def test_thin_seams_keep_the_invariants_and_drop_vertices(room):
     planes = scene_planes(room)
     base = refine((room.vertices, room.faces), planes)
     res = refine((room.vertices, room.faces), planes, config=THIN)
-    check_refinement(room.vertices, room.faces, planes, res, hausdorff_bound=_bound(room), sample=room.voxel_size / 2)
+    check_refinement(
+        room.vertices, room.faces, planes, res, hausdorff_bound=refine_bound(room), sample=room.voxel_size / 2
+    )
     assert res.n_vertices < 0.95 * base.n_vertices  # 0.91 measured
     assert res.n_planar_vertices < base.n_planar_vertices
     q = res.triangle_quality()
@@ -85,18 +82,7 @@ def test_thin_seams_are_the_same_on_a_rotated_copy(small_scene):
     rot = Rotation.from_euler("xyz", [0.3, -0.2, 1.1])
     t = np.array([1.5, -2.0, 0.25])
     v2 = rot.apply(small_scene.vertices) + t
-    eq = planes.as_array()
-    moved = PlaneSet(
-        [
-            Plane(
-                id=p.id,
-                normal=rot.apply(np.array(p.normal)),
-                offset=float(p.offset - rot.apply(np.array(p.normal)) @ t),
-            )
-            for p in planes.planes
-        ]
-    )
-    assert len(eq) == len(moved)
+    moved = transform_planes(planes, rot, t)  # member points move with the mesh
     res = refine((v2, small_scene.faces), moved, config=THIN)
     assert abs(res.n_vertices - base.n_vertices) <= 0.01 * base.n_vertices
     check_refinement(v2, small_scene.faces, moved, res)

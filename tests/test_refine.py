@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from checks import check_refinement
+from checks import check_refinement, refine_bound, transform_planes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import connected_components
@@ -17,16 +17,11 @@ def _run(scene, **kw):
     return planes, refine((scene.vertices, scene.faces), planes)
 
 
-def _bound(scene):
-    # noise (white 3 sigma + bias amplitude) + δ
-    return 3 * scene.noise + 2 * 0.05 * scene.voxel_size + scene.voxel_size
-
-
 @pytest.mark.parametrize("with_points", [True, False])
 def test_room_invariants(room, with_points):
     planes, res = _run(room, with_points=with_points)
     m = check_refinement(
-        room.vertices, room.faces, planes, res, hausdorff_bound=_bound(room), sample=room.voxel_size / 2
+        room.vertices, room.faces, planes, res, hausdorff_bound=refine_bound(room), sample=room.voxel_size / 2
     )
     assert res.n_patches_skipped == 0
     assert res.n_planar_vertices <= 0.05 * res.n_planar_vertices_before
@@ -49,7 +44,12 @@ def test_new_faces_face_the_room(room):
 def test_l_shaped_floor_keeps_its_notch(l_shape):
     planes, res = _run(l_shape)
     check_refinement(
-        l_shape.vertices, l_shape.faces, planes, res, hausdorff_bound=_bound(l_shape), sample=l_shape.voxel_size / 2
+        l_shape.vertices,
+        l_shape.faces,
+        planes,
+        res,
+        hausdorff_bound=refine_bound(l_shape),
+        sample=l_shape.voxel_size / 2,
     )
     floor = [p for p in res.patches if p.plane_index == 0 and p.status == "refined"]
     assert len(floor) == 1
@@ -66,7 +66,7 @@ def test_l_shaped_floor_keeps_its_notch(l_shape):
 def test_floor_hole_around_pillar_is_kept(pillar):
     planes, res = _run(pillar)
     check_refinement(
-        pillar.vertices, pillar.faces, planes, res, hausdorff_bound=_bound(pillar), sample=pillar.voxel_size / 2
+        pillar.vertices, pillar.faces, planes, res, hausdorff_bound=refine_bound(pillar), sample=pillar.voxel_size / 2
     )
     floor = [p for p in res.patches if p.plane_index == 0 and p.status == "refined"]
     assert len(floor) == 1
@@ -87,7 +87,7 @@ def test_coplanar_tables_are_not_bridged(two_tables):
         two_tables.faces,
         planes,
         res,
-        hausdorff_bound=_bound(two_tables),
+        hausdorff_bound=refine_bound(two_tables),
         sample=two_tables.voxel_size / 2,
     )
     k = [p.label for p in planes].index("tables")
@@ -117,16 +117,6 @@ def _canonical(res):
     return np.array(sorted(map(tuple, np.round(res.vertices, 6))))
 
 
-def _transform_planes(planes, rot, t, s):
-    out = []
-    for p in planes:
-        n = rot.apply(np.array(p.normal))  # scipy's apply needs writable arrays
-        pts = s * rot.apply(np.array(p.points)) + t
-        # n . (s R x + t) + d' = 0  <=>  d' = s d - n . t
-        out.append(Plane(id=p.id, normal=n, offset=s * p.offset - n @ t, points=pts, label=p.label))
-    return PlaneSet(out, voxel_size=planes.voxel_size * s)
-
-
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     quat=st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda q: np.linalg.norm(q) > 0.2),
@@ -139,7 +129,7 @@ def test_rigid_motion_and_scale_invariance(small_scene, quat, shift, scale):
     rot = Rotation.from_quat(quat)
     t = np.asarray(shift)
     v2 = scale * rot.apply(small_scene.vertices) + t
-    res = refine((v2, small_scene.faces), _transform_planes(planes, rot, t, scale))
+    res = refine((v2, small_scene.faces), transform_planes(planes, rot, t, scale))
     assert res.n_vertices == base.n_vertices and res.n_faces == base.n_faces
     assert res.n_planar_vertices == base.n_planar_vertices
     back = rot.inv().apply((res.vertices - t) / scale)

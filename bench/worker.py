@@ -1,6 +1,6 @@
 """One timed run of one tool, in its own process (for honest peak memory).
 
-    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json [--workers N]
+    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json [--workers N] [--thin-seams] [--simplify-rest R]
     python bench/worker.py fast_simplification IN.ply OUT.ply --faces F
     python bench/worker.py pymeshlab IN.ply OUT.ply --faces F
 
@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from planemesh import RunOptions, load_mesh, read_planes, refine, save_mesh
+from planemesh import RefineConfig, RunOptions, load_mesh, read_planes, refine, save_mesh
 
 
 def _peak_mb() -> float:
@@ -40,6 +40,8 @@ def main() -> None:
     ap.add_argument("--planes")
     ap.add_argument("--faces", type=int)
     ap.add_argument("--workers", type=int, help="planemesh: worker processes (default: RunOptions' auto)")
+    ap.add_argument("--thin-seams", action="store_true", help="planemesh: RefineConfig(concise_seams=True)")
+    ap.add_argument("--simplify-rest", type=float, help="planemesh: then simplify_rest(result, RATIO)")
     a = ap.parse_args()
     mesh = load_mesh(a.mesh)
     planes = read_planes(a.planes) if a.planes else None
@@ -49,7 +51,11 @@ def main() -> None:
         from planemesh.patch_queue import default_workers
 
         workers = a.workers or default_workers(len(mesh.faces))
-        res = refine(mesh, planes, run=RunOptions(workers=a.workers))
+        res = refine(mesh, planes, config=RefineConfig(concise_seams=a.thin_seams), run=RunOptions(workers=a.workers))
+        if a.simplify_rest:
+            from planemesh.simplify import simplify_rest
+
+            res = simplify_rest(res, a.simplify_rest)
         v, f = res.vertices, res.faces
     elif a.tool == "fast_simplification":
         import fast_simplification

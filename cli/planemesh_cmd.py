@@ -25,6 +25,7 @@ from .common import (
     commit,
     default_of,
     entrypoint,
+    fraction,
     non_negative,
     positive,
     run_command,
@@ -93,6 +94,18 @@ def _add_refine(sub) -> None:
         action="store_true",
         help="thin the vertices where planes meet each other or the rest (creases onto the planes' line, "
         "borders collapsed within one voxel of the input; experimental)",
+    )
+    r.add_argument(
+        "--simplify-rest",
+        type=fraction,
+        metavar="RATIO",
+        help="also decimate the non-planar rest to RATIO of its faces (MeshLab quadric edge collapse; planes and "
+        "their seams locked; needs pymeshlab: pip install 'gsplane[simplify]')",
+    )
+    r.add_argument(
+        "--keep-open-borders",
+        action="store_true",
+        help="with --simplify-rest: leave the open borders of the rest (the scan's edge, holes) as they are",
     )
     r.add_argument(
         "--soft-creases",
@@ -292,6 +305,8 @@ def _cmd_refine(args) -> int:
     )
     if args.save_planes and planes_path is not None:
         raise BadInput("--save-planes: only with plane detection (no planes.json given)")
+    if args.keep_open_borders and not args.simplify_rest:
+        raise BadInput("--keep-open-borders: only with --simplify-rest")
     outputs = [out_path] + [Path(p) for p in (args.report, args.png, args.save_planes) if p]
     check_outputs([mesh_path] + ([planes_path] if planes_path else []), outputs)
 
@@ -313,6 +328,10 @@ def _cmd_refine(args) -> int:
         )
         run = planemesh.RunOptions(workers=args.workers, strict=args.strict, progress=not args.quiet)
         result = planemesh.refine(mesh, planes, config=config, run=run)
+        if args.simplify_rest:
+            from planemesh.simplify import simplify_rest
+
+            result = simplify_rest(result, args.simplify_rest, preserve_boundary=args.keep_open_borders)
         colors = None if mesh.vertex_colors is None else mesh.vertex_colors[result.attribute_source]
         planemesh.save_mesh(staged[out_path], result.vertices, result.faces, vertex_colors=colors)
         if args.save_planes:

@@ -256,3 +256,26 @@ def test_thin_seams_option_and_triangle_quality_in_the_report(tmp_path, inputs):
     assert sb["vertices_after"] == len(load_mesh(b).vertices) < sa["vertices_after"]
     for s in (sa, sb):
         assert s["refined_faces"] > 0 and 0 <= s["min_angle_p5_deg"] <= s["min_angle_median_deg"] <= 60
+
+
+def test_simplify_rest_option(tmp_path, inputs, capsys):
+    pytest.importorskip("pymeshlab")
+    mesh, planes = inputs
+    a, b = tmp_path / "a.ply", tmp_path / "b.ply"
+    rb = tmp_path / "b.json"
+    assert main(["refine", str(mesh), str(planes), "-o", str(a), "-q", "--thin-seams"]) == 0
+    args = ["refine", str(mesh), str(planes), "-o", str(b), "-q", "--thin-seams", "--simplify-rest", "0.2"]
+    assert main(args + ["--report", str(rb)]) == 0
+    va, vb = len(load_mesh(a).vertices), len(load_mesh(b).vertices)
+    assert vb < va and json.loads(rb.read_text())["summary"]["vertices_after"] == vb
+    for bad in ("0", "1.5", "x"):
+        with pytest.raises(SystemExit) as exc:
+            main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "c.ply"), "--simplify-rest", bad])
+        assert exc.value.code == 2 and "--simplify-rest" in capsys.readouterr().err
+    assert not (tmp_path / "c.ply").exists()
+    _bad(
+        capsys,
+        ["refine", str(mesh), str(planes), "-o", str(tmp_path / "c.ply"), "--keep-open-borders"],
+        "--keep-open-borders",
+        tmp_path,
+    )

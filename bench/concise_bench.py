@@ -1,0 +1,135 @@
+"""Seam thinning and a light whole mesh: refine, ``--thin-seams`` and ``--simplify-rest`` against the peers.
+
+    python bench/concise_bench.py [--scenes small:0] [--ratios 0.3,0.15] [--real kinect_table_mug.ply]
+
+For each generated room (and each shipped real scan named) planes are detected once, then
+planemesh refine runs as it ships, with seam thinning, and with seam thinning plus the quadric
+decimation of the rest at each ratio; fast_simplification and pymeshlab's quadric edge collapse run
+alone to the vertex count of the lightest planemesh result (within 2%).  Every row: vertices (and
+% of the input's), planar vertices, F-score at 2 cm against the GT mesh (the input itself for a
+real scan), normal consistency of the planar reference, open and non-manifold edges, the
+smallest-angle distribution of faces lying on a plane, and the median of 3 timed runs (compute
+only, in its own process).  Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from run_bench import REPO, make_scene, match_faces, quality_row, timed  # noqa: E402
+
+from planemesh import detect_planes, load_mesh, read_planes, refine, write_planes  # noqa: E402
+from planemesh.concise import min_angles  # noqa: E402
+from planemesh.metrics import planar_reference  # noqa: E402
+from planemesh.regions import planar_face_labels  # noqa: E402
+
+
+def on_plane_angles(v, f, planes, tol) -> tuple[float, float]:
+    """5th percentile and median of the smallest angle of faces whose three vertices lie on one plane."""
+    n = np.array([p.normal for p in planes])
+    d = np.array([p.offset for p in planes])
+    dist = np.abs(v @ n.T + d)  # (N, P)
+    on = np.zeros(len(f), dtype=bool)
+    for k in range(len(planes)):
+        on |= (dist[f, k] <= tol).all(axis=1)
+    if not on.any():
+        return float("nan"), float("nan")
+    a = min_angles(v, f[on])
+    return float(np.percentile(a, 5)), float(np.median(a))
+
+
+def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print) -> list[dict]:
+    mesh = load_mesh(mesh_path)
+    planes_path = work / f"{name}.planes.json"
+    if not planes_path.exists():
+        write_planes(detect_planes(mesh).planes, planes_path)
+    planes = read_planes(planes_path)
+    res = refine(mesh, planes)
+    labels = planar_face_labels(mesh.faces, res.input_vertex_plane)
+    refs = {"own": planar_reference(mesh.vertices, mesh.faces, labels, planes, max_distance=0.01)}
+    gt_mesh = (mesh.vertices, mesh.faces)
+    if gt is not None:
+        gv, gf, gfp, gplanes = gt
+        refs["gt"] = planar_reference(gv, gf, gfp, gplanes)
+        gt_mesh = (gv, gf)
+    n_in = len(mesh.vertices)
+    tol = 1e-9 * float(np.ptp(mesh.vertices, axis=0).max())
+    rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, gt_mesh)]
+    variants = [("refine", []), ("refine --thin-seams", ["--thin-seams"])]
+    variants += [(f"refine --thin-seams --simplify-rest {r:g}", ["--thin-seams", "--simplify-rest", r]) for r in ratios]
+    for label, flags in variants:
+        out = work / f"{name}.concise.{len(rows)}.ply"
+        t = timed("planemesh", mesh_path, out, "--planes", planes_path, *flags)
+        m = load_mesh(out)
+        row = quality_row(label, (m.vertices, m.faces), refs, gt_mesh, t)
+        row["min_angle_p5"], row["min_angle_median"] = on_plane_angles(m.vertices, m.faces, planes, tol)
+        rows.append(row)
+        log(f"  {label}: {row['vertices']:,} vertices, {t['seconds']:.2f} s")
+    target = rows[-1]["vertices"]
+    for tool, label in (("fast_simplification", "fast_simplification"), ("pymeshlab", "pymeshlab quadric (planar)")):
+        out = work / f"{name}.concise.{tool}.ply"
+        faces = match_faces(tool, mesh_path, out, target, len(mesh.faces))
+        t = timed(tool, mesh_path, out, "--faces", faces)
+        m = load_mesh(out)
+        rows.append(quality_row(label, (m.vertices, m.faces), refs, gt_mesh, t))
+        log(f"  {label}: {rows[-1]['vertices']:,} vertices, {t['seconds']:.2f} s")
+    for r in rows:
+        r["vertex_share"] = r["vertices"] / n_in
+        r["planar_share"] = r["planar_vertices"] / n_in
+    return rows
+
+
+def _cell(x, fmt):
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, fmt)
+
+
+def table(name, rows) -> list[str]:
+    head = (
+        "| tool | vertices | % of input | planar (% of input) | F@2cm | normals (own) | open | non-manifold "
+        "| min angle p5 / median | seconds |"
+    )
+    out = [f"**{name}**", "", head, "|" + "---|" * 10]
+    for r in rows:
+        ang = f"{_cell(r.get('min_angle_p5'), '.1f')}° / {_cell(r.get('min_angle_median'), '.1f')}°"
+        out.append(
+            f"| {r['tool']} | {r['vertices']:,} | {100 * r['vertex_share']:.2f}% | {r['planar_vertices']:,} "
+            f"({100 * r['planar_share']:.2f}%) | {r['f2']:.4f} | {r['normals_own']:.4f} | {r['open']:,} "
+            f"| {r['non_manifold']:,} | {ang if 'min_angle_p5' in r else '-'} | {_cell(r.get('seconds'), '.2f')} |"
+        )
+    return out + [""]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cache", default=str(HERE / ".cache"))
+    ap.add_argument("--scenes", default="small:0", help="comma-separated size:seed generated rooms")
+    ap.add_argument("--ratios", default="0.3,0.15", help="comma-separated --simplify-rest ratios")
+    ap.add_argument("--real", default="kinect_table_mug.ply", help="comma-separated shipped real scans")
+    a = ap.parse_args()
+    cache = Path(a.cache)
+    work = cache / "work"
+    work.mkdir(parents=True, exist_ok=True)
+    ratios = [float(x) for x in a.ratios.split(",") if x]
+    lines = []
+    for spec in [x for x in a.scenes.split(",") if x]:
+        size, seed = spec.split(":")[0], int(spec.split(":")[1])
+        print(f"scene {size}_{seed}")
+        mesh_path, gt = make_scene(size, seed, cache)
+        lines += table(f"{size}_{seed}", bench_scene(f"{size}_{seed}", mesh_path, work, ratios, gt))
+    real = REPO.parent / "shared" / "data" / "real"
+    for name in [x for x in a.real.split(",") if x]:
+        if (real / name).exists():
+            print(name)
+            lines += table(name, bench_scene(Path(name).stem, real / name, work, ratios))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

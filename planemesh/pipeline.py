@@ -19,6 +19,7 @@ Example
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections import deque
@@ -30,6 +31,7 @@ from .assign import Assignment, assign_vertices_to_planes
 from .concise import ConciseOptions, concise_seams
 from .config import RefineConfig, RunOptions
 from .errors import PlanesSchemaError
+from .flips import flip_to_delaunay
 from .guards import EdgeGuard, FlipGuard, PatchTracker
 from .io import as_mesh_arrays
 from .limits import check_limit
@@ -40,7 +42,7 @@ from .regions import planar_face_labels, plane_patches, shrink_patch, split_patc
 from .result import PatchReport, RefineResult, empty_result
 from .seams import attribute_source, merge_seams
 from .snapping import leftover_targets, snap_leftovers
-from .stitch import stitch_patches
+from .stitch import StitchedMesh, stitch_patches
 from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
 
 __all__ = ["refine", "resolve_voxel_size"]
@@ -164,7 +166,17 @@ def refine(
             input_vertices=vertices,
         )
         n_seam += n_concise
+        stitched = _delaunay_flips(stitched)
     return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0)
+
+
+def _delaunay_flips(stitched: StitchedMesh) -> StitchedMesh:
+    """Flip the diagonals of flat quads of new faces on one plane to the Delaunay criterion (the
+    collapses of the seam thinning leave fans that are not): nothing moves, no face flips."""
+    fp = stitched.vertex_plane[stitched.faces]
+    flat = (fp[:, 0] >= 0) & (fp[:, 0] == fp[:, 1]) & (fp[:, 1] == fp[:, 2]) & (stitched.face_source < 0)
+    faces, _ = flip_to_delaunay(stitched.vertices, stitched.faces, np.where(flat, fp[:, 0], -1))
+    return dataclasses.replace(stitched, faces=faces)
 
 
 def _concise_options(config: RefineConfig, assignment: Assignment, results, delta: float) -> ConciseOptions:

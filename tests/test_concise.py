@@ -86,3 +86,30 @@ def test_thin_seams_are_the_same_on_a_rotated_copy(small_scene):
     res = refine((v2, small_scene.faces), moved, config=THIN)
     assert abs(res.n_vertices - base.n_vertices) <= 0.01 * base.n_vertices
     check_refinement(v2, small_scene.faces, moved, res)
+
+
+def test_delaunay_flips_remove_slivers_without_moving_anything():
+    from planemesh.flips import flip_to_delaunay
+    from planemesh.testing import orientation_conflicts, surface_area
+
+    # a row of points on y=0 and a row on y=1 with a shifted spacing, fanned badly: every face of the strip
+    # uses the first point of the top row (a fan of slivers)
+    bottom = np.stack([np.linspace(0, 4, 21), np.zeros(21), np.zeros(21)], axis=1)
+    top = np.stack([np.linspace(0, 4, 5), np.ones(5), np.zeros(5)], axis=1)
+    v = np.vstack([bottom, top])
+    f = np.array([[i, i + 1, 21] for i in range(20)] + [[20, 22 + j, 21 + j] for j in range(4)])
+    # orient all faces counter-clockwise seen from +z
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+    f[n < 0] = f[n < 0][:, ::-1]
+    before = min_angles(v, f)
+    out, n_flipped = flip_to_delaunay(v, f, np.zeros(len(f), dtype=np.int64))
+    after = min_angles(v, out)
+    assert n_flipped > 0 and np.median(after) > 2 * np.median(before)
+    assert surface_area(v, out) == pytest.approx(surface_area(v, f), rel=1e-12)
+    assert orientation_conflicts(len(v), out) == 0
+    assert (np.cross(v[out[:, 1]] - v[out[:, 0]], v[out[:, 2]] - v[out[:, 0]])[:, 2] > 0).all()
+    # faces of another plane, or not flat (-1), are never touched
+    out2, n2 = flip_to_delaunay(v, f, np.full(len(f), -1))
+    assert n2 == 0 and np.array_equal(out2, f)
+    lab = np.arange(len(f))  # every face its own plane: no shared plane, no flip
+    assert flip_to_delaunay(v, f, lab)[1] == 0

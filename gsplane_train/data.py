@@ -332,7 +332,8 @@ def check_points(ds: Dataset) -> None:
     if len(ds.points) == 0:
         raise DatasetError(
             f"{ds.root}: empty point cloud: the model has no 3D points, no shared 2D observations to "
-            "triangulate and no depth maps to back-project"
+            "triangulate and no depth maps to back-project (give transforms.json a ply_file_path of sparse "
+            "points, or run gsplane-train colmap on the images)"
         )
     if not np.isfinite(ds.points).all():
         bad = int(np.flatnonzero(~np.isfinite(ds.points).all(axis=1))[0])

@@ -148,3 +148,38 @@ def test_colmap_on_real_photos_registers_all_and_matches_the_ground_truth(tmp_pa
     assert train_main(["colmap", str(few), "-o", str(tmp_path / "x"), "-q"]) == 2
     assert not (tmp_path / "x").exists()
     assert train_main(["colmap", str(HERZJESU / "images"), "-o", str(data), "-q"]) == 2
+
+
+def test_transforms_json_without_depth_takes_the_rgb_only_path(tmp_path):
+    """A nerfstudio-style capture: poses in transforms.json, sparse points in a PLY, no depth or normals."""
+    import trimesh
+
+    ds = load_dataset(TINY)
+    root = tmp_path / "tj"
+    shutil.copytree(TINY / "images", root / "images")
+    frames = []
+    for v in ds.views:
+        c2w = np.eye(4)
+        c2w[:3, :3] = v.R.T @ np.diag([1.0, -1.0, -1.0])  # OpenCV -> OpenGL camera axes
+        c2w[:3, 3] = v.centre
+        frames.append({"file_path": f"images/{v.name}", "transform_matrix": c2w.tolist()})
+    c = ds.views[0].camera
+    trimesh.PointCloud(ds.points).export(root / "sparse_pc.ply")
+    doc = {"fl_x": c.fx, "fl_y": c.fy, "cx": c.cx, "cy": c.cy, "w": c.width, "h": c.height, "frames": frames}
+    doc["ply_file_path"] = "sparse_pc.ply"
+    (root / "transforms.json").write_text(json.dumps(doc))
+    t = load_dataset(root)
+    assert t.source == "transforms" and all(v.depth_path is None and v.normal_path is None for v in t.views)
+    out = tmp_path / "priors"
+    assert train_main(["priors", str(root), "-o", str(out), "-q", "--no-overlays"]) == 0
+    report = json.loads((out / "priors.json").read_text())
+    assert {s["normals"] for s in report["per_view"]} == {"stereo"}
+    gt = read_planes(TINY / "gt_planes.json")
+    gt_lab = np.load(TINY / "points_plane.npy")
+    big = [p for p in gt if (gt_lab == p.id).sum() >= 400]
+    found = gt_planes_found(big, gt_lab, t.points, read_planes(out / "planes.json"))
+    assert found >= 0.8 * len(big), f"{found} of {len(big)} big GT planes found"
+    # without the points there is nothing to choose stereo sources or a depth range from: a clear error
+    doc.pop("ply_file_path")
+    (root / "transforms.json").write_text(json.dumps(doc))
+    assert train_main(["priors", str(root), "-o", str(tmp_path / "p2"), "-q"]) == 2

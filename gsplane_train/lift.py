@@ -14,7 +14,9 @@
 3. **Leiden** communities (igraph ``community_leiden``, modularity), then a RANSAC plane per
    community (a second and third one when the rest is large), near-duplicates merged (normals
    within ``merge_angle_deg`` and each one's points on the other within the RANSAC threshold:
-   the parts of a wall that an occluder splits in every view are one plane), tiny planes dropped
+   the parts of a wall that an occluder splits in every view are one plane; or within
+   ``absorb_angle_deg`` and the smaller one's points on the bigger one's plane: a narrow strip of a
+   facade fits a normal degrees off), tiny planes dropped
    by area and point count.
 
 Output: a :class:`planemesh.PlaneSet` (normal, offset, basis points, member points, label,
@@ -72,6 +74,9 @@ class LiftConfig:
         ransac_threshold: inlier distance (scene units) of the per-community RANSAC; 0 = 1% of the
             median camera-to-point distance, at least 0.5% of the scene depth (1 cm at 2 m).
         merge_angle_deg: planes closer than this in normal are merge candidates.
+        absorb_angle_deg: a plane closer than this in normal to one with more points goes into it when its
+            own points lie on that plane (median within the RANSAC threshold, 90% within twice it): a
+            narrow strip of points (a pillar, the edge of a facade) fits a normal several degrees off.
         min_points: smallest plane kept, in member points.
         min_area: smallest plane kept, by its members' convex hull, in square scene units; None:
             1/80 of the squared scene depth (0.05 m² at 2 m).
@@ -86,6 +91,7 @@ class LiftConfig:
     resolution: float = 1.0
     ransac_threshold: float = 0.0
     merge_angle_deg: float = 3.0
+    absorb_angle_deg: float = 15.0
     min_points: int = 30
     min_area: float | None = None
     seed: int = 0
@@ -371,7 +377,8 @@ def lift_from_labels(
 
 
 def _merge_planes(cand, pts, thr, cfg):
-    """Union of near-duplicate planes: normals within ``merge_angle_deg``, each one's points on the other."""
+    """Union of near-duplicate planes: normals within ``merge_angle_deg``, each one's points on the other;
+    or within ``absorb_angle_deg``, the smaller one's points on the bigger one."""
     k = len(cand)
     if k < 2:
         return [(eq, mem) for eq, mem in cand]
@@ -384,15 +391,22 @@ def _merge_planes(cand, pts, thr, cfg):
         return i
 
     cos_m = math.cos(math.radians(cfg.merge_angle_deg))
+    cos_a = math.cos(math.radians(max(cfg.absorb_angle_deg, cfg.merge_angle_deg)))
     for i in range(k):
         for j in range(i + 1, k):
             ei, ej = cand[i][0], cand[j][0]
-            if abs(ei[:3] @ ej[:3]) < cos_m:
+            cos = abs(ei[:3] @ ej[:3])
+            if cos < cos_a:
                 continue
-            pi, pj = pts[cand[i][1]], pts[cand[j][1]]
-            if np.median(np.abs(pj @ ei[:3] + ei[3])) > thr or np.median(np.abs(pi @ ej[:3] + ej[3])) > thr:
-                continue
-            parent[find(j)] = find(i)
+            di = np.abs(pts[cand[j][1]] @ ei[:3] + ei[3])  # j's points on i's plane
+            dj = np.abs(pts[cand[i][1]] @ ej[:3] + ej[3])
+            if cos >= cos_m:
+                same = np.median(di) <= thr and np.median(dj) <= thr
+            else:  # the smaller one's points on the bigger one's plane
+                d = di if len(cand[i][1]) >= len(cand[j][1]) else dj
+                same = np.median(d) <= thr and np.percentile(d, 90) <= 2 * thr
+            if same:
+                parent[find(j)] = find(i)
     groups: dict[int, list[int]] = {}
     for i in range(k):
         groups.setdefault(find(i), []).append(i)

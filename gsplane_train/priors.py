@@ -34,7 +34,7 @@ from .masks import (
     planar_masks,
     segment_labels,
 )
-from .stereo import StereoConfig, segment_planes, stereo_maps
+from .stereo import StereoConfig, plane_points, segment_planes, stereo_maps
 
 __all__ = ["PriorsResult", "compute_priors", "write_priors"]
 
@@ -155,52 +155,72 @@ def compute_priors(
     mvs = stereo_maps(ds, views=need, config=stereo, progress=progress) if need else None
     t_stereo = time.perf_counter() - t0
     labels = np.full((len(ds.points), len(ds)), -1, dtype=np.int32)
-    stats, kept = [], []
+    stats, kept, held, extra = [], [], [], []
     bar = progress_bar(enabled=progress, total=len(ds), desc="planar priors", unit="view")
     try:
         for k, view in enumerate(ds.views):
-            rgb = ds.image(k)
-            depth = ds.depth(k)
-            rgb_labels = None
-            if k in need:
-                rgb_labels = segment_labels(rgb.astype(np.float64) / 255.0, pcfg.felzenszwalb_scale)
-                normals, depth = segment_planes(mvs.depth[k], view.rays(), rgb_labels)
-                nsrc = "stereo"
-            else:
-                normals, nsrc = _view_normals(ds, k, depth, normals_dir, pcfg)
-            vcfg = replace(pcfg, fill_unknown=True) if nsrc == "stereo" else pcfg
-            if masks_dir is not None:
-                mp = _by_stem(masks_dir, view.name, (".npz", ".npy", ".png"))
-                if mp is None:
-                    raise DatasetError(f"{masks_dir}: no mask proposals for image {view.name}")
-                props, msrc = load_mask_proposals(mp, rgb.shape[:2]), "file"
-            else:
-                props, msrc = classical_proposals(rgb, normals, config=vcfg, rgb_labels=rgb_labels), "classical"
-            rays = view.rays()
-            pm = planar_masks(normals, props, depth=depth, rays=rays if depth is not None else None, config=vcfg)
+            pm, depth, stat = _view_priors(ds, k, mvs if k in need else None, normals_dir, masks_dir, pcfg)
             labels[:, k] = instance_labels(ds.points, [view], [pm], depths=[depth], config=lcfg)[:, 0]
+            if need:
+                held.append((pm, None if depth is None else depth.astype(np.float32)))
+                if k in need:
+                    extra.append(plane_points(view, pm, depth))
             if stage_dir is not None:
-                _write_view_pngs(Path(stage_dir), view.name, rgb, pm)
+                _write_view_pngs(Path(stage_dir), view.name, ds.image(k), pm)
             if keep_masks:
                 kept.append(pm)
-            stats.append(
-                {
-                    "view": view.name,
-                    "planes": pm.n_planes,
-                    "proposals": pm.n_proposals,
-                    "planar_fraction": round(float((pm.instance >= 0).mean()), 4),
-                    "normals": nsrc,
-                    "masks": msrc,
-                }
-            )
+            stats.append(stat)
             bar.update()
     finally:
         bar.close()
+    pts = ds.points
+    if extra:
+        # the lifting also takes points of the stereo views' planar pixels, back-projected: SfM leaves
+        # surfaces with no point (the ground seen at a grazing angle) that the views' masks do cover
+        more = np.vstack(extra)
+        lab = [instance_labels(more, [v], [pm], depths=[d], config=lcfg)[:, 0] for v, (pm, d) in zip(ds.views, held)]
+        pts, labels = np.vstack([pts, more]), np.vstack([labels, np.stack(lab, axis=1)])
     t1 = time.perf_counter()
-    res = lift_from_labels(ds.points, ds.views, labels, config=lcfg)
+    res = lift_from_labels(pts, ds.views, labels, config=lcfg)
+    n = len(ds.points)  # labels of the dataset's own points; the planes keep their stereo members too
+    res = replace(res, point_labels=res.point_labels[:n], communities=res.communities[:n])
     t2 = time.perf_counter()
     seconds = {"priors": t1 - t0, "lift": t2 - t1} | ({"stereo": t_stereo} if need else {})
     return PriorsResult(res, stats, seconds, kept)
+
+
+def _view_priors(ds: Dataset, k: int, mvs, normals_dir, masks_dir, pcfg: PriorsConfig):
+    """Plane masks of view ``k`` (Algorithm 1), the depth they used, and the view's statistics;
+    ``mvs`` the stereo maps when the view brings neither depth nor normals."""
+    view = ds.views[k]
+    rgb = ds.image(k)
+    depth = ds.depth(k)
+    rgb_labels = None
+    if mvs is not None:
+        rgb_labels = segment_labels(rgb.astype(np.float64) / 255.0, pcfg.felzenszwalb_scale)
+        normals, depth = segment_planes(mvs.depth[k], view.rays(), rgb_labels)
+        nsrc = "stereo"
+    else:
+        normals, nsrc = _view_normals(ds, k, depth, normals_dir, pcfg)
+    vcfg = replace(pcfg, fill_unknown=True) if nsrc == "stereo" else pcfg
+    if masks_dir is not None:
+        mp = _by_stem(masks_dir, view.name, (".npz", ".npy", ".png"))
+        if mp is None:
+            raise DatasetError(f"{masks_dir}: no mask proposals for image {view.name}")
+        props, msrc = load_mask_proposals(mp, rgb.shape[:2]), "file"
+    else:
+        props, msrc = classical_proposals(rgb, normals, config=vcfg, rgb_labels=rgb_labels), "classical"
+    rays = view.rays() if depth is not None else None
+    pm = planar_masks(normals, props, depth=depth, rays=rays, config=vcfg)
+    stat = {
+        "view": view.name,
+        "planes": pm.n_planes,
+        "proposals": pm.n_proposals,
+        "planar_fraction": round(float((pm.instance >= 0).mean()), 4),
+        "normals": nsrc,
+        "masks": msrc,
+    }
+    return pm, depth, stat
 
 
 def _write_view_pngs(stage: Path, name: str, rgb: np.ndarray, pm: PlaneMasks) -> None:

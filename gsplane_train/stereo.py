@@ -32,7 +32,7 @@ from planemesh.progress import progress_bar
 
 from .errors import PriorsError
 
-__all__ = ["StereoConfig", "StereoMaps", "stereo_maps", "select_sources", "segment_planes"]
+__all__ = ["StereoConfig", "StereoMaps", "stereo_maps", "plane_points", "select_sources", "segment_planes"]
 
 log = logging.getLogger(__name__)
 
@@ -224,6 +224,21 @@ def _upsample(a: np.ndarray, width: int, height: int) -> np.ndarray:
     ys = np.minimum(((np.arange(height) + 0.5) * h / height).astype(np.int64), h - 1)
     xs = np.minimum(((np.arange(width) + 0.5) * w / width).astype(np.int64), w - 1)
     return a[ys][:, xs]
+
+
+def plane_points(view, masks, depth: np.ndarray, *, per_view: int = 1500) -> np.ndarray:
+    """``[M, 3]`` world points of a view's planar pixels (``masks.instance >= 0`` with known ``depth``,
+    the segment planes' depth of :func:`segment_planes`) on a regular lattice of about
+    ``2 * per_view`` pixels: dense points where SfM left none (cobblestones, plaster, surfaces seen at
+    a grazing angle), for the lifting.  A fixed lattice, so a pixel that one run keeps and another
+    drops changes one point, not the sample."""
+    h, w = depth.shape
+    step = max(1, int(round(np.sqrt(h * w / (2.0 * per_view)))))
+    ys, xs = np.mgrid[step // 2 : h : step, step // 2 : w : step]
+    pick = (ys * w + xs).ravel()
+    pick = pick[(depth.ravel()[pick] > 0) & (masks.instance.ravel()[pick] >= 0)]
+    pc = view.rays().reshape(-1, 3)[pick] * depth.ravel()[pick, None]
+    return (pc - view.t) @ view.R
 
 
 def stereo_maps(ds, *, config: StereoConfig | None = None, views=None, progress: bool = False) -> StereoMaps:

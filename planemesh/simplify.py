@@ -15,13 +15,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import time
 
 import numpy as np
 
 from .errors import ConfigError, MissingDependencyError
 from .result import RefineResult
-from .testing import pinched_vertices, topology_summary
-from .topology import build_topology
+from .topology import build_topology, pinched_vertices, topology_summary
 
 log = logging.getLogger("planemesh")
 
@@ -79,6 +79,7 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
     # in halving stages, each kept only when it adds no non-manifold edge, pinch or topology change; a stage
     # that does is run again with the surroundings of the defects pinned (their faces locked from then on),
     # and at last with the open borders kept
+    t0 = time.perf_counter()
     n_stages = max(1, math.ceil(math.log(ratio) / math.log(0.5)))
     before = topology_summary(len(result.vertices), result.faces)
     cur = result
@@ -100,7 +101,7 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
                 "simplify_rest: collapses kept pinching the mesh; stopped at %d of %d stages", stage - 1, n_stages
             )
             break
-    return cur
+    return dataclasses.replace(cur, seconds=result.seconds + time.perf_counter() - t0)
 
 
 _ATTEMPTS = 4
@@ -135,7 +136,8 @@ def _defects(faces: np.ndarray, n: int) -> np.ndarray:
     return bad
 
 
-def _decimate(result: RefineResult, sel: np.ndarray, target: int, preserve_boundary: bool) -> RefineResult:
+def _decimate(result: RefineResult, sel: np.ndarray, target: int, preserve_boundary: bool):
+    """MeshLab's quadric edge collapse of the faces ``sel`` to ``target`` of them: (result, old ids)."""
     pml = _pymeshlab()
     v0 = np.ascontiguousarray(result.vertices, dtype=np.float64)
     f0 = np.ascontiguousarray(result.faces, dtype=np.int32)
@@ -164,8 +166,8 @@ def _decimate(result: RefineResult, sel: np.ndarray, target: int, preserve_bound
 
 
 def _mapped(result: RefineResult, v, f, vq, fq) -> tuple[RefineResult, np.ndarray]:
-    """The decimated mesh, and the vertex of ``result`` each of its vertices was; the decimated mesh with provenance carried through the scalars it was given: each output vertex
-    is an input vertex (``vq``), moved or not; each output face a former face (``|fq| - 1``)."""
+    """The decimated mesh with its provenance, and the vertex of ``result`` each of its vertices was:
+    carried through the scalars MeshLab was given (vertex ``vq`` = old id, face ``|fq| - 1``)."""
     v = np.asarray(v, dtype=np.float64)
     f = np.asarray(f, dtype=np.int64)
     # drop vertices no face uses (the collapsed ones), keeping the order

@@ -74,6 +74,8 @@ def test_priors_on_rgb_only_data_find_the_big_planes(rgb_only, tmp_path):
     assert len(big) >= 4 and found >= 0.8 * len(big), f"{found} of {len(big)} big GT planes found"
     for q in planes:  # no plane made of points off every GT plane
         assert np.median(np.abs(q.points @ q.normal + q.offset)) < 0.02
+    # the planes also hold points of the views' planar pixels (stereo), beyond the labelled SfM points
+    assert sum(len(q.points) for q in planes) > report["labelled_points"]
 
 
 def test_a_scaled_copy_gives_the_same_planes(rgb_only):

@@ -487,3 +487,32 @@ def test_tum_rgbd_frame_main_planes():
     ys_floor = np.nonzero(pm.instance == floor_k)[0]
     assert np.median(ys_desk) < np.median(ys_floor)
     assert (pm.instance >= 0).mean() > 0.3
+
+
+def test_a_narrow_strip_on_a_wall_goes_into_the_wall_and_a_tilted_plane_does_not():
+    from gsplane_train.lift import _merge_planes
+    from planemesh.fitting import fit_plane_lstsq
+
+    rng = np.random.default_rng(4)
+    thr = 0.01
+    wall = np.c_[rng.uniform(0, 4, 3000), rng.uniform(0, 3, 3000), rng.normal(0, 0.003, 3000)]
+    # a pillar's strip of the same wall, 2 cm wide: its own fit tilts about the strip's axis
+    strip = np.c_[rng.uniform(5.0, 5.02, 300), rng.uniform(0, 3, 300), rng.normal(0, 0.003, 300)]
+    # a real plane 10 degrees off the wall, meeting it along x = 6: its points leave the wall's plane
+    t = np.radians(10)
+    u = rng.uniform(0, 1.5, 300)
+    tilted = np.c_[6 + u * np.cos(t), rng.uniform(0, 3, 300), u * np.sin(t) + rng.normal(0, 0.003, 300)]
+    pts = np.vstack([wall, strip, tilted])
+    ids = np.split(np.arange(len(pts)), [3000, 3300])
+    cand = [[fit_plane_lstsq(pts[m]), m] for m in ids]
+    # the strip's own fit, as RANSAC on a few noisy SfM points along it gives: 8 degrees off about its axis
+    a = np.radians(8)
+    n = np.array([np.sin(a), 0.0, np.cos(a)])
+    cand[1][0] = np.r_[n, -n @ strip.mean(axis=0)]
+    out = _merge_planes(cand, pts, thr, LiftConfig())
+    assert len(out) == 2
+    sizes = sorted(len(m) for _, m in out)
+    assert sizes[1] >= 3300 - 10 and sizes[0] <= 300
+    assert abs(out[0][0][2]) > np.cos(np.radians(0.5))  # the merged wall keeps the wall's normal
+    # with absorbing off, the strip stays a plane of its own
+    assert len(_merge_planes(cand, pts, thr, LiftConfig(absorb_angle_deg=0.0))) == 3

@@ -4,7 +4,8 @@ Only this function knows the order of the stages.  ``OUT`` receives ``priors/`` 
 ``checkpoint.pt`` (resumable), ``mesh.ply``, ``planes.json`` (optimised planes), ``gaussians.ply``
 (3DGS format), ``mesh_refined.ply`` and ``fit.json`` (metrics, timings, settings).  The results are
 staged and moved into ``OUT`` together at the end; a run that fails removes everything it wrote, and
-an interrupted one keeps only what ``--resume`` continues from (``checkpoint.pt`` and ``priors/``).
+an interrupted one, or one that fails after its first checkpoint, keeps only what ``--resume`` continues
+from (``checkpoint.pt`` and ``priors/``).
 """
 
 from __future__ import annotations
@@ -128,7 +129,11 @@ def fit(
             raise Interrupted(f"{out / 'checkpoint.pt'} kept: --resume continues from it") from None
         raise
     except BaseException:
-        written.undo()
+        # a run that failed after its first checkpoint keeps it (and the priors): --resume goes on from there
+        ckpt = out / "checkpoint.pt"
+        kept = written.undo(keep=("checkpoint.pt", "priors") if ckpt in written.made and ckpt.exists() else ())
+        if kept:
+            log.warning("fit failed; kept %s for --resume", ", ".join(str(p) for p in kept))
         raise
 
 

@@ -191,8 +191,11 @@ class Strategy:
             pos = means[idx]
             log_s = model.log_scales.data[idx]
             if copies == 2:  # split: sample inside the parent, shrink by 1.6
-                cov = model.covariances().detach()[idx]
-                pos = pos + (torch.linalg.cholesky(cov + 1e-10 * torch.eye(3)) @ torch.randn(len(idx), 3, 1))[..., 0]
+                # a square root of the covariance by its eigen-decomposition: a flat Gaussian's float32
+                # covariance can be a hair short of positive definite, where Cholesky fails
+                lam, vec = torch.linalg.eigh(model.covariances().detach()[idx])
+                z = torch.randn(len(idx), 3, 1)
+                pos = pos + (vec @ (lam.clamp_min(0).sqrt()[..., None] * z))[..., 0]
                 log_s = log_s - math.log(1.6)
             pid = model.plane_id[idx]
             w = model.w.data[idx].clone()

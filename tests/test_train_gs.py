@@ -346,6 +346,24 @@ def test_fit_smoke_on_the_tiny_scene(tmp_path):
     assert rep2["history"][-1]["step"] == 16
 
 
+def test_a_fit_that_fails_after_training_keeps_its_checkpoint(tmp_path, monkeypatch):
+    pytest.importorskip("open3d")
+    pytest.importorskip("igraph")
+    import gsplane_train.fit as fit_mod
+    from gsplane_train.config import PRESETS
+    from gsplane_train.data import load_dataset
+
+    def broken(trainer):
+        raise RuntimeError("extraction failed")
+
+    monkeypatch.setattr(fit_mod, "extract_mesh", broken)
+    out = tmp_path / "fit"
+    with pytest.raises(RuntimeError, match="extraction failed"):
+        fit_mod.fit(load_dataset(TINY), out, config=PRESETS["smoke"])
+    # the results are gone, what --resume needs stays
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt", "priors"]
+
+
 def test_tsdf_volume_extracts_a_mesh():
     """The open3d volume used by the exporter extracts vertices from rendered depth (DESIGN.md's warning)."""
     o3d = pytest.importorskip("open3d")
@@ -391,3 +409,25 @@ def test_gsplat_backend_matches_torch():  # pragma: no cover - needs CUDA
     a = render(*g, cam, backend="torch")
     b = render(*g, cam, backend="gsplat")
     assert (a.rgb - b.rgb).abs().mean() < 0.01
+
+
+def test_split_children_of_flat_gaussians_sample_inside_the_parent():
+    # a float32 covariance with one axis a hair above zero is not positive definite to Cholesky (a real fit
+    # on photos stopped there); the split samples through the eigen-decomposition instead
+    torch.manual_seed(0)
+    model = _plane_model()
+    st = Strategy(schedule=Schedule(100, 1, 50, 1, 1000, 1, 200, 1), dgr=False, extent=1.0, percent_dense=0.06)
+    with torch.no_grad():
+        model.log_scales.data[:] = torch.tensor([math.log(3.0), math.log(2.0), math.log(1e-9)])
+        model.quats.data[:] = torch.randn_like(model.quats.data)
+    cov = model.covariances().detach()
+    assert (torch.linalg.cholesky_ex(cov + 1e-10 * torch.eye(3))[1] > 0).any()  # the case that failed
+    split = torch.ones(len(model), dtype=torch.bool)
+    kids = st._children(model, torch.zeros_like(split), split)["params"]
+    d = kids["xyz"] - model.means().detach().repeat(2, 1)
+    # each child within 6 sigma of its parent, measured in the parent's own axes
+    lam, vec = torch.linalg.eigh(cov.double())
+    local = torch.einsum("nij,cni->cnj", vec, d.double().reshape(2, -1, 3))  # (copies, n, axes)
+    assert torch.isfinite(d).all()
+    # (float32 leaves about sqrt(eps) x the largest scale along the flat axis: 1e-3 of it)
+    assert (local.abs() <= 6 * lam.clamp_min(0).sqrt()[None] + 1e-3 * 3.0).all()

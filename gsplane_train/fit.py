@@ -88,6 +88,23 @@ def _priors(ds, out: Path, priors_dir, written: _Written, progress: bool):
     return planes, labels
 
 
+def _with_stereo_depth(ds: Dataset, pdir: Path) -> Dataset:
+    """``ds`` with the priors' stereo depth (``depths/<stem>.npy``) as the depth of each view that has none:
+    an RGB-only capture trains with a depth loss too (without it a few photos overfit: 14 dB held out)."""
+    from dataclasses import replace
+
+    views, n = [], 0
+    for v in ds.views:
+        p = pdir / "depths" / f"{Path(v.name).with_suffix('').name}.npy"
+        if v.depth_path is None and p.is_file():
+            v, n = replace(v, depth_path=p), n + 1
+        views.append(v)
+    if not n:
+        return ds
+    log.info("training with the priors' stereo depth on %d views", n)
+    return replace(ds, views=views, notes=[*ds.notes, f"stereo depth from {pdir / 'depths'} on {n} views"])
+
+
 def _has_priors(out: Path, priors_dir) -> bool:
     return (Path(priors_dir) if priors_dir else out / "priors").joinpath("planes.json").is_file()
 
@@ -145,6 +162,7 @@ def _fit(ds, out, written: _Written, config: TrainConfig, priors_dir, resume, re
     planes, labels = None, None
     if config.planar or _has_priors(out, priors_dir):  # the ablation refines with existing priors' planes
         planes, labels = _priors(ds, out, priors_dir, written, progress)
+        ds = _with_stereo_depth(ds, Path(priors_dir) if priors_dir else out / "priors")
     times["priors"] = _priors_seconds(out, priors_dir, time.perf_counter() - t0, fresh=state is None)
     model = init_model(ds, labels, planes, planar=config.planar, seed=config.seed)
     trainer = Trainer(ds, model, config)
@@ -195,6 +213,7 @@ def _finish(ds, trainer, planes, config, stage: Path, refine: bool, progress: bo
         times["refine"] = time.perf_counter() - t3
     report = {
         "dataset": str(ds.root),
+        "notes": list(ds.notes),
         "views": {"train": len(trainer.train_ids), "test": len(trainer.test_ids)},
         "test": metrics,
         "train": train_metrics,

@@ -58,12 +58,16 @@ class PriorsResult:
         view_stats: per view: name, planes found, planar pixel fraction, normal and mask sources.
         seconds: wall time of the priors and of the lifting.
         masks: every view's plane instances, kept only when asked (``keep_masks``).
+        stereo_depth: view index -> the stereo depth map (float32, scene units, 0 = unknown) of each
+            view that brought neither depth nor normals; written as ``depths/<stem>.npy``, and ``fit``
+            trains with it as those views' depth.
     """
 
     lift: LiftResult
     view_stats: list[dict]
     seconds: dict
     masks: list[PlaneMasks] = field(default_factory=list)
+    stereo_depth: dict = field(default_factory=dict)
 
 
 def _by_stem(folder: Path, name: str, exts) -> Path | None:
@@ -186,7 +190,8 @@ def compute_priors(
     res = replace(res, point_labels=res.point_labels[:n], communities=res.communities[:n])
     t2 = time.perf_counter()
     seconds = {"priors": t1 - t0, "lift": t2 - t1} | ({"stereo": t_stereo} if need else {})
-    return PriorsResult(res, stats, seconds, kept)
+    depth = {} if mvs is None else {k: mvs.depth[k].astype(np.float32) for k in need}
+    return PriorsResult(res, stats, seconds, kept, depth)
 
 
 def _view_priors(ds: Dataset, k: int, mvs, normals_dir, masks_dir, pcfg: PriorsConfig):
@@ -251,6 +256,9 @@ def write_priors(
     write_planes(lift.planes, stage.path / "planes.json")
     np.save(stage.path / "point_labels.npy", lift.point_labels)
     np.save(stage.path / "points.npy", ds.points)
+    for k, d in result.stereo_depth.items():
+        (stage.path / "depths").mkdir(exist_ok=True)
+        np.save(stage.path / "depths" / f"{Path(ds.views[k].name).with_suffix('').name}.npy", d)
     report = {
         "dataset": str(ds.root),
         "source": ds.source,
@@ -265,6 +273,8 @@ def write_priors(
         "per_view": result.view_stats,
         "point_labels": "point_labels.npy: plane id per point of points.npy (the dataset's points, in order), -1 none",
         "plane_masks": "plane_masks/<image>.png: 16-bit, 0 = not planar, k = the view's instance k-1",
+        "depths": "depths/<image stem>.npy: stereo depth (scene units, 0 = unknown) of the views that brought "
+        "neither depth nor normals; fit trains with it as their depth",
     }
     (stage.path / "priors.json").write_text(json.dumps(report, indent=1) + "\n")
     (commit or StagedFolder.commit)(stage)

@@ -185,3 +185,17 @@ def test_transforms_json_without_depth_takes_the_rgb_only_path(tmp_path):
     doc.pop("ply_file_path")
     (root / "transforms.json").write_text(json.dumps(doc))
     assert train_main(["priors", str(root), "-o", str(tmp_path / "p2"), "-q"]) == 2
+
+
+def test_fit_on_rgb_only_data_trains_with_the_stereo_depth(rgb_only, tmp_path):
+    pytest.importorskip("open3d")
+    out = tmp_path / "fit"
+    assert train_main(["fit", str(rgb_only), "-o", str(out), "--preset", "smoke", "-q", "--no-refine"]) == 0
+    ds = load_dataset(rgb_only)
+    depths = sorted((out / "priors" / "depths").glob("*.npy"))
+    assert len(depths) == len(ds)
+    d = np.load(depths[0])
+    assert d.shape == (ds.views[0].camera.height, ds.views[0].camera.width) and (d > 0).mean() > 0.1
+    rep = json.loads((out / "fit.json").read_text())
+    assert any("stereo depth" in n for n in rep["notes"])
+    assert not (rgb_only / "depths").exists()  # nothing written into the dataset

@@ -41,7 +41,7 @@ def _score(out: Path, scene: Path) -> dict:
         "gaussians": rep["gaussians"],
         "planar": rep["planar_gaussians"],
         "dgr": rep["dgr_converted"],
-        "seconds": sum(rep["seconds"].values()),
+        "seconds": rep["seconds"].get("total", sum(rep["seconds"].values())),  # not the total twice
     }
     for name in ("mesh", "mesh_refined"):
         m = load_mesh(out / f"{name}.ply")

@@ -23,12 +23,10 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from run_bench import REPO, make_scene, match_faces, quality_row, timed  # noqa: E402
+from run_bench import REPO, make_scene, match_faces, quality_row, references, timed  # noqa: E402
 
-from planemesh import detect_planes, load_mesh, read_planes, refine, write_planes  # noqa: E402
+from planemesh import detect_planes, load_mesh, read_planes, write_planes  # noqa: E402
 from planemesh.concise import min_angles  # noqa: E402
-from planemesh.metrics import planar_reference  # noqa: E402
-from planemesh.regions import planar_face_labels  # noqa: E402
 
 
 def on_plane_angles(v, f, planes, tol) -> tuple[float, float]:
@@ -51,14 +49,7 @@ def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print) -> list
     if not planes_path.exists():
         write_planes(detect_planes(mesh).planes, planes_path)
     planes = read_planes(planes_path)
-    res = refine(mesh, planes)
-    labels = planar_face_labels(mesh.faces, res.input_vertex_plane)
-    refs = {"own": planar_reference(mesh.vertices, mesh.faces, labels, planes, max_distance=0.01)}
-    gt_mesh = (mesh.vertices, mesh.faces)
-    if gt is not None:
-        gv, gf, gfp, gplanes = gt
-        refs["gt"] = planar_reference(gv, gf, gfp, gplanes)
-        gt_mesh = (gv, gf)
+    refs, gt_mesh = references(mesh, planes, gt)
     n_in = len(mesh.vertices)
     tol = 1e-9 * float(np.ptp(mesh.vertices, axis=0).max())
     rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, gt_mesh)]

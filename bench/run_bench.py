@@ -130,6 +130,20 @@ def quality_row(name, mesh, refs, gt_mesh, timing=None):
     return row
 
 
+def references(mesh, planes, gt=None):
+    """The planar references a row is scored on (the input's own assigned planar faces within 1 cm of
+    ``planes``; the GT planes' faces when ``gt`` is given) and the mesh F-scores are taken against."""
+    res = refine(mesh, planes)
+    labels = planar_face_labels(mesh.faces, res.input_vertex_plane)
+    refs = {"own": planar_reference(mesh.vertices, mesh.faces, labels, planes, max_distance=0.01)}
+    gt_mesh = (mesh.vertices, mesh.faces)
+    if gt is not None:
+        gv, gf, gfp, gplanes = gt
+        refs["gt"] = planar_reference(gv, gf, gfp, gplanes)
+        gt_mesh = (gv, gf)
+    return refs, gt_mesh
+
+
 def bench_input(name, mesh_path, work, gt=None, log=print):
     mesh = load_mesh(mesh_path)
     t0 = time.perf_counter()
@@ -137,14 +151,7 @@ def bench_input(name, mesh_path, work, gt=None, log=print):
     t_detect = time.perf_counter() - t0
     planes_path = work / f"{name}.planes.json"
     write_planes(found.planes, planes_path)
-    res = refine(mesh, found.planes)
-    labels = planar_face_labels(mesh.faces, res.input_vertex_plane)
-    refs = {"own": planar_reference(mesh.vertices, mesh.faces, labels, found.planes, max_distance=0.01)}
-    gt_mesh = (mesh.vertices, mesh.faces)
-    if gt is not None:
-        gv, gf, gfp, gplanes = gt
-        refs["gt"] = planar_reference(gv, gf, gfp, gplanes)
-        gt_mesh = (gv, gf)
+    refs, gt_mesh = references(mesh, found.planes, gt)
     rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, gt_mesh)]
     out_pm = work / f"{name}.planemesh.ply"
     tm = timed("planemesh", mesh_path, out_pm, "--planes", planes_path)

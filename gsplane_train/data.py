@@ -284,7 +284,7 @@ def backproject_depths(ds: Dataset, *, per_view: int = 2000, seed: int = 0) -> t
         pick = rng.choice(valid, min(per_view, len(valid)), replace=False)
         rays = v.rays().reshape(-1, 3)[pick]
         pc = rays * d.ravel()[pick, None]
-        pts.append((pc - v.t) @ v.R)
+        pts.append(v.to_world(pc))
         try:
             cols.append(ds.image(k).reshape(-1, 3)[pick])
         except DatasetError:

@@ -14,7 +14,7 @@ import json
 import logging
 import shutil
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -91,8 +91,6 @@ def _priors(ds, out: Path, priors_dir, written: _Written, progress: bool):
 def _with_stereo_depth(ds: Dataset, pdir: Path) -> Dataset:
     """``ds`` with the priors' stereo depth (``depths/<stem>.npy``) as the depth of each view that has none:
     an RGB-only capture trains with a depth loss too (without it a few photos overfit: 14 dB held out)."""
-    from dataclasses import replace
-
     views, n = [], 0
     for v in ds.views:
         p = pdir / "depths" / f"{Path(v.name).with_suffix('').name}.npy"

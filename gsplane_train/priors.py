@@ -163,14 +163,14 @@ def compute_priors(
     bar = progress_bar(enabled=progress, total=len(ds), desc="planar priors", unit="view")
     try:
         for k, view in enumerate(ds.views):
-            pm, depth, stat = _view_priors(ds, k, mvs if k in need else None, normals_dir, masks_dir, pcfg)
+            rgb, pm, depth, stat = _view_priors(ds, k, mvs if k in need else None, normals_dir, masks_dir, pcfg)
             labels[:, k] = instance_labels(ds.points, [view], [pm], depths=[depth], config=lcfg)[:, 0]
             if need:
                 held.append((pm, None if depth is None else depth.astype(np.float32)))
                 if k in need:
                     extra.append(plane_points(view, pm, depth))
             if stage_dir is not None:
-                _write_view_pngs(Path(stage_dir), view.name, ds.image(k), pm)
+                _write_view_pngs(Path(stage_dir), view.name, rgb, pm)
             if keep_masks:
                 kept.append(pm)
             stats.append(stat)
@@ -195,7 +195,7 @@ def compute_priors(
 
 
 def _view_priors(ds: Dataset, k: int, mvs, normals_dir, masks_dir, pcfg: PriorsConfig):
-    """Plane masks of view ``k`` (Algorithm 1), the depth they used, and the view's statistics;
+    """The image of view ``k``, its plane masks (Algorithm 1), the depth they used, and its statistics;
     ``mvs`` the stereo maps when the view brings neither depth nor normals."""
     view = ds.views[k]
     rgb = ds.image(k)
@@ -225,7 +225,7 @@ def _view_priors(ds: Dataset, k: int, mvs, normals_dir, masks_dir, pcfg: PriorsC
         "normals": nsrc,
         "masks": msrc,
     }
-    return pm, depth, stat
+    return rgb, pm, depth, stat
 
 
 def _write_view_pngs(stage: Path, name: str, rgb: np.ndarray, pm: PlaneMasks) -> None:

@@ -237,8 +237,7 @@ def plane_points(view, masks, depth: np.ndarray, *, per_view: int = 1500) -> np.
     ys, xs = np.mgrid[step // 2 : h : step, step // 2 : w : step]
     pick = (ys * w + xs).ravel()
     pick = pick[(depth.ravel()[pick] > 0) & (masks.instance.ravel()[pick] >= 0)]
-    pc = view.rays().reshape(-1, 3)[pick] * depth.ravel()[pick, None]
-    return (pc - view.t) @ view.R
+    return view.to_world(view.rays().reshape(-1, 3)[pick] * depth.ravel()[pick, None])
 
 
 def stereo_maps(ds, *, config: StereoConfig | None = None, views=None, progress: bool = False) -> StereoMaps:

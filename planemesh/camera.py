@@ -58,6 +58,10 @@ class Posed:
         """World points ``(N, 3)`` in this camera's frame."""
         return np.asarray(points, dtype=np.float64) @ self.R.T + self.t
 
+    def to_world(self, points: np.ndarray) -> np.ndarray:
+        """Camera-frame points ``(N, 3)`` in world coordinates (the inverse of :meth:`to_camera`)."""
+        return (np.asarray(points, dtype=np.float64) - self.t) @ self.R
+
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixel coordinates ``(N, 2)`` (x right, y down; pixel centres at integers + 0.5) and depths ``(N,)``."""
         pc = self.to_camera(points)

@@ -27,15 +27,14 @@ def _angle(p, q, r):
     return np.arctan2(cross, np.einsum("ij,ij->i", u, v))
 
 
-def _candidates(vertices, faces, flat):
-    """Edges between two ``flat`` faces with the Lawson flip criterion, as (f1, f2, j1, j2):
+def _candidates(vertices, faces):
+    """Edges between two faces with the Lawson flip criterion, as (f1, f2, j1, j2):
     the faces and the position in each of the vertex opposite the edge; sorted worst first."""
     topo = build_topology(len(vertices), faces)
     inner = topo.edge_face_count == 2
     fe = topo.face_edges
     eid = fe.ravel()
-    keep = inner[eid] & np.repeat(flat, 3)
-    h = np.flatnonzero(keep)
+    h = np.flatnonzero(inner[eid])
     order = np.argsort(eid[h], kind="stable")
     h = h[order]
     e = eid[h]
@@ -85,7 +84,7 @@ def flip_to_delaunay(vertices: np.ndarray, faces: np.ndarray, flat: np.ndarray, 
     mine = np.flatnonzero((flat >= 0) & ~shared)
     total = 0
     for _ in range(max_rounds):
-        g1, g2, j1, j2 = _candidates(vertices, faces[mine], np.ones(len(mine), dtype=bool))
+        g1, g2, j1, j2 = _candidates(vertices, faces[mine])
         f1, f2 = mine[g1], mine[g2]
         same = flat[f1] == flat[f2]
         f1, f2, j1, j2 = f1[same], f2[same], j1[same], j2[same]

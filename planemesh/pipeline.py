@@ -173,9 +173,8 @@ def refine(
 def _delaunay_flips(stitched: StitchedMesh) -> StitchedMesh:
     """Flip the diagonals of flat quads of new faces on one plane to the Delaunay criterion (the
     collapses of the seam thinning leave fans that are not): nothing moves, no face flips."""
-    fp = stitched.vertex_plane[stitched.faces]
-    flat = (fp[:, 0] >= 0) & (fp[:, 0] == fp[:, 1]) & (fp[:, 1] == fp[:, 2]) & (stitched.face_source < 0)
-    faces, _ = flip_to_delaunay(stitched.vertices, stitched.faces, np.where(flat, fp[:, 0], -1))
+    lab = planar_face_labels(stitched.faces, stitched.vertex_plane)
+    faces, _ = flip_to_delaunay(stitched.vertices, stitched.faces, np.where(stitched.face_source < 0, lab, -1))
     return dataclasses.replace(stitched, faces=faces)
 
 

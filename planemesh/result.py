@@ -172,8 +172,7 @@ class RefineResult:
         5th percentile and median, and the number of such faces."""
         if len(self.faces) == 0:
             return {"refined_faces": 0, "min_angle_p5_deg": None, "min_angle_median_deg": None}
-        fp = self.vertex_plane[self.faces]
-        on = (fp[:, 0] >= 0) & (fp[:, 0] == fp[:, 1]) & (fp[:, 1] == fp[:, 2])
+        on = planar_face_labels(self.faces, self.vertex_plane) >= 0
         if not on.any():
             return {"refined_faces": 0, "min_angle_p5_deg": None, "min_angle_median_deg": None}
         ang = min_angles(self.vertices, self.faces[on])

@@ -87,8 +87,9 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
     for stage in range(1, n_stages + 1):
         goal = max(int(round(n_sel * ratio ** (stage / n_stages))), 1)
         for attempt in range(_ATTEMPTS + 1):
-            free = rest_faces(cur) & ~pinned[cur.faces].any(axis=1)
-            locked_rest = int(rest_faces(cur).sum()) - int(free.sum())
+            rest = rest_faces(cur)
+            free = rest & ~pinned[cur.faces].any(axis=1)
+            locked_rest = int(rest.sum()) - int(free.sum())
             # the last try keeps the open borders where they are (MeshLab then pinches nothing here)
             keep = preserve_boundary or attempt == _ATTEMPTS
             out, old = _decimate(cur, free, max(goal - locked_rest, 1), keep)
@@ -131,7 +132,7 @@ def _around(result: RefineResult, seeds: np.ndarray, rings: int = 2) -> np.ndarr
 def _defects(faces: np.ndarray, n: int) -> np.ndarray:
     """(n,) bool: vertices on a non-manifold edge (more than two faces) or pinched (not one fan)."""
     topo = build_topology(n, faces)
-    bad = pinched_vertices(n, faces)
+    bad = pinched_vertices(n, faces, topology=topo)
     bad[topo.edges[topo.edge_face_count > 2].ravel()] = True
     return bad
 

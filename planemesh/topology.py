@@ -314,16 +314,13 @@ def orientation_conflict_mask(faces: np.ndarray, edge_ids: np.ndarray, edge_coun
 
 def topology_summary(n_vertices: int, faces: np.ndarray) -> dict:
     """Connected components, boundary loops (components of the open-edge graph), Euler characteristic
-    V - E + F of the used vertices, and non-manifold edges: what a topology-preserving decimation keeps
-    even where it shortens a border (no hole opened, no handle, no pinch)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
+    V - E + F of the used vertices, non-manifold edges and pinched vertices: what a topology-preserving
+    decimation keeps even where it shortens a border (no hole opened, no handle, no pinch)."""
     t = build_topology(n_vertices, faces)
     used = np.unique(t.faces)
 
     def components(edges):
-        g = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
+        g = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
         lab = connected_components(g, directed=False)[1]
         return len(np.unique(lab[np.unique(edges)])) if len(edges) else 0
 
@@ -332,41 +329,34 @@ def topology_summary(n_vertices: int, faces: np.ndarray) -> dict:
         "boundary_loops": components(t.edges[t.edge_face_count == 1]),
         "euler": int(len(used) - len(t.edges) + len(t.faces)),
         "non_manifold": int((t.edge_face_count > 2).sum()),
-        "non_manifold_vertices": int(pinched_vertices(n_vertices, t.faces).sum()),
+        "non_manifold_vertices": int(pinched_vertices(n_vertices, t.faces, topology=t).sum()),
     }
 
 
-def pinched_vertices(n_vertices: int, faces: np.ndarray) -> np.ndarray:
+def pinched_vertices(n_vertices: int, faces: np.ndarray, *, topology: MeshTopology | None = None) -> np.ndarray:
     """(N,) bool: vertices whose faces are not one fan (joined through edges at the vertex): bow ties,
-    two sheets touching at a point, and the ends of non-manifold edges."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
+    two sheets touching at a point, and the ends of non-manifold edges.  ``topology``: of these faces,
+    when the caller has it."""
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     m = len(faces)
     if m == 0:
         return np.zeros(n_vertices, dtype=bool)
-    t = build_topology(n_vertices, faces)
+    t = topology if topology is not None else build_topology(n_vertices, faces)
     # corner c = 3 f + j; the two corners an edge's faces share at each end of the edge are joined
-    he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # half-edge k = 3 f + j from corner j to corner j+1
+    he = half_edges(faces)  # half-edge k = 3 f + j from corner j to corner j+1
     eid = t.face_edges.ravel()
     order = np.argsort(eid, kind="stable")
     e_sorted = eid[order]
     pair = np.flatnonzero(e_sorted[1:] == e_sorted[:-1])  # consecutive half-edges of one edge
     h1, h2 = order[pair], order[pair + 1]
-    rows, cols = [], []
-    for end in (0, 1):
-        # the corner of each half-edge's face at the vertex he[h, end]
-        def corner(h, v):
-            f = h // 3
-            return 3 * f + np.argmax(faces[f] == v[:, None], axis=1)
 
-        v = he[h1, end]
-        rows.append(corner(h1, v))
-        cols.append(corner(h2, v))
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m))
+    def corner(h, v):  # the corner of half-edge h's face at vertex v
+        f = h // 3
+        return 3 * f + np.argmax(faces[f] == v[:, None], axis=1)
+
+    rows = np.concatenate([corner(h1, he[h1, end]) for end in (0, 1)])
+    cols = np.concatenate([corner(h2, he[h1, end]) for end in (0, 1)])
+    g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m))
     lab = connected_components(g, directed=False)[1]
-    vert = faces.ravel()
-    fans = np.unique(np.stack([vert, lab], axis=1), axis=0)[:, 0]
+    fans = np.unique(np.stack([faces.ravel(), lab], axis=1), axis=0)[:, 0]
     return np.bincount(fans, minlength=n_vertices) > 1

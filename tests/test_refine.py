@@ -17,12 +17,17 @@ def _run(scene, **kw):
     return planes, refine((scene.vertices, scene.faces), planes)
 
 
+def _check_scene(scene, planes, res):
+    """The invariants of a refinement of a generated scene, with its Hausdorff bound."""
+    return check_refinement(
+        scene.vertices, scene.faces, planes, res, hausdorff_bound=refine_bound(scene), sample=scene.voxel_size / 2
+    )
+
+
 @pytest.mark.parametrize("with_points", [True, False])
 def test_room_invariants(room, with_points):
     planes, res = _run(room, with_points=with_points)
-    m = check_refinement(
-        room.vertices, room.faces, planes, res, hausdorff_bound=refine_bound(room), sample=room.voxel_size / 2
-    )
+    m = _check_scene(room, planes, res)
     assert res.n_patches_skipped == 0
     assert res.n_planar_vertices <= 0.05 * res.n_planar_vertices_before
     assert res.n_vertices < 0.35 * len(room.vertices)
@@ -43,14 +48,7 @@ def test_new_faces_face_the_room(room):
 
 def test_l_shaped_floor_keeps_its_notch(l_shape):
     planes, res = _run(l_shape)
-    check_refinement(
-        l_shape.vertices,
-        l_shape.faces,
-        planes,
-        res,
-        hausdorff_bound=refine_bound(l_shape),
-        sample=l_shape.voxel_size / 2,
-    )
+    _check_scene(l_shape, planes, res)
     floor = [p for p in res.patches if p.plane_index == 0 and p.status == "refined"]
     assert len(floor) == 1
     p = floor[0]
@@ -65,9 +63,7 @@ def test_l_shaped_floor_keeps_its_notch(l_shape):
 
 def test_floor_hole_around_pillar_is_kept(pillar):
     planes, res = _run(pillar)
-    check_refinement(
-        pillar.vertices, pillar.faces, planes, res, hausdorff_bound=refine_bound(pillar), sample=pillar.voxel_size / 2
-    )
+    _check_scene(pillar, planes, res)
     floor = [p for p in res.patches if p.plane_index == 0 and p.status == "refined"]
     assert len(floor) == 1
     p = floor[0]
@@ -82,14 +78,7 @@ def test_floor_hole_around_pillar_is_kept(pillar):
 
 def test_coplanar_tables_are_not_bridged(two_tables):
     planes, res = _run(two_tables)
-    check_refinement(
-        two_tables.vertices,
-        two_tables.faces,
-        planes,
-        res,
-        hausdorff_bound=refine_bound(two_tables),
-        sample=two_tables.voxel_size / 2,
-    )
+    _check_scene(two_tables, planes, res)
     k = [p.label for p in planes].index("tables")
     mine = [p for p in res.patches if p.plane_index == k and p.status == "refined"]
     assert len(mine) == 2

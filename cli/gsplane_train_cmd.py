@@ -101,6 +101,11 @@ def _add_fit(sub) -> None:
     f.add_argument(
         "--depth-weight", type=non_negative, help="weight of the depth loss where depth maps exist (0 = off)"
     )
+    f.add_argument(
+        "--background",
+        choices=["mean", "black", "white"],
+        help="colour behind the Gaussians: the training images' mean colour (default), or 3DGS's black / white",
+    )
     f.add_argument("--depth-scale", type=positive, help="PNG depth units per metre (default: scene.json, else 1000)")
     f.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     f.add_argument("--no-refine", action="store_true", help="stop after the mesh, planes and Gaussians")
@@ -219,7 +224,12 @@ def _fit_config(args):
     cfg = PRESETS[args.preset]
     if args.iterations is not None and args.iterations != cfg.iterations:
         cfg = cfg.with_iterations(args.iterations)
-    over = {"backend": args.backend, "device": args.device, "depth_weight": args.depth_weight}
+    over = {
+        "backend": args.backend,
+        "device": args.device,
+        "depth_weight": args.depth_weight,
+        "background": args.background,
+    }
     cfg = replace(cfg, **{k: v for k, v in over.items() if v is not None})
     if args.no_planar:
         cfg = replace(cfg, planar=False, dgr=False)

@@ -87,6 +87,9 @@ class TrainConfig:
         grad_threshold: densification gradient threshold.
         max_gaussians: densification cap.
         test_every: every n-th view is held out (0 = train on all).
+        background: colour behind the Gaussians in training and evaluation: ``"mean"`` (the training
+            images' mean colour: a held-out view sees parts no training view saw, and black there costs
+            several dB on real captures), ``"black"`` or ``"white"`` (3DGS's two).
         checkpoint_every: save a checkpoint every n iterations (0 = only at the end).
         backend: renderer, ``"torch"`` or ``"gsplat"``.
         device: torch device.
@@ -108,6 +111,7 @@ class TrainConfig:
     grad_threshold: float = 0.0002
     max_gaussians: int = 25_000
     test_every: int = 8
+    background: str = "mean"
     checkpoint_every: int = 500
     backend: str = "torch"
     device: str = "cpu"

@@ -236,15 +236,19 @@ def _render_torch(means, quats, scales, opacities, colors, camera, background, n
     # oblique surface towards the camera (front splats weigh more); centre z where the ray grazes it
     n_cam = normal @ camera.R.to(means).T
     num = (n_cam * (means @ camera.R.to(means).T + camera.t.to(means))).sum(-1, keepdim=True)
-    per_g = torch.cat([mean2d, conic, opacities[:, None], colors, z[:, None], normal, ones, n_cam, num], dim=1)[gid]
-    alpha = _pair_alpha(pxc, pyc, per_g[:, 0:2], per_g[:, 2:5], per_g[:, 5], centred=True)
+    per_g = torch.cat([mean2d, conic, opacities[:, None], colors, z[:, None], normal, ones, n_cam, num], dim=1)
+    per_g = per_g.index_select(0, gid)  # backward: index_add (CPU index_put with accumulate is slower)
+    # one split, not column slices: each slice's backward zero-fills a whole [pairs, 18] gradient
+    # (a fifth of a training step on a real facade), the split's backward is one concatenation
+    g_m2, g_conic, g_op, g_col, g_z, g_normal1, g_ncam, g_num = per_g.split([2, 3, 1, 3, 1, 4, 3, 1], dim=1)
+    alpha = _pair_alpha(pxc, pyc, g_m2, g_conic, g_op[:, 0], centred=True)
     T = _transmittance(alpha, pix)
     w = T * alpha
     ray = torch.stack([(pxc - camera.cx) / camera.fx, (pyc - camera.cy) / camera.fy, torch.ones_like(pxc)], dim=1)
-    den = (per_g[:, 14:17] * ray).sum(-1)
+    den = (g_ncam * ray).sum(-1)
     grazing = den.abs() < 0.2 * ray.norm(dim=1)
-    zp = torch.where(grazing, per_g[:, 9], per_g[:, 17] / torch.where(grazing, torch.ones_like(den), den))
-    feats = torch.cat([per_g[:, 6:9], zp[:, None], per_g[:, 10:14]], dim=1)
+    zp = torch.where(grazing, g_z[:, 0], g_num[:, 0] / torch.where(grazing, torch.ones_like(den), den))
+    feats = torch.cat([g_col, zp[:, None], g_normal1], dim=1)
     out = torch.zeros(H * W, 8, device=dev, dtype=dt).index_add(0, pix, w[:, None] * feats)
     acc = out[:, 7]
     rgb = out[:, :3] + (1.0 - acc)[:, None] * bg
@@ -262,9 +266,11 @@ def _render_torch(means, quats, scales, opacities, colors, camera, background, n
 def _pair_alpha(px, py, m2, cg, op, centred=False):
     """alpha = min(0.99, o exp(-d^T conic d / 2)) of pixel centres (px, py) (+0.5 unless ``centred``)."""
     off = 0.0 if centred else 0.5
-    dx = px.to(m2.dtype) + off - m2[:, 0]
-    dy = py.to(m2.dtype) + off - m2[:, 1]
-    power = -0.5 * (cg[:, 0] * dx * dx + 2 * cg[:, 1] * dx * dy + cg[:, 2] * dy * dy)
+    mx, my = m2.unbind(1)  # unbind: one stack in backward, where column selects zero-fill a gradient each
+    ca, cb, cc = cg.unbind(1)
+    dx = px.to(m2.dtype) + off - mx
+    dy = py.to(m2.dtype) + off - my
+    power = -0.5 * (ca * dx * dx + 2 * cb * dx * dy + cc * dy * dy)
     return (op * torch.exp(power.clamp(max=0.0))).clamp(max=0.99)
 
 

@@ -131,6 +131,7 @@ class Trainer:
         self.test_ids = sorted(test)
         self.train_ids = [k for k in range(n) if k not in test]
         self.views = [self._load(k) for k in range(n)]
+        self.background = self._background()
         centres = np.array([v.centre for v in ds.views])
         self.extent = float(1.1 * max(np.linalg.norm(centres - centres.mean(0), axis=1).max(), 1e-2))
         if len(ds.views) == 1:
@@ -165,6 +166,17 @@ class Trainer:
         )
         return _ViewData(cam, img.to(self.device), None if d is None else d.to(self.device))
 
+    def _background(self) -> torch.Tensor:
+        name = self.cfg.background
+        if name == "black":
+            return torch.zeros(3, device=self.device)
+        if name == "white":
+            return torch.ones(3, device=self.device)
+        if name == "mean":
+            ids = self.train_ids or range(len(self.views))
+            return torch.stack([self.views[k].image.reshape(-1, 3).mean(0) for k in ids]).mean(0)
+        raise ValueError(f"background: expected 'mean', 'black' or 'white', got {name!r}")
+
     def _optimizer(self) -> torch.optim.Adam:
         m, c = self.model, self.cfg
         lr_pos = c.lr_xyz * self.extent
@@ -197,7 +209,10 @@ class Trainer:
         m = self.model
         v = self.views[k]
         means = m.means()
-        out = render(means, m.quats, m.scales(), m.opacities(), m.colors(), v.camera, backend=self.cfg.backend)
+        out = render(
+            means, m.quats, m.scales(), m.opacities(), m.colors(), v.camera,
+            background=self.background, backend=self.cfg.backend,
+        )  # fmt: skip
         return out, means
 
     def loss(self, k: int):
@@ -261,18 +276,28 @@ class Trainer:
 
     @torch.no_grad()
     def evaluate(self, ids=None) -> dict:
-        """Mean PSNR and SSIM over ``ids`` (default: the held-out views; the training views if none)."""
+        """Mean PSNR and SSIM over ``ids`` (default: the held-out views; the training views if none),
+        and ``coverage``, the mean fraction of pixels the Gaussians cover (alpha >= 0.5), with
+        ``psnr_covered``, the PSNR over those pixels only: a held-out view at the end of a capture
+        sees parts of the scene that no training view saw, and the two numbers tell that apart from
+        a bad fit."""
         ids = list(ids if ids is not None else (self.test_ids or self.train_ids))
-        ps, ss = [], []
+        ps, ss, cov, pc = [], [], [], []
         for k in ids:
             out, _ = self.render_view(k)
-            rgb = out.rgb.clamp(0, 1)
-            ps.append(psnr(rgb, self.views[k].image))
-            ss.append(float(ssim(rgb, self.views[k].image)))
+            rgb, gt = out.rgb.clamp(0, 1), self.views[k].image
+            ps.append(psnr(rgb, gt))
+            ss.append(float(ssim(rgb, gt)))
+            covered = out.alpha >= 0.5
+            cov.append(float(covered.float().mean()))
+            if covered.any():
+                pc.append(psnr(rgb[covered], gt[covered]))
         return {
             "views": len(ids),
             "psnr": float(np.mean(ps)) if ps else float("nan"),
             "ssim": float(np.mean(ss)) if ss else float("nan"),
+            "coverage": float(np.mean(cov)) if cov else float("nan"),
+            "psnr_covered": float(np.mean(pc)) if pc else float("nan"),
         }
 
     # ------------------------------------------------------------------ checkpoints

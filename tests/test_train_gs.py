@@ -431,3 +431,32 @@ def test_split_children_of_flat_gaussians_sample_inside_the_parent():
     assert torch.isfinite(d).all()
     # (float32 leaves about sqrt(eps) x the largest scale along the flat axis: 1e-3 of it)
     assert (local.abs() <= 6 * lam.clamp_min(0).sqrt()[None] + 1e-3 * 3.0).all()
+
+
+def test_background_is_the_training_images_mean_colour_and_evaluation_reports_coverage():
+    from dataclasses import replace
+
+    from gsplane_train.config import PRESETS
+    from gsplane_train.data import load_dataset
+    from gsplane_train.train import Trainer, init_model
+
+    ds = load_dataset(TINY)
+    cfg = PRESETS["smoke"]
+    tr = Trainer(ds, init_model(ds, None, None, planar=False), cfg)
+    mean = torch.stack([tr.views[k].image.reshape(-1, 3).mean(0) for k in tr.train_ids]).mean(0)
+    assert torch.allclose(tr.background, mean) and tr.test_ids
+    # nothing drawn (every Gaussian below 1/255): each pixel is the background
+    with torch.no_grad():
+        tr.model.opacity_logits.fill_(-20.0)
+    out, _ = tr.render_view(tr.test_ids[0])
+    assert torch.allclose(out.rgb, mean.expand_as(out.rgb))
+    rep = tr.evaluate()
+    assert rep["coverage"] == 0.0 and math.isnan(rep["psnr_covered"]) and math.isfinite(rep["psnr"])
+    with torch.no_grad():
+        tr.model.opacity_logits.fill_(10.0)  # opaque: most pixels covered, the covered PSNR defined
+    rep = tr.evaluate()
+    assert rep["coverage"] > 0.5 and math.isfinite(rep["psnr_covered"])
+    black = Trainer(ds, init_model(ds, None, None, planar=False), replace(cfg, background="black"))
+    assert float(black.background.abs().sum()) == 0.0
+    with pytest.raises(ValueError, match="background"):
+        Trainer(ds, init_model(ds, None, None, planar=False), replace(cfg, background="grey"))

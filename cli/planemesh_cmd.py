@@ -65,6 +65,14 @@ def _add_refine(sub) -> None:
         help="interior grid spacing; 0 = no interior points (default: per patch max(10δ, sqrt(area)/8))",
     )
     r.add_argument(
+        "--grid-grading",
+        type=non_negative,
+        metavar="R",
+        default=default_of(RefineConfig, "grid_grading"),
+        help="graded points between plane borders and the grid, cells near a border down to its spacing + R x the "
+        "distance: no fans of slivers, some more vertices (1 is a good value; default: %(default)s = the plain grid)",
+    )
+    r.add_argument(
         "--open-boundary-tolerance",
         type=non_negative,
         metavar="F",
@@ -319,6 +327,7 @@ def _cmd_refine(args) -> int:
         config = planemesh.RefineConfig(
             voxel_size=args.voxel,
             grid_spacing=args.grid_spacing,
+            grid_grading=args.grid_grading,
             max_distance=args.max_distance,
             open_boundary_tolerance_factor=args.open_boundary_tolerance,
             merge_seams=not args.keep_seams,

@@ -82,6 +82,11 @@ class RefineConfig:
     grid_margin : float
         Grid points closer than ``grid_margin * spacing`` to the patch boundary are
         dropped (avoids slivers).
+    grid_grading : float
+        > 0: graded points between a patch's boundary and its grid, the grid's cells quartered
+        near the boundary to ``local boundary spacing + grid_grading * distance``
+        (:mod:`planemesh.grading`): well-shaped triangles instead of fans of slivers from a dense
+        border to the coarse grid, for some more vertices.  0: the plain grid (the paper's).
     open_boundary_tolerance_factor : float
         Boundary vertices of a patch that lie on an open boundary of the mesh (holes,
         the scan's border) and belong to no other face are dropped where the
@@ -166,6 +171,7 @@ class RefineConfig:
     grid_spacing_factor: float = 10.0
     grid_cells: float = 8.0
     grid_margin: float = 0.5
+    grid_grading: float = 0.0
     open_boundary_tolerance_factor: float = 0.5
     fill_hole_area_factor: float = 4.0
     tile_size: float | None = None

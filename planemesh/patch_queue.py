@@ -270,6 +270,7 @@ class PatchRunner:
             simplify_tolerance=cfg.open_boundary_tolerance_factor * self.delta,
             fill_hole_area=cfg.fill_hole_area_factor * self.delta**2,
             normals=fn,
+            grading=cfg.grid_grading,
         )
         if isinstance(out, PatchProblem):
             return out

@@ -40,7 +40,7 @@ from .planes import PlaneSet
 from .progress import progress_bar
 from .regions import planar_face_labels, plane_patches, shrink_patch, split_patches
 from .result import PatchReport, RefineResult, empty_result
-from .seams import attribute_source, merge_seams
+from .seams import attribute_source, merge_seams, regrade_planes
 from .snapping import leftover_targets, snap_leftovers
 from .stitch import StitchedMesh, stitch_patches
 from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
@@ -134,8 +134,17 @@ def refine(
     results: list[RefinedPatch] = []
     reports: list[PatchReport] = []
     workers = run.workers if run.workers is not None else default_workers(len(faces))
+    # with the seam thinning, graded points come after it (regrade_planes), on the thinned borders
+    patch_config = dataclasses.replace(config, grid_grading=0.0) if config.concise_seams else config
     runner = PatchRunner(
-        vertices, topology, planes, config, delta, workers=max(int(workers), 1), strict=run.strict, face_normal=fn_all
+        vertices,
+        topology,
+        planes,
+        patch_config,
+        delta,
+        workers=max(int(workers), 1),
+        strict=run.strict,
+        face_normal=fn_all,
     )
     try:
         runner.drain(queue, results, reports, bar)
@@ -157,15 +166,15 @@ def refine(
     if config.merge_seams:
         stitched, attr, n_seam = merge_seams(stitched, attr, planes, delta)
     if config.concise_seams:
+        opts = _concise_options(config, assignment, results, delta)
         stitched, attr, n_concise, _ = concise_seams(
-            stitched,
-            attr,
-            planes,
-            assignment.surfaces,
-            _concise_options(config, assignment, results, delta),
-            input_vertices=vertices,
+            stitched, attr, planes, assignment.surfaces, opts, input_vertices=vertices
         )
         n_seam += n_concise
+        if config.grid_grading > 0:
+            stitched, attr = regrade_planes(
+                stitched, attr, planes, delta, opts.spacing, margin=config.grid_margin, rate=config.grid_grading
+            )
         stitched = _delaunay_flips(stitched)
     return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0)
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .grading import graded_points
 from .planes import Plane
 from .regions import PatchProblem, PatchTopology
 from .topology import face_normals
@@ -305,6 +306,7 @@ def retriangulate_patch(
     simplify_tolerance: float = 0.0,
     fill_hole_area: float = 0.0,
     normals: np.ndarray | None = None,
+    grading: float = 0.0,
 ) -> PatchTriangulation | PatchProblem:
     """Constrained Delaunay re-triangulation of one patch on its plane.
 
@@ -332,6 +334,8 @@ def retriangulate_patch(
         of the mesh (pinholes of a reconstruction) are closed.
     normals : (F, 3) float64, optional
         ``face_normals(vertices, patch.faces)`` when the caller has it already.
+    grading : float
+        Graded points between the boundary and the grid (:func:`triangulate_polygon`); 0 = none.
     """
     fn = face_normals(vertices, patch.faces) if normals is None else normals
     area_before = 0.5 * float(np.linalg.norm(fn, axis=1).sum())
@@ -347,6 +351,7 @@ def retriangulate_patch(
     area_proj = 0.5 * float(fn.sum(axis=0) @ n_frame)
 
     options = dict(spacing=spacing, spacing_factor=spacing_factor, grid_cells=grid_cells, margin=margin)
+    options["grading"] = grading
 
     def result(ids, points, filled):
         grid, tris, used = filled
@@ -390,7 +395,7 @@ def retriangulate_patch(
     return filled if isinstance(filled, PatchProblem) else result(bids, proj, filled)
 
 
-def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_cells, margin):
+def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_cells, margin, grading):
     """Check the projected loops and triangulate them with a grid: ``(grid (G, 2), triangles, spacing)``,
     or a PatchProblem naming original vertex ids."""
     import shapely
@@ -440,15 +445,59 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
 
     if spacing is None:
         spacing = auto_grid_spacing(area2d, voxel_size, spacing_factor=spacing_factor, grid_cells=grid_cells)
-    filled = triangulate_polygon(xy, seg, poly, spacing=spacing, margin=margin)
+    filled = triangulate_polygon(xy, seg, poly, spacing=spacing, margin=margin, grading=grading)
     if isinstance(filled, PatchProblem):
         return PatchProblem(filled.reason, bids[filled.bad_vertex_ids])
     grid, tris = filled
     return grid, tris, spacing
 
 
+def _interior_points(xy, seg, poly, spacing: float, margin: float, grading: float):
+    """The grid points (graded with ``grading`` > 0) inside ``poly`` that :func:`triangulate_polygon`
+    inserts, or a PatchProblem when the grid would be too large."""
+    import shapely
+
+    grid = np.zeros((0, 2))
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    # a grid point survives only ~margin * spacing from every loop (less the sampling step below),
+    # which a polygon narrower than twice that in x or y cannot hold
+    wide = 0.5 * float((hi - lo).min()) >= margin * spacing * (1.0 - 1.0 / 8.0)
+    if spacing > 0 and (wide or grading > 0):
+        mer = shapely.minimum_rotated_rectangle(shapely.MultiPoint(np.asarray(poly.exterior.coords)))
+        if isinstance(mer, shapely.Polygon) and len(mer.exterior.coords) >= 5:
+            try:
+                rect = np.asarray(mer.exterior.coords)[:4]
+                if grading > 0:
+                    grid = graded_points(xy, seg, poly, rect, spacing, margin=margin, rate=grading)
+                else:
+                    grid = grid_in_rectangle(rect, spacing)
+            except ValueError as exc:
+                return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
+        if len(grid) and grading <= 0:  # graded points come inside and clear of the loops already
+            grid = grid[shapely.contains_xy(poly, grid[:, 0], grid[:, 1])]
+        if len(grid) and grading <= 0:
+            # distance to the boundary: nearest sample on the densified loops
+            step = max(margin * spacing / 4.0, 1e-12 * spacing)
+            p0, p1 = xy[seg[:, 0]], xy[seg[:, 1]]
+            seglen = np.linalg.norm(p1 - p0, axis=1)
+            nsub = np.maximum(np.ceil(seglen / step).astype(np.int64), 1)
+            owner = np.repeat(np.arange(len(seg)), nsub)
+            t = (np.arange(nsub.sum()) - np.repeat(np.cumsum(nsub) - nsub, nsub)) / nsub[owner]
+            samples = p0[owner] + t[:, None] * (p1 - p0)[owner]
+            d, _ = cKDTree(samples).query(grid, k=1)
+            grid = grid[d >= margin * spacing]
+    return grid
+
+
 def triangulate_polygon(
-    xy: np.ndarray, seg: np.ndarray, poly, *, spacing: float, margin: float = 0.5, extra: np.ndarray | None = None
+    xy: np.ndarray,
+    seg: np.ndarray,
+    poly,
+    *,
+    spacing: float,
+    margin: float = 0.5,
+    extra: np.ndarray | None = None,
+    grading: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray] | PatchProblem:
     """Constrained Delaunay triangulation of a polygon with holes, plus a grid inside it.
 
@@ -466,6 +515,10 @@ def triangulate_polygon(
         Grid points closer than ``margin * spacing`` to a loop are dropped.
     extra : (E, 2) float64, optional
         More interior points, inserted after the grid (kept whatever their distance).
+    grading : float
+        > 0: the grid's cells near the loops are refined as a quadtree to ``local loop spacing +
+        grading * distance`` (:func:`~planemesh.grading.graded_points`): no fans of slivers from a
+        dense boundary to a coarse grid.  0: the plain grid (the paper's).
 
     Returns
     -------
@@ -474,34 +527,12 @@ def triangulate_polygon(
     are *local* loop indices.
     """
     import pythoncdt as cdt
-    import shapely
 
     area2d = float(poly.area)
     n_holes = len(poly.interiors)
-    grid = np.zeros((0, 2))
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
-    # a grid point survives only ~margin * spacing from every loop (less the sampling step below),
-    # which a polygon narrower than twice that in x or y cannot hold
-    if spacing > 0 and 0.5 * float((hi - lo).min()) >= margin * spacing * (1.0 - 1.0 / 8.0):
-        mer = shapely.minimum_rotated_rectangle(shapely.MultiPoint(np.asarray(poly.exterior.coords)))
-        if isinstance(mer, shapely.Polygon) and len(mer.exterior.coords) >= 5:
-            try:
-                grid = grid_in_rectangle(np.asarray(mer.exterior.coords)[:4], spacing)
-            except ValueError as exc:
-                return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
-        if len(grid):
-            grid = grid[shapely.contains_xy(poly, grid[:, 0], grid[:, 1])]
-        if len(grid):
-            # distance to the boundary: nearest sample on the densified loops
-            step = max(margin * spacing / 4.0, 1e-12 * spacing)
-            p0, p1 = xy[seg[:, 0]], xy[seg[:, 1]]
-            seglen = np.linalg.norm(p1 - p0, axis=1)
-            nsub = np.maximum(np.ceil(seglen / step).astype(np.int64), 1)
-            owner = np.repeat(np.arange(len(seg)), nsub)
-            t = (np.arange(nsub.sum()) - np.repeat(np.cumsum(nsub) - nsub, nsub)) / nsub[owner]
-            samples = p0[owner] + t[:, None] * (p1 - p0)[owner]
-            d, _ = cKDTree(samples).query(grid, k=1)
-            grid = grid[d >= margin * spacing]
+    grid = _interior_points(xy, seg, poly, spacing, margin, grading)
+    if isinstance(grid, PatchProblem):
+        return grid
     if extra is not None and len(extra):
         grid = np.vstack([grid, extra])
 

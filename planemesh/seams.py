@@ -17,7 +17,7 @@ from .retriangulate import retriangulate_patch
 from .stitch import StitchedMesh, stitch_patches
 from .topology import build_topology
 
-__all__ = ["merge_seams", "attribute_source"]
+__all__ = ["merge_seams", "regrade_planes", "attribute_source"]
 
 
 def merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float):
@@ -48,23 +48,40 @@ def merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delt
     if not seam.any():
         return stitched, attr, 0
     ring = np.flatnonzero((lab >= 0) & (seam[f[:, 0]] | seam[f[:, 1]] | seam[f[:, 2]]))
+    results = _retriangulate(v, topo, ring, lab[ring], planes, delta, lambda k: 0.0, skip_flat=True)
+    out = _restitch(stitched, attr, results)
+    return (*out, len(v) - len(out[0].vertices)) if out else (stitched, attr, 0)
+
+
+def _retriangulate(v, topo, face_ids, labels, planes: PlaneSet, delta: float, spacing, *, skip_flat=False, **kw):
+    """Re-triangulate each component of ``face_ids`` (labelled with their plane) from its boundary
+    loops, with ``spacing(k)`` grid points (:func:`retriangulate_patch`, ``kw`` passed on).  Where
+    fans touch at one vertex (a pinch) or the projection folds, that vertex's faces stay and the
+    rest is retried (3 times).  ``skip_flat``: components without interior vertices are left."""
     results = []
-    todo = [(k, comp, 0) for k, comp in split_by_label(topo, ring, lab[ring])]
+    todo = [(k, comp, 0) for k, comp in split_by_label(topo, face_ids, labels)]
     while todo:
         k, comp, tries = todo.pop()
         out = patch_topology(topo, k, comp)
         if not isinstance(out, PatchProblem):
-            if out.interior_vertex_ids.size == 0:
+            if skip_flat and out.interior_vertex_ids.size == 0:
                 continue
             patch = out
-            out = retriangulate_patch(v, patch, planes.planes[k], spacing=0.0, voxel_size=delta)
+            out = retriangulate_patch(v, patch, planes.planes[k], spacing=spacing(k), voxel_size=delta, **kw)
             if not isinstance(out, PatchProblem):
                 results.append((patch, out))
                 continue
         if out.bad_vertex_ids.size and tries < 3:
-            # where seam fans touch at one vertex (a pinch): leave that vertex's faces, retry the rest
             rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
             todo.extend((k, c, tries + 1) for c in split_patches(topo, rest))
+    return results
+
+
+def _restitch(stitched: StitchedMesh, attr: np.ndarray, results):
+    """``stitched`` with the re-triangulated components of ``results`` spliced in (those whose new
+    edges clash with faces outside them dropped): ``(stitched, attribute source)``, or None when
+    nothing is left.  New (grid) vertices copy the attributes of the nearest vertex they replaced."""
+    v, f = stitched.vertices, stitched.faces
     track = PatchTracker(len(f))
     edge_guard = EdgeGuard(len(v), f, track)
     for _ in range(3):  # dropping a clashing component can only remove clashes
@@ -74,21 +91,41 @@ def merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delt
             break
         results = [r for i, r in enumerate(results) if i not in clash]
     if not results or clash:
-        return stitched, attr, 0
+        return None
     merged = stitch_patches(v, f, results)
-    src = merged.vertex_source  # no new vertices: every one is a vertex of ``stitched``
+    src = merged.vertex_source  # -1: a new grid vertex
+    old = np.maximum(src, 0)
     fs = merged.face_source
     return (
         StitchedMesh(
             vertices=merged.vertices,
             faces=merged.faces,
             face_source=np.where(fs >= 0, stitched.face_source[np.maximum(fs, 0)], -1),
-            vertex_source=stitched.vertex_source[src],
-            vertex_plane=vp[src],
+            vertex_source=np.where(src >= 0, stitched.vertex_source[old], -1),
+            vertex_plane=np.where(src >= 0, stitched.vertex_plane[old], merged.vertex_plane),
         ),
-        attr[src],
-        len(v) - len(merged.vertices),
+        attr[attribute_source(v, merged, results)],
     )
+
+
+def regrade_planes(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float, spacing, *, margin, rate):
+    """Re-triangulate each component of new faces on one plane from its boundary loops with a fresh
+    grid of its plane's ``spacing[k]`` and graded points (:mod:`planemesh.grading`): run after the
+    seam thinning, whose collapses leave the grid of the first triangulation next to much sparser
+    borders.  Boundary vertices stay; a component whose loops do not make a valid polygon keeps its
+    faces (where it pinches or folds: the faces around that vertex).  Returns ``(stitched, attribute_source)``."""
+    v, f = stitched.vertices, stitched.faces
+    lab = planar_face_labels(f, stitched.vertex_plane)
+    lab[stitched.face_source >= 0] = -1  # only new faces
+    if not np.any(lab >= 0):
+        return stitched, attr
+    topo = build_topology(len(v), f)
+    on = np.flatnonzero(lab >= 0)
+    results = _retriangulate(
+        v, topo, on, lab[on], planes, delta, lambda k: float(spacing[k]), margin=margin, grading=rate
+    )
+    out = _restitch(stitched, attr, results)
+    return out if out else (stitched, attr)
 
 
 def attribute_source(vertices, stitched, results) -> np.ndarray:

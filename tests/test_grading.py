@@ -1,0 +1,82 @@
+"""Graded points between plane borders and the grid (``RefineConfig(grid_grading=...)``, ``--grid-grading``)."""
+
+import numpy as np
+import pytest
+from checks import check_refinement, refine_bound
+
+shapely = pytest.importorskip("shapely")
+
+from planemesh import RefineConfig, refine  # noqa: E402
+from planemesh.concise import min_angles  # noqa: E402
+from planemesh.grading import graded_points  # noqa: E402
+from planemesh.retriangulate import triangulate_polygon  # noqa: E402
+from planemesh.synth import scene_planes  # noqa: E402
+
+
+def _dense_polygon(n_side=120, notch=True, jitter=0.3):
+    """A 1 x 1 square (an L when ``notch``) with one boundary vertex every 1/n_side, jittered along
+    the border like a voxel seam: the dense border of a refined patch next to a coarse grid."""
+    rng = np.random.default_rng(5)
+    corners = [(0, 0), (1, 0), (1, 0.5), (0.5, 0.5), (0.5, 1), (0, 1)] if notch else [(0, 0), (1, 0), (1, 1), (0, 1)]
+    corners = np.array(corners, dtype=float)
+    pts = []
+    for a, b in zip(corners, np.roll(corners, -1, axis=0)):
+        k = max(int(round(np.linalg.norm(b - a) * n_side)), 1)
+        t = (np.arange(k) + np.r_[0.0, rng.uniform(-jitter, jitter, k - 1)]) / k
+        pts.append(a + t[:, None] * (b - a))
+    xy = np.vstack(pts)
+    seg = np.stack([np.arange(len(xy)), (np.arange(len(xy)) + 1) % len(xy)], axis=1)
+    return xy, seg, shapely.Polygon(xy)
+
+
+def test_graded_points_end_the_slivers_of_a_dense_border():
+    xy, seg, poly = _dense_polygon()
+    spacing = 0.12  # 14 border spacings, as a 10-20 δ grid next to a one-per-voxel border
+    plain = triangulate_polygon(xy, seg, poly, spacing=spacing)
+    graded = triangulate_polygon(xy, seg, poly, spacing=spacing, grading=1.0)
+    angles = {}
+    for name, (grid, tris) in (("plain", plain), ("graded", graded)):
+        pts = np.vstack([xy, grid])
+        a = min_angles(np.c_[pts, np.zeros(len(pts))], tris)
+        angles[name] = (np.percentile(a, 5), np.median(a))
+        # every triangle counter-clockwise (non-degenerate), the polygon's area exactly covered
+        p = pts[tris]
+        e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+        cross = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        assert np.all(cross > 0) and 0.5 * cross.sum() == pytest.approx(poly.area, rel=1e-9)
+    assert angles["plain"][0] < 5.0  # the fans this is about
+    assert angles["graded"][0] >= 20.0 and angles["graded"][1] >= 35.0
+    grid = graded[0]
+    d = shapely.distance(shapely.points(grid), poly.exterior)
+    assert np.all(shapely.contains_xy(poly, grid[:, 0], grid[:, 1])) and d.min() > 0.2 / 120
+    # graded, not uniform: a few border spacings in, the points are as sparse as the grid
+    far = d > 2 * spacing
+    assert len(grid) < 3 * len(xy) and far.sum() > 0
+    _, nn = shapely.STRtree(shapely.points(grid)).query_nearest(
+        shapely.points(grid[far]), exclusive=True, return_distance=True
+    )
+    assert np.median(nn) > 0.5 * spacing
+
+
+def test_graded_points_without_a_dense_border_are_the_grid():
+    xy, seg, poly = _dense_polygon(n_side=2, notch=False, jitter=0.0)  # border coarser than the grid
+    rect = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
+    g = graded_points(xy, seg, poly, rect, 0.25, margin=0.4, rate=1.0)
+    plain = triangulate_polygon(xy, seg, poly, spacing=0.25, margin=0.4)[0]
+    assert len(g) == len(plain) == 16
+    assert np.allclose(np.sort(g, axis=0), np.sort(plain, axis=0))
+
+
+@pytest.mark.parametrize("thin", [False, True])
+def test_refine_with_grading_keeps_the_invariants_and_no_slivers(room, thin):
+    planes = scene_planes(room)
+    base = refine((room.vertices, room.faces), planes, config=RefineConfig(concise_seams=thin))
+    res = refine((room.vertices, room.faces), planes, config=RefineConfig(concise_seams=thin, grid_grading=1.0))
+    check_refinement(
+        room.vertices, room.faces, planes, res, hausdorff_bound=refine_bound(room), sample=room.voxel_size / 2
+    )
+    q0, q = base.triangle_quality(), res.triangle_quality()
+    assert q["min_angle_p5_deg"] >= 10.0 and q["min_angle_median_deg"] >= 25.0
+    assert q["min_angle_p5_deg"] > q0["min_angle_p5_deg"]
+    # the price: some more vertices, still far fewer than the input's
+    assert res.n_vertices < 1.6 * base.n_vertices and res.n_vertices < 0.35 * len(room.vertices)

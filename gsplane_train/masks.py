@@ -378,6 +378,8 @@ class _ProposalTest:
     def test(self, y0, x0, crop, sel):
         """Alg. 1 steps 2-5 on the pixels ``sel`` (flat indices into the crop); a _Cand or None."""
         cfg, normals, pts, min_px = self.cfg, self.normals, self.pts, self.min_px
+        if len(sel) < max(min_px, 1):  # (an empty cluster: no mean normal to test against)
+            return None
         ys, xs = np.divmod(sel, crop.shape[1])
         n = normals[ys + y0, xs + x0]
         mean = _unit(n.mean(axis=0))

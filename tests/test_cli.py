@@ -256,6 +256,14 @@ def test_thin_seams_option_and_triangle_quality_in_the_report(tmp_path, inputs):
     assert sb["vertices_after"] == len(load_mesh(b).vertices) < sa["vertices_after"]
     for s in (sa, sb):
         assert s["refined_faces"] > 0 and 0 <= s["min_angle_p5_deg"] <= s["min_angle_median_deg"] <= 60
+    c, rc = tmp_path / "c.ply", tmp_path / "c.json"
+    args = ["refine", str(mesh), str(planes), "-o", str(c), "--report", str(rc), "-q", "--thin-seams"]
+    assert main([*args, "--grid-grading", "1"]) == 0
+    sc = json.loads(rc.read_text())["summary"]
+    assert sc["min_angle_p5_deg"] > sb["min_angle_p5_deg"] and sc["min_angle_median_deg"] > sb["min_angle_median_deg"]
+    with pytest.raises(SystemExit) as exc:
+        main([*args, "--grid-grading", "-1"])
+    assert exc.value.code == 2
 
 
 def test_simplify_rest_option(tmp_path, inputs, capsys):

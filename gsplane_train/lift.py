@@ -80,6 +80,14 @@ class LiftConfig:
         min_points: smallest plane kept, in member points.
         min_area: smallest plane kept, by its members' convex hull, in square scene units; None:
             1/80 of the squared scene depth (0.05 m² at 2 m).
+        min_stereo_views: with points back-projected from stereo depth (``point_origin``), a plane
+            whose members are under ``min_sfm_fraction`` dataset (SfM) points must have its stereo
+            points from at least this many views (inverse Simpson count of the views they come from):
+            a wrong segment plane of one or two views (a textureless ceiling) is no plane.
+        min_sfm_fraction: see ``min_stereo_views``.
+        max_bowl_ratio: with ``point_origin``, a plane whose SfM members a quadric height field fits
+            this many times better (RMS) than the plane is a curved surface (a ball, a cylinder), and
+            goes: stereo normals are piecewise planar per image segment, so the masks cannot tell.
         seed: random seed (pair sampling, RANSAC, Leiden).
     """
 
@@ -94,6 +102,9 @@ class LiftConfig:
     absorb_angle_deg: float = 15.0
     min_points: int = 30
     min_area: float | None = None
+    min_stereo_views: float = 3.0
+    min_sfm_fraction: float = 0.05
+    max_bowl_ratio: float = 2.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -303,9 +314,21 @@ def _check_points(points) -> np.ndarray:
 
 
 def lift_from_labels(
-    points: np.ndarray, views, labels: np.ndarray, *, config: LiftConfig | None = None, voxel_size: float | None = None
+    points: np.ndarray,
+    views,
+    labels: np.ndarray,
+    *,
+    config: LiftConfig | None = None,
+    voxel_size: float | None = None,
+    point_origin: np.ndarray | None = None,
 ) -> LiftResult:
-    """Steps 2-3 of the lifting from the ``[N, V]`` point-instance labels of :func:`instance_labels`."""
+    """Steps 2-3 of the lifting from the ``[N, V]`` point-instance labels of :func:`instance_labels`.
+
+    ``point_origin``: ``[N]`` -1 for the dataset's own (SfM) points, else the view whose stereo depth a
+    point was back-projected from.  A plane's equation is then fit on its SfM members where they are
+    enough (stereo points sit on per-segment planes, a few degrees off on small surfaces), and a
+    plane of mostly stereo points needs them from several views (``min_stereo_views``), and one whose
+    SfM members bow like a curved surface goes (``max_bowl_ratio``)."""
     pts = _check_points(points)
     cfg = (config or LiftConfig()).resolved(pts, views)
     if labels.shape != (len(pts), len(views)):
@@ -347,6 +370,10 @@ def lift_from_labels(
     for eq, mem in planes:
         if len(mem) < cfg.min_points or _hull_area(pts[mem], eq[:3]) < cfg.min_area:
             continue
+        if point_origin is not None:
+            eq = _checked_with_stereo(eq, mem, pts, point_origin, thr, cfg)
+            if eq is None:
+                continue
         seen = (labels[mem] >= 0).sum(axis=0)
         w = seen / max(seen.sum(), 1)
         side = float(w @ (centres @ eq[:3] + eq[3]))
@@ -374,6 +401,43 @@ def lift_from_labels(
         )
     log.info("lift: %d points, %d edges, %d communities, %d planes", n, len(edges), len(ids_all), len(plane_list))
     return LiftResult(PlaneSet(plane_list, voxel_size=voxel_size), point_labels, comm, len(edges), up)
+
+
+def _checked_with_stereo(eq, mem, pts, origin, thr, cfg):
+    """The plane ``eq`` of members ``mem`` refit on its SfM members when they are half ``min_points`` or
+    more, or None when its members are mostly stereo points of too few views or its SfM members lie on
+    a curved surface (:func:`lift_from_labels`)."""
+    sfm = mem[origin[mem] < 0]
+    stereo = origin[mem[origin[mem] >= 0]]
+    if len(sfm) < cfg.min_sfm_fraction * len(mem) and len(stereo):
+        c = np.bincount(stereo).astype(np.float64)
+        if c.sum() ** 2 / (c**2).sum() < cfg.min_stereo_views:
+            return None
+    enough = max(3, cfg.min_points // 2)
+    if len(sfm) < enough:
+        return eq
+    fit, inl = fit_plane_ransac(pts[sfm], thr, seed=cfg.seed)
+    if inl.sum() < enough:
+        return eq
+    if _bowl_ratio(pts[sfm], fit[:3]) > cfg.max_bowl_ratio:
+        return None
+    return fit if float(fit[:3] @ eq[:3]) >= 0 else -fit
+
+
+def _bowl_ratio(p: np.ndarray, normal: np.ndarray) -> float:
+    """RMS residual of the best plane over that of the best quadric height field ``z = f(x, y)`` over
+    the plane (about 1 on a plane with noise; a patch of a ball or a cylinder several times more)."""
+    a = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(normal, a)
+    q = p - p.mean(axis=0)
+    x, y, z = q @ a, q @ b, q @ normal
+    one = np.ones_like(x)
+    rms = []
+    for A in (np.c_[x, y, one], np.c_[x * x, x * y, y * y, x, y, one]):
+        r = z - A @ np.linalg.lstsq(A, z, rcond=None)[0]
+        rms.append(float(np.sqrt(np.mean(r * r))))
+    return rms[0] / max(rms[1], 1e-12 * (rms[0] + 1e-300))
 
 
 def _merge_planes(cand, pts, thr, cfg):

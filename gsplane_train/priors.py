@@ -184,8 +184,10 @@ def compute_priors(
         more = np.vstack(extra)
         lab = [instance_labels(more, [v], [pm], depths=[d], config=lcfg)[:, 0] for v, (pm, d) in zip(ds.views, held)]
         pts, labels = np.vstack([pts, more]), np.vstack([labels, np.stack(lab, axis=1)])
+        stereo_of = [k for k in range(len(ds)) if k in need]  # the views of ``extra``, in its order
+        origin = np.r_[np.full(len(ds.points), -1), np.repeat(stereo_of, [len(e) for e in extra])]
     t1 = time.perf_counter()
-    res = lift_from_labels(pts, ds.views, labels, config=lcfg)
+    res = lift_from_labels(pts, ds.views, labels, config=lcfg, point_origin=origin if extra else None)
     n = len(ds.points)  # labels of the dataset's own points; the planes keep their stereo members too
     res = replace(res, point_labels=res.point_labels[:n], communities=res.communities[:n])
     t2 = time.perf_counter()

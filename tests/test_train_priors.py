@@ -19,7 +19,7 @@ from gsplane_cli.gsplane_train_cmd import main as train_main  # noqa: E402
 from gsplane_train.colmap import read_colmap  # noqa: E402
 from gsplane_train.data import Camera, View, load_dataset, read_image  # noqa: E402
 from gsplane_train.errors import DatasetError, PriorsError  # noqa: E402
-from gsplane_train.lift import LiftConfig, cooccurrence_graph, instance_labels, lift_planes  # noqa: E402
+from gsplane_train.lift import LiftConfig, cooccurrence_graph, instance_labels, lift_from_labels, lift_planes  # noqa: E402
 from gsplane_train.masks import (  # noqa: E402
     PlaneMasks,
     PriorsConfig,
@@ -516,3 +516,67 @@ def test_a_narrow_strip_on_a_wall_goes_into_the_wall_and_a_tilted_plane_does_not
     assert abs(out[0][0][2]) > np.cos(np.radians(0.5))  # the merged wall keeps the wall's normal
     # with absorbing off, the strip stays a plane of its own
     assert len(_merge_planes(cand, pts, thr, LiftConfig(absorb_angle_deg=0.0))) == 3
+
+
+def test_stereo_members_do_not_tilt_a_plane_and_a_one_view_ghost_is_no_plane():
+    from gsplane_train.lift import _checked_with_stereo
+
+    pts, truth, views, masks, depths = _floor_and_wall_views()
+    cfg = LiftConfig(min_area=0.1).resolved(pts, views)
+    rng = np.random.default_rng(1)
+    # stereo points of the wall on a segment plane 4 degrees off (what a per-segment fit gives on a small surface)
+    a = np.radians(4.0)
+    yz = np.c_[rng.uniform(0, 3, 3000), rng.uniform(0.2, 2.5, 3000)]
+    tilted = np.c_[np.sin(a) * (yz[:, 1] - 1.3), yz]
+    every = np.r_[pts, tilted]
+    origin = np.r_[np.full(len(pts), -1), rng.integers(0, 8, len(tilted))]
+    mem = np.r_[np.flatnonzero(truth == 1), len(pts) + np.arange(len(tilted))]
+    n = np.array([np.cos(a), 0.0, -np.sin(a)])
+    eq = np.r_[n, -n @ every[mem].mean(axis=0)]
+    fit = _checked_with_stereo(eq, mem, every, origin, 0.01, cfg)
+    assert abs(fit[0]) > np.cos(np.radians(0.3)) and abs(fit[3]) < 0.005  # the SfM wall: x = 0
+    assert fit[:3] @ eq[:3] > 0  # oriented as before
+    # too few SfM members to refit: the equation stays
+    few = np.r_[np.flatnonzero(truth == 1)[: cfg.min_points // 2 - 1], len(pts) + np.arange(len(tilted))]
+    assert np.array_equal(_checked_with_stereo(eq, few, every, origin, 0.01, cfg), eq)
+    # a plane of stereo points only: from one view it goes, from four views it stays
+    ghost = len(pts) + np.arange(len(tilted))
+    one = origin.copy()
+    one[ghost] = 3
+    assert _checked_with_stereo(eq, ghost, every, one, 0.01, cfg) is None
+    four = origin.copy()
+    four[ghost] = np.arange(len(ghost)) % 4
+    assert _checked_with_stereo(eq, ghost, every, four, 0.01, cfg) is not None
+
+
+def test_lift_with_point_origin_drops_a_ghost_plane_of_one_view():
+    pts, truth, views, masks, depths = _floor_and_wall_views()
+    labels = instance_labels(pts, views, masks)
+    rng = np.random.default_rng(2)
+    # a wrong segment plane of view 0 only: a horizontal square floating at 1.2 m, in its own instance
+    ghost = np.c_[rng.uniform(1, 2, 600), rng.uniform(1, 2, 600), np.full(600, 1.2)]
+    glab = np.full((600, len(views)), -1, dtype=labels.dtype)
+    glab[:, 0] = 7
+    every, lab = np.r_[pts, ghost], np.r_[labels, glab]
+    cfg = LiftConfig(min_area=0.1)
+    assert len(lift_from_labels(every, views, lab, config=cfg).planes) == 3
+    origin = np.r_[np.full(len(pts), -1), np.zeros(600, dtype=np.int64)]
+    res = lift_from_labels(every, views, lab, config=cfg, point_origin=origin)
+    assert len(res.planes) == 2 and all(abs(p.normal[2]) < 0.01 or abs(p.offset) < 0.01 for p in res.planes)
+
+
+def test_a_patch_of_a_ball_is_no_plane_but_a_noisy_plane_is():
+    from gsplane_train.lift import _bowl_ratio, _checked_with_stereo
+
+    rng = np.random.default_rng(3)
+    # SfM points on a ball of 30 cm radius, a 20 cm cap, with 2 mm noise: within 1 cm of a plane
+    th, ph = rng.uniform(0, 2 * np.pi, 200), rng.uniform(0, np.arcsin(0.1 / 0.3), 200)
+    cap = 0.3 * np.c_[np.sin(ph) * np.cos(th), np.sin(ph) * np.sin(th), np.cos(ph)] + rng.normal(0, 0.002, (200, 3))
+    flat = np.c_[rng.uniform(-0.1, 0.1, (200, 2)), rng.normal(0, 0.002, 200)]
+    up = np.array([0, 0, 1.0])
+    assert _bowl_ratio(cap, up) > 2.5 and _bowl_ratio(flat, up) < 1.2
+    cfg = LiftConfig(min_area=0.01, ransac_threshold=0.01)
+    origin = np.full(200, -1)
+    mem = np.arange(200)
+    assert _checked_with_stereo(np.r_[up, -0.3], mem, cap, origin, 0.01, cfg) is None
+    assert _checked_with_stereo(np.r_[up, 0.0], mem, flat, origin, 0.01, cfg) is not None

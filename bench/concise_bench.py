@@ -1,6 +1,6 @@
 """Seam thinning and a light whole mesh: refine, ``--thin-seams`` and ``--simplify-rest`` against the peers.
 
-    python bench/concise_bench.py [--scenes small:0] [--ratios 0.3,0.15] [--real kinect_table_mug.ply]
+    python bench/concise_bench.py [--scenes small:0] [--ratios 0.3,0.15] [--real kinect_table_mug.ply] [--grid-grading R]
 
 For each generated room (and each shipped real scan named) planes are detected once, then
 planemesh refine runs as it ships, with seam thinning, and with seam thinning plus the quadric
@@ -43,7 +43,7 @@ def on_plane_angles(v, f, planes, tol) -> tuple[float, float]:
     return float(np.percentile(a, 5)), float(np.median(a))
 
 
-def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print) -> list[dict]:
+def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print, grading=0.0) -> list[dict]:
     mesh = load_mesh(mesh_path)
     planes_path = work / f"{name}.planes.json"
     if not planes_path.exists():
@@ -54,7 +54,21 @@ def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print) -> list
     tol = 1e-9 * float(np.ptp(mesh.vertices, axis=0).max())
     rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, gt_mesh)]
     variants = [("refine", []), ("refine --thin-seams", ["--thin-seams"])]
+    if grading:
+        g = ["--grid-grading", grading]
+        variants += [
+            (f"refine --grid-grading {grading:g}", g),
+            (f"refine --thin-seams --grid-grading {grading:g}", [*g, "--thin-seams"]),
+        ]
     variants += [(f"refine --thin-seams --simplify-rest {r:g}", ["--thin-seams", "--simplify-rest", r]) for r in ratios]
+    if grading:
+        variants += [
+            (
+                f"refine --thin-seams --grid-grading {grading:g} --simplify-rest {r:g}",
+                ["--thin-seams", *g, "--simplify-rest", r],
+            )
+            for r in ratios[-1:]
+        ]
     for label, flags in variants:
         out = work / f"{name}.concise.{len(rows)}.ply"
         t = timed("planemesh", mesh_path, out, "--planes", planes_path, *flags)
@@ -63,7 +77,7 @@ def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print) -> list
         row["min_angle_p5"], row["min_angle_median"] = on_plane_angles(m.vertices, m.faces, planes, tol)
         rows.append(row)
         log(f"  {label}: {row['vertices']:,} vertices, {t['seconds']:.2f} s")
-    target = rows[-1]["vertices"]
+    target = min(r["vertices"] for r in rows[1:])  # the lightest planemesh row
     for tool, label in (("fast_simplification", "fast_simplification"), ("pymeshlab", "pymeshlab quadric (planar)")):
         out = work / f"{name}.concise.{tool}.ply"
         faces = match_faces(tool, mesh_path, out, target, len(mesh.faces))
@@ -103,6 +117,7 @@ def main() -> None:
     ap.add_argument("--scenes", default="small:0", help="comma-separated size:seed generated rooms")
     ap.add_argument("--ratios", default="0.3,0.15", help="comma-separated --simplify-rest ratios")
     ap.add_argument("--real", default="kinect_table_mug.ply", help="comma-separated shipped real scans")
+    ap.add_argument("--grid-grading", type=float, default=0.0, help="also rows with --grid-grading R (0: none)")
     a = ap.parse_args()
     cache = Path(a.cache)
     work = cache / "work"
@@ -113,12 +128,14 @@ def main() -> None:
         size, seed = spec.split(":")[0], int(spec.split(":")[1])
         print(f"scene {size}_{seed}")
         mesh_path, gt = make_scene(size, seed, cache)
-        lines += table(f"{size}_{seed}", bench_scene(f"{size}_{seed}", mesh_path, work, ratios, gt))
+        lines += table(
+            f"{size}_{seed}", bench_scene(f"{size}_{seed}", mesh_path, work, ratios, gt, grading=a.grid_grading)
+        )
     real = REPO.parent / "shared" / "data" / "real"
     for name in [x for x in a.real.split(",") if x]:
         if (real / name).exists():
             print(name)
-            lines += table(name, bench_scene(Path(name).stem, real / name, work, ratios))
+            lines += table(name, bench_scene(Path(name).stem, real / name, work, ratios, grading=a.grid_grading))
     print("\n".join(lines))
 
 

@@ -1,6 +1,6 @@
 """One timed run of one tool, in its own process (for honest peak memory).
 
-    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json [--workers N] [--thin-seams] [--simplify-rest R]
+    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json [--workers N] [--thin-seams] [--simplify-rest R] [--grid-grading R]
     python bench/worker.py fast_simplification IN.ply OUT.ply --faces F
     python bench/worker.py pymeshlab IN.ply OUT.ply --faces F
 
@@ -42,6 +42,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, help="planemesh: worker processes (default: RunOptions' auto)")
     ap.add_argument("--thin-seams", action="store_true", help="planemesh: RefineConfig(concise_seams=True)")
     ap.add_argument("--simplify-rest", type=float, help="planemesh: then simplify_rest(result, RATIO)")
+    ap.add_argument("--grid-grading", type=float, default=0.0, help="planemesh: RefineConfig(grid_grading=R)")
     a = ap.parse_args()
     mesh = load_mesh(a.mesh)
     planes = read_planes(a.planes) if a.planes else None
@@ -51,7 +52,8 @@ def main() -> None:
         from planemesh.patch_queue import default_workers
 
         workers = a.workers or default_workers(len(mesh.faces))
-        res = refine(mesh, planes, config=RefineConfig(concise_seams=a.thin_seams), run=RunOptions(workers=a.workers))
+        config = RefineConfig(concise_seams=a.thin_seams, grid_grading=a.grid_grading)
+        res = refine(mesh, planes, config=config, run=RunOptions(workers=a.workers))
         if a.simplify_rest:
             from planemesh.simplify import simplify_rest
 

@@ -17,7 +17,9 @@
    the parts of a wall that an occluder splits in every view are one plane; or within
    ``absorb_angle_deg`` and the smaller one's points on the bigger one's plane: a narrow strip of a
    facade fits a normal degrees off), tiny planes dropped
-   by area and point count.
+   by area and point count.  With points back-projected from stereo depth (RGB-only data) a plane is
+   refit on its SfM members, and dropped when its stereo points come from too few views or its SfM
+   members bow like a curved surface (:func:`lift_from_labels`).
 
 Output: a :class:`planemesh.PlaneSet` (normal, offset, basis points, member points, label,
 supportive) oriented towards the cameras that saw each plane, and per-point plane labels.

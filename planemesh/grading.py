@@ -4,10 +4,11 @@ The MER grid of a refined patch is 10-20 δ coarse while its boundary keeps the 
 the rest of the mesh, often one per voxel; a constrained Delaunay triangulation of the two alone
 fans long slivers from each grid point to a row of boundary vertices.  Here the grid's cells are
 split as a quadtree near the boundary: a cell is quartered while it is larger than
-``min over boundary segments of (segment length + rate * distance to it)`` (a size field that grows
-by ``rate`` per unit of distance from every segment, the size a well-shaped mesh has there), and the centres of the cells that stay whole are the points.  Cells that never split are the
-grid's own cells, with the grid's margin rule, so far from the boundary the grid is unchanged and the
-points move rigidly with the patch like the grid does.
+``min over boundary segments of (segment length + rate * distance to it)``, a size field that grows
+by ``rate`` per unit of distance from every segment (the size a well-shaped mesh has there), and the
+centres of the cells that stay whole are the points.  Cells that never split are the grid's own
+cells, with the grid's margin rule, so far from the boundary the grid is unchanged and the points
+move rigidly with the patch like the grid does.
 """
 
 from __future__ import annotations

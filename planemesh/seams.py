@@ -113,7 +113,8 @@ def regrade_planes(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, d
     grid of its plane's ``spacing[k]`` and graded points (:mod:`planemesh.grading`): run after the
     seam thinning, whose collapses leave the grid of the first triangulation next to much sparser
     borders.  Boundary vertices stay; a component whose loops do not make a valid polygon keeps its
-    faces (where it pinches or folds: the faces around that vertex).  Returns ``(stitched, attribute_source)``."""
+    faces (where it pinches or folds: the faces around that vertex).
+    Returns ``(stitched, attribute_source)``."""
     v, f = stitched.vertices, stitched.faces
     lab = planar_face_labels(f, stitched.vertex_plane)
     lab[stitched.face_source >= 0] = -1  # only new faces

@@ -328,7 +328,8 @@ def lift_from_labels(
 
     ``point_origin``: ``[N]`` -1 for the dataset's own (SfM) points, else the view whose stereo depth a
     point was back-projected from.  A plane's equation is then fit on its SfM members where they are
-    enough (stereo points sit on per-segment planes, a few degrees off on small surfaces), and a
+    enough (stereo points sit on per-segment planes, a few degrees off on small surfaces; stereo members
+    farther than twice the RANSAC threshold from the refit plane leave it), and a
     plane of mostly stereo points needs them from several views (``min_stereo_views``), and one whose
     SfM members bow like a curved surface goes (``max_bowl_ratio``)."""
     pts = _check_points(points)
@@ -375,6 +376,10 @@ def lift_from_labels(
         if point_origin is not None:
             eq = _checked_with_stereo(eq, mem, pts, point_origin, thr, cfg)
             if eq is None:
+                continue
+            # members follow a refit equation: SfM members stay, stereo points must lie on it
+            mem = mem[(point_origin[mem] < 0) | (np.abs(pts[mem] @ eq[:3] + eq[3]) < 2 * thr)]
+            if len(mem) < cfg.min_points:
                 continue
         seen = (labels[mem] >= 0).sum(axis=0)
         w = seen / max(seen.sum(), 1)

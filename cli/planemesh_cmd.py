@@ -70,7 +70,7 @@ def _add_refine(sub) -> None:
         metavar="R",
         default=default_of(RefineConfig, "grid_grading"),
         help="graded points between plane borders and the grid, cells near a border down to its spacing + R x the "
-        "distance: no fans of slivers, some more vertices (1 is a good value; default: %(default)s = the plain grid)",
+        "distance: no fans of slivers, some more vertices (1-1.5 is a good range; default: %(default)s = the plain grid)",
     )
     r.add_argument(
         "--open-boundary-tolerance",

@@ -462,30 +462,31 @@ def _interior_points(xy, seg, poly, spacing: float, margin: float, grading: floa
     # a grid point survives only ~margin * spacing from every loop (less the sampling step below),
     # which a polygon narrower than twice that in x or y cannot hold
     wide = 0.5 * float((hi - lo).min()) >= margin * spacing * (1.0 - 1.0 / 8.0)
-    if spacing > 0 and (wide or grading > 0):
-        mer = shapely.minimum_rotated_rectangle(shapely.MultiPoint(np.asarray(poly.exterior.coords)))
-        if isinstance(mer, shapely.Polygon) and len(mer.exterior.coords) >= 5:
-            try:
-                rect = np.asarray(mer.exterior.coords)[:4]
-                if grading > 0:
-                    grid = graded_points(xy, seg, poly, rect, spacing, margin=margin, rate=grading)
-                else:
-                    grid = grid_in_rectangle(rect, spacing)
-            except ValueError as exc:
-                return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
-        if len(grid) and grading <= 0:  # graded points come inside and clear of the loops already
-            grid = grid[shapely.contains_xy(poly, grid[:, 0], grid[:, 1])]
-        if len(grid) and grading <= 0:
-            # distance to the boundary: nearest sample on the densified loops
-            step = max(margin * spacing / 4.0, 1e-12 * spacing)
-            p0, p1 = xy[seg[:, 0]], xy[seg[:, 1]]
-            seglen = np.linalg.norm(p1 - p0, axis=1)
-            nsub = np.maximum(np.ceil(seglen / step).astype(np.int64), 1)
-            owner = np.repeat(np.arange(len(seg)), nsub)
-            t = (np.arange(nsub.sum()) - np.repeat(np.cumsum(nsub) - nsub, nsub)) / nsub[owner]
-            samples = p0[owner] + t[:, None] * (p1 - p0)[owner]
-            d, _ = cKDTree(samples).query(grid, k=1)
-            grid = grid[d >= margin * spacing]
+    if spacing <= 0 or not (wide or grading > 0):
+        return grid
+    mer = shapely.minimum_rotated_rectangle(shapely.MultiPoint(np.asarray(poly.exterior.coords)))
+    if not (isinstance(mer, shapely.Polygon) and len(mer.exterior.coords) >= 5):
+        return grid
+    rect = np.asarray(mer.exterior.coords)[:4]
+    try:
+        if grading > 0:  # graded points come inside and clear of the loops already
+            return graded_points(xy, seg, poly, rect, spacing, margin=margin, rate=grading)
+        grid = grid_in_rectangle(rect, spacing)
+    except ValueError as exc:
+        return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
+    if len(grid):
+        grid = grid[shapely.contains_xy(poly, grid[:, 0], grid[:, 1])]
+    if len(grid):
+        # distance to the boundary: nearest sample on the densified loops
+        step = max(margin * spacing / 4.0, 1e-12 * spacing)
+        p0, p1 = xy[seg[:, 0]], xy[seg[:, 1]]
+        seglen = np.linalg.norm(p1 - p0, axis=1)
+        nsub = np.maximum(np.ceil(seglen / step).astype(np.int64), 1)
+        owner = np.repeat(np.arange(len(seg)), nsub)
+        t = (np.arange(nsub.sum()) - np.repeat(np.cumsum(nsub) - nsub, nsub)) / nsub[owner]
+        samples = p0[owner] + t[:, None] * (p1 - p0)[owner]
+        d, _ = cKDTree(samples).query(grid, k=1)
+        grid = grid[d >= margin * spacing]
     return grid
 
 

@@ -381,10 +381,11 @@ def pinch_vertices(topology: MeshTopology, label: np.ndarray) -> np.ndarray:
     planar = (lab[:, 0] >= 0) & (lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])
     if not planar.any():
         return np.zeros(0, dtype=np.int64)
-    fe = topology.face_edges[planar].ravel()
+    idx = np.flatnonzero(planar)
+    fe = topology.face_edges.take(idx, axis=0).ravel()
     count = np.bincount(fe, minlength=len(topology.edges))
-    he = faces[planar][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    starts = he[count[fe] == 1, 0]
+    # half-edge j of a face starts at its corner j (half_edges order)
+    starts = faces.take(idx, axis=0).ravel()[count[fe] == 1]
     n_starts = np.bincount(starts, minlength=topology.n_vertices)
     return np.flatnonzero(n_starts >= 2)
 

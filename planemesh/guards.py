@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .stitch import spliced_faces
-from .topology import face_normals
+from .topology import face_normals, half_edges
 
 __all__ = ["PatchTracker", "FlipGuard", "EdgeGuard", "spoiled_faces", "rows_differ", "corner_count"]
 
@@ -160,7 +160,7 @@ class EdgeGuard:
         old_f = faces[~removed & (corner_count(hot, faces) >= 2)]
         all_f = np.vstack([old_f, new_f])
         is_new = np.r_[np.zeros(len(old_f), bool), np.ones(len(new_f), bool)]
-        he = all_f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        he = half_edges(all_f)
         he_ok = in_b[he[:, 0]] & in_b[he[:, 1]]
         he, he_new = he[he_ok], np.repeat(is_new, 3)[he_ok]
         he_row = np.repeat(np.arange(len(all_f)), 3)[he_ok]

@@ -475,10 +475,8 @@ def save_mesh(
     """Write a mesh atomically; the format follows the suffix.
 
     PLY is written as binary with double-precision coordinates; OBJ with 17
-    significant digits; other formats through trimesh.
+    significant digits; other formats through trimesh (imported only for them: it costs a second).
     """
-    import trimesh
-
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
@@ -494,6 +492,8 @@ def save_mesh(
         data = _ply_bytes(vertices, faces, vertex_colors)
         atomic_write(path, lambda fh: fh.write(data))
         return
+    import trimesh
+
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, vertex_colors=vertex_colors, process=False)
     if suffix == ".obj":
         from trimesh.exchange.obj import export_obj

@@ -232,15 +232,13 @@ def patch_topology(
         if out is not None:
             return out
     fe = topology.face_edges[face_ids].ravel()
-    uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
-    per_he = count[inv]
+    per_he, he, wrong = _patch_edges(faces, fe, len(topology.edges))
     if np.any(per_he > 2):
         he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         bad = np.unique(he[per_he > 2])
         return PatchProblem("non-manifold edge inside the patch", bad)
     # consistent orientation: the two half-edges of an interior edge run opposite ways
-    he, wrong = orientation_conflict_mask(faces, inv, count, uniq.size)
-    if np.any(wrong) and facing is not None:
+    if wrong.size and facing is not None:
         majority = 1.0 if float(np.sum(np.sign(facing))) >= 0 else -1.0
         flip = np.sign(facing) == -majority
         if flip.any():
@@ -249,12 +247,9 @@ def patch_topology(
             faces[flip] = faces[flip][:, [0, 2, 1]]
             fe2 = topology.face_edges[face_ids].copy()
             fe2[flip] = fe2[flip][:, [2, 1, 0]]
-            fe = fe2.ravel()
-            uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
-            per_he = count[inv]
-            he, wrong = orientation_conflict_mask(faces, inv, count, uniq.size)
-    if np.any(wrong):
-        bad = np.unique(topology.edges[uniq[wrong]])
+            per_he, he, wrong = _patch_edges(faces, fe2.ravel(), len(topology.edges))
+    if wrong.size:
+        bad = np.unique(topology.edges[wrong])
         return PatchProblem("inconsistent face orientation inside the patch", bad)
     bnd = he[per_he == 1]
     starts, ends = bnd[:, 0], bnd[:, 1]
@@ -274,6 +269,19 @@ def patch_topology(
     verts, in_patch = np.unique(faces.ravel(), return_counts=True)
     is_bnd = np.isin(verts, boundary)
     return _with_interior(topology, plane_index, face_ids, faces, loops, boundary, verts, in_patch, is_bnd)
+
+
+def _patch_edges(faces: np.ndarray, fe: np.ndarray, n_edges: int):
+    """``(per_he, he, wrong)`` of a patch: faces of the patch on each half-edge's edge, the half-edges,
+    and the sorted ids of the edges whose two patch faces run them the same way.  A large patch counts
+    on the mesh's edge array (linear), a small one on its own sorted edges (no array of all edges)."""
+    if fe.size * 8 >= n_edges:
+        count = np.bincount(fe, minlength=n_edges)
+        he, conflict = orientation_conflict_mask(faces, fe, count, n_edges)
+        return count[fe], he, np.flatnonzero(conflict)
+    uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
+    he, conflict = orientation_conflict_mask(faces, inv, count, uniq.size)
+    return count[inv], he, uniq[conflict]
 
 
 def _short_loops(loops) -> PatchProblem | None:

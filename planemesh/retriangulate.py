@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from .grading import graded_points
 from .planes import Plane
 from .regions import PatchProblem, PatchTopology
-from .topology import face_normals
+from .topology import face_normals, half_edges
 
 __all__ = [
     "PatchTriangulation",
@@ -566,7 +566,7 @@ def triangulate_polygon(
     if abs(0.5 * float(cross.sum()) - area2d) > 1e-6 * max(area2d, 1e-300):
         return PatchProblem("triangulated area differs from the patch polygon", np.zeros(0, dtype=np.int64))
     # every constraint edge must appear once, in the loop's direction
-    he = tris[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    he = half_edges(tris)
     n_pts = np.int64(len(pts))
     he_key = np.sort(he[:, 0] * n_pts + he[:, 1])
     seg_key = seg[:, 0] * n_pts + seg[:, 1]

@@ -67,7 +67,12 @@ class MeshTopology:
 
 def half_edges(faces: np.ndarray) -> np.ndarray:
     """(3M, 2) directed half-edges ``(f0,f1), (f1,f2), (f2,f0)`` face by face."""
-    return np.asarray(faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    faces = np.asarray(faces)
+    out = np.empty((len(faces), 3, 2), dtype=faces.dtype)
+    out[:, :, 0] = faces
+    out[:, :2, 1] = faces[:, 1:]
+    out[:, 2, 1] = faces[:, 0]
+    return out.reshape(-1, 2)
 
 
 def edge_keys(faces: np.ndarray, n_vertices: int) -> np.ndarray:

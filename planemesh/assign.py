@@ -46,10 +46,11 @@ from scipy.spatial import cKDTree
 from .config import RefineConfig
 from .drift import PlaneSurfaces, fit_drift
 from .fitting import robust_sigma
+from .forkpool import fork_available, fork_map, state
 from .islands import absorb_islands
 from .planes import PlaneSet
 from .slabs import SlabIndex
-from .topology import MeshTopology, gather_rows, orientation_conflict_mask, subgraph_components, vertex_normals
+from .topology import MeshTopology, consistently_oriented, gather_rows, subgraph_components, vertex_normals
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
@@ -303,6 +304,11 @@ def _plane_surface(w: _Work, k: int, plane, eq_row, seeds: np.ndarray, open_mask
     return seeds[good], region, resid, tol, field
 
 
+def _surface_job(k: int):
+    w, planes, eq, seeds, open_mask = state()
+    return _plane_surface(w, k, planes.planes[k], eq[k], seeds[k], open_mask)
+
+
 def assign_vertices_to_planes(
     vertices: np.ndarray,
     topology: MeshTopology,
@@ -311,6 +317,7 @@ def assign_vertices_to_planes(
     voxel_size: float,
     config: RefineConfig | None = None,
     face_normal: np.ndarray | None = None,
+    workers: int = 1,
 ) -> Assignment:
     """Assign mesh vertices to planes (see the module docstring for the rule).
 
@@ -324,6 +331,8 @@ def assign_vertices_to_planes(
     config : RefineConfig, optional
     face_normal : (M, 3) float64, optional
         Area-weighted face normals of ``topology.faces``, when the caller has them.
+    workers : int
+        Processes for the per-plane step (forked; the result does not depend on it).
 
     Returns
     -------
@@ -342,12 +351,16 @@ def assign_vertices_to_planes(
     has_faces = topology.vertex_face_count > 0
     w = _Work(
         vertices, topology, normals, SlabIndex(vertices, topology.edges), blocked, has_faces,
-        math.cos(math.radians(config.normal_angle_deg)), delta, config, _consistently_oriented(topology),
+        math.cos(math.radians(config.normal_angle_deg)), delta, config, consistently_oriented(topology),
     )  # fmt: skip
     by_seed = _ids_by_label(seed_label, k_planes)
     seeds = [_seed_candidates(w, planes.planes[k], eq[k], by_seed[k]) for k in range(k_planes)]
     open_mask = ~blocked & has_faces
-    found = [_plane_surface(w, k, planes.planes[k], eq[k], seeds[k], open_mask) for k in range(k_planes)]
+    if workers > 1 and k_planes > 1 and fork_available():  # each plane's step 2 is a pure function
+        cost = [int(s.size) for s in seeds]
+        found = fork_map(_surface_job, list(range(k_planes)), workers, (w, planes, eq, seeds, open_mask), cost)
+    else:
+        found = [_plane_surface(w, k, planes.planes[k], eq[k], seeds[k], open_mask) for k in range(k_planes)]
     tolerance = np.array([f[3] for f in found])
     surfaces = PlaneSurfaces(eq, tolerance, [f[4] for f in found])
     label = np.full(n, -1, dtype=np.int64)
@@ -446,16 +459,6 @@ def _grow(w: _Work, label, found, twins, planes):
     take = grown >= 0
     out[take] = grown[take]
     return out
-
-
-def _consistently_oriented(topology: MeshTopology) -> bool:
-    """Whether the mesh's faces agree in orientation (under 1% of its manifold edges disagree)."""
-    faces = topology.faces
-    _, wrong = orientation_conflict_mask(
-        faces, topology.face_edges.ravel(), topology.edge_face_count, len(topology.edges)
-    )
-    manifold = int((topology.edge_face_count == 2).sum())
-    return manifold > 0 and int(wrong.sum()) <= 0.01 * manifold
 
 
 def _resolve_twins(w: _Work, reached, twins, found, planes, seed_label):

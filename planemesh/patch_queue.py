@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import enum
 import logging
-import multiprocessing
-import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
 from .errors import PatchError
+from .forkpool import cores, fork_available, open_pool, state
 from .regions import (
     PatchProblem,
     PatchTopology,
@@ -117,20 +116,9 @@ def tiles(vertices, topology, face_ids, plane, config, delta, size=None) -> list
     return [part for _, part in split_by_label(topology, face_ids, key)]
 
 
-_WORKER_RUNNER = None  # the runner a forked worker inherits
-
-
 def _work(batch):
-    return [_WORKER_RUNNER.step(job) for job in batch]
-
-
-def _worker_init() -> None:
-    """Workers leave Ctrl-C to the parent, which stops them (no tracebacks from every process)."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    runner = state()
+    return [runner.step(job) for job in batch]
 
 
 def _batches(order: list[int], sizes: list[int], faces_per_batch: int = 20_000, items_per_batch: int = 64):
@@ -152,13 +140,9 @@ def _batches(order: list[int], sizes: list[int], faces_per_batch: int = 20_000, 
 def default_workers(n_faces: int) -> int:
     """Processes for the patch queue: one per core (at most 8) on meshes of 1M faces or more, where
     fork exists (below that, forking costs more than it saves; measured in BENCHMARKS.md)."""
-    if n_faces < 1_000_000 or "fork" not in multiprocessing.get_all_start_methods():
+    if n_faces < 1_000_000 or not fork_available():
         return 1
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, 8))
+    return max(1, min(cores(), 8))
 
 
 class PatchRunner:
@@ -175,7 +159,7 @@ class PatchRunner:
         self.face_normal = face_normals(vertices, topology.faces) if face_normal is None else face_normal
         self.config, self.delta = config, delta
         # never more processes than there are cores to run them (a typo like --workers 100000 must not fork that many)
-        self.workers = max(1, min(int(workers), 2 * (os.cpu_count() or 1)))
+        self.workers = max(1, min(int(workers), 2 * cores()))
         self.strict = strict
         self._pool = None
 
@@ -206,21 +190,7 @@ class PatchRunner:
         if self.workers <= 1 or len(jobs) < 2:
             return [self.step(job) for job in jobs]
         if self._pool is None:
-            import signal
-
-            global _WORKER_RUNNER
-            _WORKER_RUNNER = self
-            # Ctrl-C reaches the whole process group: the parent alone handles it, and stops the workers.
-            # SIGINT is blocked while they are forked (held back, not lost, in the parent; dropped in a
-            # worker, which ignores it before unblocking it)
-            block = hasattr(signal, "pthread_sigmask")
-            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None
-            try:
-                self._pool = multiprocessing.get_context("fork").Pool(self.workers, initializer=_worker_init)
-            finally:
-                _WORKER_RUNNER = None
-                if block:
-                    signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            self._pool = open_pool(self.workers, self)
         # largest first, so one big patch does not finish alone at the end of a round
         order = sorted(range(len(jobs)), key=lambda i: -jobs[i].face_ids.size)
         batches = _batches(order, [int(job.face_ids.size) for job in jobs])

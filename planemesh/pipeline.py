@@ -116,8 +116,9 @@ def refine(
         return empty_result(vertices, faces, planes, delta if delta > 0 else 0.0, t0)
 
     fn_all = face_normals(vertices, faces)
+    workers = max(int(run.workers if run.workers is not None else default_workers(len(faces))), 1)
     assignment = assign_vertices_to_planes(
-        vertices, topology, planes, voxel_size=delta, config=config, face_normal=fn_all
+        vertices, topology, planes, voxel_size=delta, config=config, face_normal=fn_all, workers=workers
     )
     face_plane = planar_face_labels(faces, assignment.vertex_plane)
     if config.grid_spacing:
@@ -133,7 +134,6 @@ def refine(
     bar = progress_bar(enabled=run.progress, total=len(queue), desc="refine patches")
     results: list[RefinedPatch] = []
     reports: list[PatchReport] = []
-    workers = run.workers if run.workers is not None else default_workers(len(faces))
     # with the seam thinning, graded points come after it (regrade_planes), on the thinned borders
     patch_config = dataclasses.replace(config, grid_grading=0.0) if config.concise_seams else config
     runner = PatchRunner(
@@ -142,7 +142,7 @@ def refine(
         planes,
         patch_config,
         delta,
-        workers=max(int(workers), 1),
+        workers=workers,
         strict=run.strict,
         face_normal=fn_all,
     )

@@ -20,6 +20,7 @@ __all__ = [
     "subgraph_components",
     "exact_duplicate_map",
     "gather_rows",
+    "consistently_oriented",
     "face_adjacency_pairs",
     "compact_vertices",
     "orientation_conflict_mask",
@@ -315,6 +316,16 @@ def orientation_conflict_mask(faces: np.ndarray, edge_ids: np.ndarray, edge_coun
     forward = (he[:, 0] < he[:, 1]).astype(np.int64)
     fsum = np.bincount(edge_ids, weights=forward, minlength=n_edges)
     return he, (edge_count == 2) & (fsum != 1)
+
+
+def consistently_oriented(topology: MeshTopology) -> bool:
+    """Whether the mesh's faces agree in orientation (under 1% of its manifold edges disagree)."""
+    faces = topology.faces
+    _, wrong = orientation_conflict_mask(
+        faces, topology.face_edges.ravel(), topology.edge_face_count, len(topology.edges)
+    )
+    manifold = int((topology.edge_face_count == 2).sum())
+    return manifold > 0 and int(wrong.sum()) <= 0.01 * manifold
 
 
 def topology_summary(n_vertices: int, faces: np.ndarray) -> dict:

@@ -1,0 +1,72 @@
+"""Forked worker pools for the pure per-plane and per-patch steps.
+
+A pool is forked with a *state* (the read-only mesh, planes, config) that its workers inherit instead
+of receiving it by pickle; the work function reads it with :func:`state`.  Ctrl-C reaches the whole
+process group: the parent alone handles it and stops the workers.  SIGINT is blocked while they are
+forked (held back, not lost, in the parent; dropped in a worker, which ignores it before unblocking it).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+
+__all__ = ["fork_available", "open_pool", "state", "fork_map", "cores"]
+
+_STATE = None  # what a forked worker inherits
+
+
+def fork_available() -> bool:
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+def cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def state():
+    """The state the pool of this worker was forked with."""
+    return _STATE
+
+
+def _worker_init() -> None:
+    """Workers leave Ctrl-C to the parent, which stops them (no tracebacks from every process)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def open_pool(workers: int, shared):
+    """A pool of ``workers`` processes forked with ``shared`` as their :func:`state`."""
+    global _STATE
+    _STATE = shared
+    block = hasattr(signal, "pthread_sigmask")
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None
+    try:
+        return multiprocessing.get_context("fork").Pool(workers, initializer=_worker_init)
+    finally:
+        _STATE = None
+        if block:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def fork_map(fn, items: list, workers: int, shared, cost: list | None = None) -> list:
+    """``[fn(item) for item in items]`` in ``workers`` forked processes that read ``shared`` through
+    :func:`state`; the costliest items go first (``cost``, when given), the results come in item order.
+    ``fn`` must be a module-level function."""
+    order = sorted(range(len(items)), key=lambda i: -cost[i]) if cost is not None else list(range(len(items)))
+    pool = open_pool(workers, shared)
+    try:
+        out = [None] * len(items)
+        for i, res in zip(order, pool.imap(fn, [items[i] for i in order], chunksize=1)):
+            out[i] = res
+        pool.close()
+        return out
+    finally:
+        pool.terminate()
+        pool.join()

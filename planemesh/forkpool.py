@@ -42,8 +42,10 @@ def _worker_init() -> None:
 
 
 def open_pool(workers: int, shared):
-    """A pool of ``workers`` processes forked with ``shared`` as their :func:`state`."""
+    """A pool of ``workers`` processes (at most twice the cores: a typo like ``--workers 100000`` must not
+    fork that many) forked with ``shared`` as their :func:`state`."""
     global _STATE
+    workers = max(1, min(int(workers), 2 * cores()))
     _STATE = shared
     block = hasattr(signal, "pthread_sigmask")
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None
@@ -60,7 +62,7 @@ def fork_map(fn, items: list, workers: int, shared, cost: list | None = None) ->
     :func:`state`; the costliest items go first (``cost``, when given), the results come in item order.
     ``fn`` must be a module-level function."""
     order = sorted(range(len(items)), key=lambda i: -cost[i]) if cost is not None else list(range(len(items)))
-    pool = open_pool(workers, shared)
+    pool = open_pool(min(workers, max(len(items), 1)), shared)
     try:
         out = [None] * len(items)
         for i, res in zip(order, pool.imap(fn, [items[i] for i in order], chunksize=1)):

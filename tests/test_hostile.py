@@ -418,3 +418,12 @@ def test_out_of_range_options_are_bad_input(tmp_path, sheet):
     topo = __import__("planemesh").build_topology(len(v), f)
     runner = PatchRunner(v, topo, PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)]), None, 1.0, workers=100_000)
     assert runner.workers <= 2 * (os.cpu_count() or 1)  # a typo must not fork a hundred thousand processes
+    from planemesh.forkpool import fork_map, open_pool
+
+    pool = open_pool(100_000, None)  # the assignment's per-plane pool too
+    try:
+        assert pool._processes <= 2 * (os.cpu_count() or 1)
+    finally:
+        pool.terminate()
+        pool.join()
+    assert fork_map(abs, [-3, 1, -2], 100_000, None, cost=[1, 3, 2]) == [3, 1, 2]  # in item order

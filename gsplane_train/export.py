@@ -1,6 +1,6 @@
 """Mesh extraction (TSDF fusion of rendered depth) and export: mesh.ply, planes.json, 3DGS .ply.
 
-TSDF: every view's expected depth (normalised by alpha, kept where alpha > 0.5) and colour are
+TSDF: every view's expected depth (normalised by alpha, kept where alpha > 0.3) and colour are
 fused into an open3d ``UniformTSDFVolume`` (its ``ScalableTSDFVolume`` extracted nothing in one
 test here) over the bounding box of the Gaussians, then marching cubes; connected components
 smaller than ``min_component`` of the largest are dropped.
@@ -44,14 +44,23 @@ def _open3d():
 
 @torch.no_grad()
 def extract_mesh(
-    trainer, *, voxel: float = 0.0, trunc_voxels: float = 4.0, min_component: float = 0.05, max_resolution: int = 384
+    trainer,
+    *,
+    voxel: float = 0.0,
+    trunc_voxels: float = 4.0,
+    min_component: float = 0.05,
+    max_resolution: int = 384,
+    min_alpha: float = 0.3,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The trained model's mesh: its rendered depths of all views fused by open3d's voxel-projection TSDF.
 
     (The synthetic rooms' reconstructions use ``planemesh.synth.tsdf.fuse_depths``, which splats along
     pixel rays: fine for their ray-cast depth at 320 px, while rendered depth at the trainer's reduced
-    resolution needs every voxel of the band projected into the images.)  Returns
-    ``vertices [V, 3]``, ``faces [F, 3]``.
+    resolution needs every voxel of the band projected into the images.)  A pixel is fused where its
+    alpha exceeds ``min_alpha``: a cpu-small model leaves 15% of a room's pixels below 0.5 (walls the
+    background colour half explains), and 0.3 fuses most of them without the silhouettes' mixed depths
+    (tiny_0, refined F@5cm: RGB-only 0.836 -> 0.861, with depth maps 0.907 -> 0.917; BENCHMARKS.md).
+    Returns ``vertices [V, 3]``, ``faces [F, 3]``.
     """
     o3d = _open3d()
     means = trainer.model.means().detach().cpu().numpy().astype(np.float64)
@@ -70,7 +79,7 @@ def extract_mesh(
         out, _ = trainer.render_view(k)
         cam = trainer.views[k].camera
         alpha = out.alpha.cpu().numpy()
-        depth = np.where(alpha > 0.5, out.depth.cpu().numpy() / np.maximum(alpha, 1e-6), 0.0).astype(np.float32)
+        depth = np.where(alpha > min_alpha, out.depth.cpu().numpy() / np.maximum(alpha, 1e-6), 0.0).astype(np.float32)
         color = (out.rgb.clamp(0, 1).cpu().numpy() * 255).astype(np.uint8)
         rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
             o3d.geometry.Image(np.ascontiguousarray(color)), o3d.geometry.Image(np.ascontiguousarray(depth)),

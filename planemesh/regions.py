@@ -234,7 +234,6 @@ def patch_topology(
     fe = topology.face_edges[face_ids].ravel()
     per_he, he, wrong = _patch_edges(faces, fe, len(topology.edges))
     if np.any(per_he > 2):
-        he = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         bad = np.unique(he[per_he > 2])
         return PatchProblem("non-manifold edge inside the patch", bad)
     # consistent orientation: the two half-edges of an interior edge run opposite ways

@@ -152,6 +152,27 @@ def test_colmap_on_real_photos_registers_all_and_matches_the_ground_truth(tmp_pa
     assert train_main(["colmap", str(HERZJESU / "images"), "-o", str(data), "-q"]) == 2
 
 
+@pytest.mark.parametrize("kind", ["text", "binary"])
+def test_colmap_4_models_with_rigs_and_frames_read_like_the_classic_text_model(rgb_only, tmp_path, kind):
+    """pycolmap 4 writes rigs and frames beside cameras, images and points3D, in text or binary: the
+    same views (names, poses, intrinsics) and points as the classic three-file text model."""
+    pycolmap = pytest.importorskip("pycolmap")
+    rec = pycolmap.Reconstruction(str(rgb_only / "sparse" / "0"))
+    out = tmp_path / "c4"
+    (out / "sparse" / "0").mkdir(parents=True)
+    shutil.copytree(rgb_only / "images", out / "images")
+    getattr(rec, "write_text" if kind == "text" else "write_binary")(str(out / "sparse" / "0"))
+    written = {p.stem for p in (out / "sparse" / "0").iterdir()}
+    assert {"rigs", "frames"} <= written, written
+    a, b = load_dataset(rgb_only), load_dataset(out)
+    assert [v.name for v in a.views] == [v.name for v in b.views]
+    for va, vb in zip(a.views, b.views):
+        assert np.allclose(va.R, vb.R, atol=1e-9) and np.allclose(va.t, vb.t, atol=1e-9)
+        assert (va.camera.width, va.camera.height) == (vb.camera.width, vb.camera.height)
+        assert np.allclose([va.camera.fx, va.camera.cx], [vb.camera.fx, vb.camera.cx])
+    assert np.allclose(np.sort(a.points, axis=0), np.sort(b.points, axis=0), atol=1e-9)
+
+
 def test_transforms_json_without_depth_takes_the_rgb_only_path(tmp_path):
     """A nerfstudio-style capture: poses in transforms.json, sparse points in a PLY, no depth or normals."""
     import trimesh

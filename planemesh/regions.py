@@ -244,7 +244,7 @@ def patch_topology(
             # [a, b, c] -> [a, c, b]: its half-edges (ac, cb, ba) are the old edge slots (2, 1, 0)
             faces = faces.copy()
             faces[flip] = faces[flip][:, [0, 2, 1]]
-            fe2 = topology.face_edges[face_ids].copy()
+            fe2 = fe.reshape(-1, 3).copy()
             fe2[flip] = fe2[flip][:, [2, 1, 0]]
             per_he, he, wrong = _patch_edges(faces, fe2.ravel(), len(topology.edges))
     if wrong.size:

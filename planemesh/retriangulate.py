@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 
 from .grading import graded_points
 from .planes import Plane
+from .polyline import loop_areas, loop_starts, simplify_open_boundary
 from .regions import PatchProblem, PatchTopology
 from .topology import face_normals, half_edges
 
@@ -101,22 +102,6 @@ def patch_frame(plane: Plane, orientation: float) -> tuple[np.ndarray, np.ndarra
     if orientation < 0:
         u, v = v, u
     return origin, u, v
-
-
-def _loop_starts(sizes: np.ndarray) -> np.ndarray:
-    """First index of each loop in a concatenation of loops of ``sizes`` vertices."""
-    return np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
-
-
-def _loop_areas(xy: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-    """Signed (shoelace) area of each loop of a concatenation of loops of ``sizes`` vertices."""
-    if len(sizes) == 0:
-        return np.zeros(0)
-    starts = _loop_starts(sizes)
-    nxt = np.arange(1, len(xy) + 1)
-    nxt[starts + np.asarray(sizes) - 1] = starts
-    term = xy[:, 0] * xy[nxt, 1] - xy[nxt, 0] * xy[:, 1]
-    return 0.5 * np.add.reduceat(term, starts)
 
 
 def signed_area(xy: np.ndarray) -> float:
@@ -200,99 +185,6 @@ def _crossing_vertices(xy: np.ndarray, seg: np.ndarray) -> np.ndarray:
     return np.unique(np.r_[seg[i[bad_pairs]].ravel(), seg[j[bad_pairs]].ravel()])
 
 
-def simplify_open_boundary(xy: np.ndarray, sizes: np.ndarray, free: np.ndarray, tolerance: float) -> np.ndarray:
-    """Which loop vertices to keep when runs of free vertices are straightened (Douglas-Peucker).
-
-    Parameters
-    ----------
-    xy : (B, 2) float64
-        Loop vertices, loop after loop.
-    sizes : (L,) int
-        Vertices per loop.
-    free : (B,) bool
-        Vertices that may go (on an open boundary of the mesh); the others stay.
-    tolerance : float
-        Largest distance of a dropped vertex to the chord that replaces it.
-
-    Returns
-    -------
-    (B,) bool
-        Every loop keeps at least 3 vertices; a loop of only free vertices is anchored
-        at its first vertex and the vertex farthest from it.
-    """
-    keep = ~np.asarray(free, dtype=bool)
-    sizes = np.asarray(sizes, dtype=np.int64)
-    starts = _loop_starts(sizes)
-    loop_of = np.repeat(np.arange(len(sizes)), sizes)
-    n_kept = np.add.reduceat(keep.astype(np.int64), starts) if len(sizes) else np.zeros(0, dtype=np.int64)
-    whole = (sizes <= 3) | (n_kept == sizes)
-    keep |= whole[loop_of]
-    # loops of only free vertices: anchored at their first vertex and the vertex farthest from it
-    for lp in np.flatnonzero((n_kept == 0) & ~whole).tolist():
-        s0, n = int(starts[lp]), int(sizes[lp])
-        keep[s0] = True
-        keep[s0 + int(np.argmax(np.linalg.norm(xy[s0 : s0 + n] - xy[s0], axis=1)))] = True
-    work = ~whole
-    # one interval per pair of consecutive anchors of a loop, in loop positions; the last wraps
-    anchor = np.flatnonzero(keep & work[loop_of])
-    if anchor.size:
-        lp = loop_of[anchor]
-        pos = anchor - starts[lp]
-        last = np.r_[lp[1:] != lp[:-1], True]
-        nxt = np.r_[pos[1:], 0]
-        first_pos = pos[np.r_[True, lp[1:] != lp[:-1]]]
-        nxt[last] = first_pos + sizes[lp[last]]
-        _douglas_peucker(xy, keep, starts[lp], sizes[lp], pos, nxt, tolerance)
-    # a sliver within the tolerance of its chord: keep its farthest point too
-    n_kept = np.add.reduceat(keep.astype(np.int64), starts) if len(sizes) else n_kept
-    for lp in np.flatnonzero(n_kept < 3).tolist():
-        s0, n = int(starts[lp]), int(sizes[lp])
-        pts, k = xy[s0 : s0 + n], keep[s0 : s0 + n]
-        a, b = np.flatnonzero(k)[[0, -1]]
-        d = pts[b] - pts[a]
-        rel = pts - pts[a]
-        off = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0])
-        off[k] = -1
-        k[int(np.argmax(off))] = True
-    return keep
-
-
-def _douglas_peucker(xy, keep, s0, n, lo, hi, tolerance):
-    """Douglas-Peucker on many runs at once, marking the vertices it keeps in ``keep``.
-
-    Run ``r`` goes from loop position ``lo[r]`` to ``hi[r]`` (``hi`` may pass the loop's end and
-    wrap) of the loop of ``n[r]`` vertices starting at ``s0[r]``; both ends are kept.  Every
-    round splits all runs whose farthest inner vertex lies beyond the tolerance at that vertex
-    (the first one, among equals), as the recursive algorithm does.
-    """
-    while lo.size:
-        inner = hi - lo - 1
-        live = inner > 0
-        lo, hi, s0, n, inner = lo[live], hi[live], s0[live], n[live], inner[live]
-        if lo.size == 0:
-            break
-        run = np.repeat(np.arange(lo.size), inner)
-        first = np.cumsum(inner) - inner
-        at = lo[run] + 1 + (np.arange(run.size) - first[run])
-        p = xy[s0 + lo % n]
-        d = xy[s0 + hi % n] - p
-        rel = xy[s0[run] + at % n[run]] - p[run]
-        L2 = np.einsum("ij,ij->i", d, d)
-        t = np.where(L2[run] > 0, np.clip(np.einsum("ij,ij->i", rel, d[run]) / np.where(L2 > 0, L2, 1.0)[run], 0, 1), 0)
-        dist = np.linalg.norm(rel - t[:, None] * d[run], axis=1)
-        peak = np.maximum.reduceat(dist, first)
-        split = peak > tolerance
-        # first position of each run's maximum
-        idx = np.flatnonzero(dist == peak[run])
-        _, first_peak = np.unique(run[idx], return_index=True)
-        m = at[idx[first_peak][split]]
-        keep[s0[split] + m % n[split]] = True
-        lo = np.r_[lo[split], m]
-        hi = np.r_[m, hi[split]]
-        s0 = np.r_[s0[split], s0[split]]
-        n = np.r_[n[split], n[split]]
-
-
 def retriangulate_patch(
     vertices: np.ndarray,
     patch: PatchTopology,
@@ -362,8 +254,8 @@ def retriangulate_patch(
     free = patch.free_boundary
     if fill_hole_area > 0 and free is not None and len(sizes) > 1:
         # pinholes: holes (clockwise loops) of only free vertices, smaller than fill_hole_area, are closed
-        starts = _loop_starts(sizes)
-        areas = _loop_areas(xy, sizes)
+        starts = loop_starts(sizes)
+        areas = loop_areas(xy, sizes)
         all_free = np.logical_and.reduceat(free, starts)
         drop = (areas < 0) & (-areas <= fill_hole_area) & all_free
         if drop.any() and not drop.all():
@@ -371,7 +263,7 @@ def retriangulate_patch(
             bids, proj, xy, free, sizes = bids[take], proj[take], xy[take], free[take], sizes[~drop]
     if simplify_tolerance > 0 and free is not None and free.any():
         keep = simplify_open_boundary(xy, sizes, free, simplify_tolerance)
-        starts = _loop_starts(sizes)
+        starts = loop_starts(sizes)
         loop_of = np.repeat(np.arange(len(sizes)), sizes)
         for _attempt in range(4):
             if keep.all():
@@ -384,15 +276,24 @@ def retriangulate_patch(
             at = np.flatnonzero(np.isin(bids, filled.bad_vertex_ids) & keep)
             if at.size == 0:
                 break
-            for p in at.tolist():
-                lo, n = int(starts[loop_of[p]]), int(sizes[loop_of[p]])
-                ring = np.flatnonzero(keep[lo : lo + n])
-                j = int(np.searchsorted(ring, p - lo))
-                a, b = int(ring[j - 1]), int(ring[(j + 1) % ring.size])
-                idx = np.arange(a, b + (n if b <= a else 0) + 1) % n
-                keep[lo + idx] = True
+            if not _restore_runs(keep, at, starts, sizes, loop_of):
+                break  # the runs at fault are whole already: another try would fail the same way
     filled = _fill_loops(xy, sizes, bids, voxel_size, **options)
     return filled if isinstance(filled, PatchProblem) else result(bids, proj, filled)
+
+
+def _restore_runs(keep, at, starts, sizes, loop_of) -> bool:
+    """Keep again every vertex of the straightened runs on both sides of the loop positions ``at``;
+    whether anything changed."""
+    before = int(keep.sum())
+    for p in at.tolist():
+        lo, n = int(starts[loop_of[p]]), int(sizes[loop_of[p]])
+        ring = np.flatnonzero(keep[lo : lo + n])
+        j = int(np.searchsorted(ring, p - lo))
+        a, b = int(ring[j - 1]), int(ring[(j + 1) % ring.size])
+        idx = np.arange(a, b + (n if b <= a else 0) + 1) % n
+        keep[lo + idx] = True
+    return int(keep.sum()) != before
 
 
 def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_cells, margin, grading):
@@ -400,12 +301,12 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
     or a PatchProblem naming original vertex ids."""
     import shapely
 
-    starts = _loop_starts(sizes)
+    starts = loop_starts(sizes)
     local = np.arange(bids.size)
     nxt = local + 1
     nxt[starts + sizes - 1] = starts
     seg = np.stack([local, nxt], axis=1)
-    areas = _loop_areas(xy, sizes)
+    areas = loop_areas(xy, sizes)
     outer = np.flatnonzero(areas > 0)
     if outer.size != 1:
         # extra counter-clockwise loops are holes whose projection folded over (noise around a

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from checks import check_refinement
 
-from planemesh import Plane, PlaneSet, RefineConfig, RunOptions, refine
+from planemesh import Plane, PlaneSet, RefineConfig, RunOptions, polyline, refine
 from planemesh.retriangulate import simplify_open_boundary
 from planemesh.synth import grid_plane, scene_planes
 from planemesh.testing import edge_stats, hausdorff_distance, surface_area
@@ -161,7 +161,10 @@ def _reference_simplify(xy, sizes, free, tol):
     return keep
 
 
-def test_batched_douglas_peucker_matches_the_recursive_rule(rng):
+@pytest.mark.parametrize("small_runs", [-1, 10**9], ids=["numpy rounds", "plain python"])
+def test_batched_douglas_peucker_matches_the_recursive_rule(rng, monkeypatch, small_runs):
+    # both implementations: the numpy rounds for long runs, the plain-Python one for a few vertices
+    monkeypatch.setattr(polyline, "_SMALL_RUNS", small_runs)
     dropped = 0
     for trial in range(30):
         sizes = rng.integers(3, 40, rng.integers(1, 6))

@@ -54,19 +54,25 @@ class ConciseOptions:
     snap_creases: bool = True
 
 
-def min_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(M,) smallest interior angle of each face, in degrees (0 for a degenerate face)."""
-    p = vertices[faces]
-    out = np.full(len(faces), 180.0)
-    for i in range(3):
-        a, b, c = p[:, i], p[:, (i + 1) % 3], p[:, (i + 2) % 3]
-        u, w = b - a, c - a
-        nu, nw = np.linalg.norm(u, axis=1), np.linalg.norm(w, axis=1)
-        cos = np.einsum("ij,ij->i", u, w) / np.maximum(nu * nw, 1e-300)
-        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-        ang[(nu == 0) | (nw == 0)] = 0.0
-        np.minimum(out, ang, out=out)
-    return out
+def min_angles(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    """(M,) smallest interior angle of each face, in degrees (0 for a degenerate face).
+
+    The angle at a corner is ``atan2(|n|, u . w)`` with ``n`` the face normal (``u x w`` at every
+    corner); it falls as the dot product grows, so the smallest is at the largest of the three dots.
+    ``normals``: :func:`~planemesh.topology.face_normals` of the faces, when the caller has them.
+    """
+    faces = np.asarray(faces)
+    n = face_normals(vertices, faces) if normals is None else normals
+    p0, p1, p2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    e0, e1, e2 = p1 - p0, p2 - p1, p0 - p2
+    dot = -_dot(e0, e2)
+    np.maximum(dot, -_dot(e0, e1), out=dot)
+    np.maximum(dot, -_dot(e1, e2), out=dot)
+    # the largest corner dot of a triangle is never negative (two of its angles are at most 90°);
+    # adding 0 turns the -0 of three coincident vertices into +0 (atan2(0, -0) is 180°)
+    np.maximum(dot, 0.0, out=dot)
+    dot += 0.0
+    return np.degrees(np.arctan2(np.sqrt(_dot(n, n)), dot))
 
 
 def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -159,6 +165,11 @@ class _Region:
     dirty: np.ndarray = None  # (N,) bool: vertices whose candidates must be evaluated again
     best_w: np.ndarray = None  # (N,) each vertex's cheapest collapse target ...
     best_cost: np.ndarray = None  # (N,) ... and its cost (inf: none)
+    # the geometric part of each evaluated collapse u -> w (key u * N + w, sorted), valid while the
+    # faces around u stay as they are (``stale``: they changed since)
+    geo_key: np.ndarray = None
+    geo_near: np.ndarray = None
+    stale: np.ndarray = None
 
     def __post_init__(self):
         n = len(self.removable)
@@ -169,6 +180,9 @@ class _Region:
         """Evaluate every removable vertex again (positions or planes changed)."""
         self.dirty = self.removable.copy()
         self.best_cost = np.full(len(self.removable), np.inf)
+        self.stale = np.ones(len(self.removable), dtype=bool)
+        self.geo_key = np.zeros(0, dtype=np.int64)
+        self.geo_near = np.zeros(0)
 
 
 def _vertex_faces(n: int, faces: np.ndarray):
@@ -225,49 +239,88 @@ def _candidates(v, reg: _Region, topo):
     return u[keep], w[keep]
 
 
-def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions):
-    """Cost of each candidate collapse (inf where it is not allowed)."""
+def _group_reduce(ufunc, values, owner, m: int, fill: float) -> np.ndarray:
+    """(m,) ``ufunc`` over the values of each owner (``owner`` sorted), ``fill`` where it has none."""
+    out = np.full(m, fill)
+    if owner.size:
+        starts = np.flatnonzero(np.concatenate(([True], owner[1:] != owner[:-1])))
+        out[owner[starts]] = ufunc.reduceat(values, starts)
+    return out
+
+
+def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring=None, scale=None):
+    """Cost of each candidate collapse (inf where it is not allowed): the error its fan absorbed
+    already plus its distance to the input (:func:`_geometry`).  The geometric part of a collapse is
+    kept in ``reg`` and computed again only once the faces around its vertex change: the absorbed
+    error of its fan can grow meanwhile (a neighbour's collapse), its geometry cannot."""
     n = len(v)
-    ptr, vf = _vertex_faces(n, faces)
-    owner, pos = _expand(ptr, u)
+    ptr, vf = _vertex_faces(n, faces) if ring is None else ring
+    owner, pos = _expand(ptr, u)  # sorted by candidate
+    absorbed = _group_reduce(np.maximum, reg.err[faces[vf[pos]]].max(axis=1), owner, u.size, 0.0)
+    key = u * np.int64(n) + w
+    at = np.minimum(np.searchsorted(reg.geo_key, key), max(reg.geo_key.size - 1, 0))
+    known = ~reg.stale[u] & (reg.geo_key[at] == key) if reg.geo_key.size else np.zeros(u.size, dtype=bool)
+    near = np.full(u.size, np.inf)
+    near[known] = reg.geo_near[at[known]]
+    todo = np.flatnonzero(~known)
+    if todo.size:
+        # absorbed errors only grow: a collapse over the tolerance now stays over it (inf is kept)
+        near[todo] = _geometry(v, faces, reg, u[todo], w[todo], absorbed[todo], opts, (ptr, vf), scale)
+        keep = ~reg.stale[reg.geo_key // np.int64(n)]
+        all_key = np.concatenate([reg.geo_key[keep], key[todo]])
+        all_near = np.concatenate([reg.geo_near[keep], near[todo]])
+        order = np.argsort(all_key, kind="stable")
+        reg.geo_key, reg.geo_near = all_key[order], all_near[order]
+        reg.stale[u[todo]] = False
+    cost = absorbed + near
+    return np.where(cost <= opts.tolerance, cost, np.inf)
+
+
+def _geometry(v, faces, reg: _Region, u, w, absorbed, opts: ConciseOptions, ring, scale):
+    """The distance of each collapse's removed vertex (its input position) to its new fan, or inf
+    where the collapse flips or degenerates a face, makes a sliver worse than the fan had (or than
+    ``min_angle_deg``), an edge longer than the cap, or would pass the tolerance with ``absorbed``.
+    The checks run cheapest first, each on the candidates the ones before it leave."""
+    m = u.size
+    ptr, vf = ring
+    owner, pos = _expand(ptr, u)  # sorted by candidate
     g = vf[pos]
+    n0_all = face_normals(v, faces)
+    l0_all = np.sqrt(_dot(n0_all, n0_all))
     tri = faces[g]
     wo = w[owner]
     gone = (tri == wo[:, None]).any(axis=1)
     new = np.where(tri == u[owner][:, None], wo[:, None], tri)
-    n0 = face_normals(v, tri)
     n1 = face_normals(v, new)
-    l0, l1 = np.linalg.norm(n0, axis=1), np.linalg.norm(n1, axis=1)
-    scale = float(np.ptp(v[faces.ravel()], axis=0).max()) if faces.size else 1.0
+    l1 = np.sqrt(_dot(n1, n1))
+    if scale is None:
+        scale = float(np.ptp(v[faces.ravel()], axis=0).max()) if faces.size else 1.0
     tiny = 1e-14 * scale * scale
     cos_turn = math.cos(math.radians(opts.max_turn_deg))
-    turned = np.einsum("ij,ij->i", n0, n1) < cos_turn * np.maximum(l0 * l1, tiny)
+    l0 = l0_all[g]
+    turned = _dot(n0_all[g], n1) < cos_turn * np.maximum(l0 * l1, tiny)
     fail = ~gone & ((l1 <= tiny) | (turned & (l0 > tiny)))
-    ang0 = min_angles(v, tri)
-    ang1 = np.where(gone, 180.0, min_angles(v, new))
-    m = u.size
-    old_min = np.full(m, 180.0)
-    np.minimum.at(old_min, owner, ang0)
-    new_min = np.full(m, 180.0)
-    np.minimum.at(new_min, owner, ang1)
-    # the two edges of a new face at w
-    p_w = v[wo]
-    longest = np.zeros(m)
+    # the edges of the new faces at w (sqrt of the largest square: the same as the largest length)
+    longest2 = np.zeros(owner.size)
     for j in range(3):
-        d = np.where(gone | (new[:, j] == wo), 0.0, np.linalg.norm(v[new[:, j]] - p_w, axis=1))
-        np.maximum.at(longest, owner, d)
-    ref = reg.origin[u[owner]]
-    dist = np.where(gone, np.inf, point_triangle_distance(ref, v[new[:, 0]], v[new[:, 1]], v[new[:, 2]]))
-    near = np.full(m, np.inf)
-    np.minimum.at(near, owner, dist)
-    absorbed = np.zeros(m)
-    np.maximum.at(absorbed, owner, reg.err[tri].max(axis=1))
-    cost = absorbed + near
+        d = v[new[:, j]] - v[wo]
+        np.maximum(longest2, np.where(gone | (new[:, j] == wo), 0.0, _dot(d, d)), out=longest2)
+    longest = np.sqrt(_group_reduce(np.maximum, longest2, owner, m, 0.0))
     bad = np.bincount(owner, weights=fail, minlength=m) > 0
-    bad |= new_min < np.minimum(opts.min_angle_deg, old_min)
     bad |= longest > reg.cap[u]
-    bad |= ~(cost <= opts.tolerance)
-    return np.where(bad, np.inf, cost)
+    bad |= ~(absorbed <= opts.tolerance)
+    # no sliver worse than the fan had (or than min_angle_deg)
+    rows = np.flatnonzero(~bad[owner])
+    old_min = _group_reduce(np.minimum, min_angles(v, faces, n0_all)[g[rows]], owner[rows], m, 180.0)
+    rows = rows[~gone[rows]]
+    new_min = _group_reduce(np.minimum, min_angles(v, new[rows], n1[rows]), owner[rows], m, 180.0)
+    bad |= new_min < np.minimum(opts.min_angle_deg, old_min)
+    # the distance of the removed vertex's input position to its new fan, for what is left
+    rows = rows[~bad[owner[rows]]]
+    nr = new[rows]
+    dist = point_triangle_distance(reg.origin[u[owner[rows]]], v[nr[:, 0]], v[nr[:, 1]], v[nr[:, 2]])
+    near = _group_reduce(np.minimum, dist, owner[rows], m, np.inf)
+    return np.where(bad, np.inf, near)
 
 
 def _ring_min(adj, m):
@@ -321,14 +374,16 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     topo = build_topology(n, faces)
     u, w = _candidates(v, reg, topo)
     reg.best_cost[reg.dirty] = np.inf
+    ring = _vertex_faces(n, faces)
+    size = max(float(np.ptp(v[faces.ravel()], axis=0).max()), 1e-300) if faces.size else 1.0
     if u.size:
-        cost = _evaluate(v, faces, reg, u, w, opts)
+        cost = _evaluate(v, faces, reg, u, w, opts, ring, size)
         ok = np.isfinite(cost)
         u, w, cost = u[ok], w[ok], cost[ok]
     if u.size:
         # each vertex's cheapest collapse (ties: the shorter edge, then the lower id); both rounded,
         # so that a rotated copy of the mesh makes the same choices
-        unit = 1e-9 * max(float(np.ptp(v[faces.ravel()], axis=0).max()), 1e-300)
+        unit = 1e-9 * size
         length = np.round(np.linalg.norm(v[u] - v[w], axis=1) / unit)
         order = np.lexsort((w, length, np.round(cost / unit), u))
         first = np.r_[True, u[order][1:] != u[order][:-1]]
@@ -343,7 +398,7 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     u, w, cost = u[sel], w[sel], cost[sel]
     target = np.full(n, -1, dtype=np.int64)
     target[u] = w
-    ptr, vf = _vertex_faces(n, faces)
+    ptr, vf = ring
     _, pos = _expand(ptr, u)
     tri = faces[vf[pos]]
     ring_cost = np.repeat(cost, np.diff(ptr)[u])
@@ -360,6 +415,7 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     reg.best_cost[u] = np.inf
     changed = np.zeros(n, dtype=bool)
     changed[tri.ravel()] = True
+    reg.stale |= changed
     reg.dirty = _grow(topo.adjacency, changed, 1) & reg.removable
     return int(u.size)
 

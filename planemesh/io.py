@@ -69,13 +69,15 @@ def _validate(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
         v = v.reshape(0, 3)
     if v.ndim != 2 or v.shape[1] != 3:
         raise InvalidMeshError(f"{name}vertices: expected shape (N, 3), got {v.shape}")
-    bad = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
+    # one pass for the common case: NaN makes the max NaN, which fails the comparison
+    clean = v.size == 0 or bool(np.abs(v).max() <= MAX_COORDINATE)
+    bad = np.zeros(0, dtype=np.int64) if clean else np.flatnonzero(~np.all(np.isfinite(v), axis=1))
     if bad.size:
         raise InvalidMeshError(
             f"{name}vertices[{bad[0]}]: non-finite coordinate {v[bad[0]].tolist()} ({bad.size} such vertices)"
         )
     # squared lengths and areas of larger coordinates overflow (a corrupted file, not a scene in any unit)
-    huge = np.flatnonzero(np.any(np.abs(v) > MAX_COORDINATE, axis=1))
+    huge = np.zeros(0, dtype=np.int64) if clean else np.flatnonzero(np.any(np.abs(v) > MAX_COORDINATE, axis=1))
     if huge.size:
         raise InvalidMeshError(
             f"{name}vertices[{huge[0]}]: coordinate {v[huge[0]].tolist()} beyond ±{MAX_COORDINATE:g} "
@@ -90,7 +92,7 @@ def _validate(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
         if not np.all(np.mod(f, 1) == 0):
             raise InvalidMeshError(f"{name}faces: expected integer vertex indices")
     f = f.astype(np.int64, copy=False)
-    if f.size:
+    if f.size and not (f.min() >= 0 and f.max() < len(v)):
         out = np.flatnonzero(np.any((f < 0) | (f >= len(v)), axis=1))
         if out.size:
             raise InvalidMeshError(

@@ -30,6 +30,12 @@ def test_min_angles_of_known_triangles():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]], dtype=float)
     ang = min_angles(v, np.array([[0, 1, 2], [0, 1, 3]]))
     assert ang[0] == pytest.approx(45.0) and ang[1] == 0.0
+    # degenerate: two vertices coincide, all three coincide; an obtuse and an equilateral triangle
+    w = np.array([[0, 0, 0], [1, 0, 0], [-1, 0.1, 0], [0.5, np.sqrt(3) / 2, 0]], dtype=float)
+    ang = min_angles(w, np.array([[0, 0, 1], [1, 1, 1], [0, 1, 2], [0, 1, 3]]))
+    assert ang[0] == 0.0 and ang[1] == 0.0
+    assert ang[2] == pytest.approx(np.degrees(np.arctan2(0.1, 2.01)))  # at vertex 2, opposite the shortest edge
+    assert ang[3] == pytest.approx(60.0)
 
 
 def test_thin_seams_keep_the_invariants_and_drop_vertices(room):

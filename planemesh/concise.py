@@ -255,8 +255,13 @@ def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring=None, sca
     error of its fan can grow meanwhile (a neighbour's collapse), its geometry cannot."""
     n = len(v)
     ptr, vf = _vertex_faces(n, faces) if ring is None else ring
-    owner, pos = _expand(ptr, u)  # sorted by candidate
-    absorbed = _group_reduce(np.maximum, reg.err[faces[vf[pos]]].max(axis=1), owner, u.size, 0.0)
+    # the error each vertex's fan absorbed already: the largest of its faces' vertices'
+    face_err = reg.err[faces].max(axis=1)[vf]
+    has = np.flatnonzero(ptr[1:] > ptr[:-1])
+    fan_err = np.zeros(n)
+    if has.size:
+        fan_err[has] = np.maximum.reduceat(face_err, ptr[has])
+    absorbed = fan_err[u]
     key = u * np.int64(n) + w
     at = np.minimum(np.searchsorted(reg.geo_key, key), max(reg.geo_key.size - 1, 0))
     known = ~reg.stale[u] & (reg.geo_key[at] == key) if reg.geo_key.size else np.zeros(u.size, dtype=bool)

@@ -248,13 +248,14 @@ def _group_reduce(ufunc, values, owner, m: int, fill: float) -> np.ndarray:
     return out
 
 
-def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring=None, scale=None):
+def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring, scale: float):
     """Cost of each candidate collapse (inf where it is not allowed): the error its fan absorbed
-    already plus its distance to the input (:func:`_geometry`).  The geometric part of a collapse is
-    kept in ``reg`` and computed again only once the faces around its vertex change: the absorbed
-    error of its fan can grow meanwhile (a neighbour's collapse), its geometry cannot."""
+    already plus its distance to the input (:func:`_geometry`).  ``ring``: ``_vertex_faces`` of
+    ``faces``; ``scale``: the size of their vertices.  The geometric part of a collapse is kept in
+    ``reg`` and computed again only once the faces around its vertex change: the absorbed error of its
+    fan can grow meanwhile (a neighbour's collapse), its geometry cannot."""
     n = len(v)
-    ptr, vf = _vertex_faces(n, faces) if ring is None else ring
+    ptr, vf = ring
     # the error each vertex's fan absorbed already: the largest of its faces' vertices'
     face_err = reg.err[faces].max(axis=1)[vf]
     has = np.flatnonzero(ptr[1:] > ptr[:-1])
@@ -270,7 +271,7 @@ def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring=None, sca
     todo = np.flatnonzero(~known)
     if todo.size:
         # absorbed errors only grow: a collapse over the tolerance now stays over it (inf is kept)
-        near[todo] = _geometry(v, faces, reg, u[todo], w[todo], absorbed[todo], opts, (ptr, vf), scale)
+        near[todo] = _geometry(v, faces, reg, u[todo], w[todo], absorbed[todo], opts, ring, scale)
         keep = ~reg.stale[reg.geo_key // np.int64(n)]
         all_key = np.concatenate([reg.geo_key[keep], key[todo]])
         all_near = np.concatenate([reg.geo_near[keep], near[todo]])
@@ -281,7 +282,7 @@ def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring=None, sca
     return np.where(cost <= opts.tolerance, cost, np.inf)
 
 
-def _geometry(v, faces, reg: _Region, u, w, absorbed, opts: ConciseOptions, ring, scale):
+def _geometry(v, faces, reg: _Region, u, w, absorbed, opts: ConciseOptions, ring, scale: float):
     """The distance of each collapse's removed vertex (its input position) to its new fan, or inf
     where the collapse flips or degenerates a face, makes a sliver worse than the fan had (or than
     ``min_angle_deg``), an edge longer than the cap, or would pass the tolerance with ``absorbed``.
@@ -298,8 +299,6 @@ def _geometry(v, faces, reg: _Region, u, w, absorbed, opts: ConciseOptions, ring
     new = np.where(tri == u[owner][:, None], wo[:, None], tri)
     n1 = face_normals(v, new)
     l1 = np.sqrt(_dot(n1, n1))
-    if scale is None:
-        scale = float(np.ptp(v[faces.ravel()], axis=0).max()) if faces.size else 1.0
     tiny = 1e-14 * scale * scale
     cos_turn = math.cos(math.radians(opts.max_turn_deg))
     l0 = l0_all[g]

@@ -12,7 +12,7 @@ import multiprocessing
 import os
 import signal
 
-__all__ = ["fork_available", "open_pool", "state", "fork_map", "cores"]
+__all__ = ["fork_available", "open_pool", "state", "fork_map", "cores", "capped_workers"]
 
 _STATE = None  # what a forked worker inherits
 
@@ -29,6 +29,12 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
+def capped_workers(workers: int) -> int:
+    """``workers``, at least 1 and at most twice the cores (a typo like ``--workers 100000`` must not
+    fork that many)."""
+    return max(1, min(int(workers), 2 * cores()))
+
+
 def state():
     """The state the pool of this worker was forked with."""
     return _STATE
@@ -42,10 +48,9 @@ def _worker_init() -> None:
 
 
 def open_pool(workers: int, shared):
-    """A pool of ``workers`` processes (at most twice the cores: a typo like ``--workers 100000`` must not
-    fork that many) forked with ``shared`` as their :func:`state`."""
+    """A pool of ``workers`` processes (:func:`capped_workers`) forked with ``shared`` as their :func:`state`."""
     global _STATE
-    workers = max(1, min(int(workers), 2 * cores()))
+    workers = capped_workers(workers)
     _STATE = shared
     block = hasattr(signal, "pthread_sigmask")
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None

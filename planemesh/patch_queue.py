@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import PatchError
-from .forkpool import cores, fork_available, open_pool, state
+from .forkpool import capped_workers, cores, fork_available, open_pool, state
 from .regions import (
     PatchProblem,
     PatchTopology,
@@ -158,8 +158,7 @@ class PatchRunner:
         self.vertices, self.topology, self.planes = vertices, topology, planes
         self.face_normal = face_normals(vertices, topology.faces) if face_normal is None else face_normal
         self.config, self.delta = config, delta
-        # never more processes than there are cores to run them (a typo like --workers 100000 must not fork that many)
-        self.workers = max(1, min(int(workers), 2 * cores()))
+        self.workers = capped_workers(workers)
         self.strict = strict
         self._pool = None
 

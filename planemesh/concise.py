@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from .guards import spoiled_faces
 from .snapping import crease_points
 from .stitch import StitchedMesh
-from .topology import build_topology, face_normals
+from .topology import build_topology, face_normals, triangle_normals
 
 __all__ = ["ConciseOptions", "plane_membership", "concise_seams", "point_triangle_distance", "min_angles"]
 
@@ -63,7 +63,11 @@ def min_angles(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | No
     """
     faces = np.asarray(faces)
     n = face_normals(vertices, faces) if normals is None else normals
-    p0, p1, p2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    return _corner_min_angles(vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]], n)
+
+
+def _corner_min_angles(p0, p1, p2, n):
+    """:func:`min_angles` of triangles given by their corners and normals."""
     e0, e1, e2 = p1 - p0, p2 - p1, p0 - p2
     dot = -_dot(e0, e2)
     np.maximum(dot, -_dot(e0, e1), out=dot)
@@ -297,7 +301,8 @@ def _geometry(v, faces, reg: _Region, u, w, absorbed, opts: ConciseOptions, ring
     wo = w[owner]
     gone = (tri == wo[:, None]).any(axis=1)
     new = np.where(tri == u[owner][:, None], wo[:, None], tri)
-    n1 = face_normals(v, new)
+    corners = [v[new[:, j]] for j in range(3)]  # gathered once for the normals, edges and angles
+    n1 = triangle_normals(*corners)
     l1 = np.sqrt(_dot(n1, n1))
     tiny = 1e-14 * scale * scale
     cos_turn = math.cos(math.radians(opts.max_turn_deg))
@@ -306,8 +311,9 @@ def _geometry(v, faces, reg: _Region, u, w, absorbed, opts: ConciseOptions, ring
     fail = ~gone & ((l1 <= tiny) | (turned & (l0 > tiny)))
     # the edges of the new faces at w (sqrt of the largest square: the same as the largest length)
     longest2 = np.zeros(owner.size)
+    pw = v[wo]
     for j in range(3):
-        d = v[new[:, j]] - v[wo]
+        d = corners[j] - pw
         np.maximum(longest2, np.where(gone | (new[:, j] == wo), 0.0, _dot(d, d)), out=longest2)
     longest = np.sqrt(_group_reduce(np.maximum, longest2, owner, m, 0.0))
     bad = np.bincount(owner, weights=fail, minlength=m) > 0
@@ -317,12 +323,12 @@ def _geometry(v, faces, reg: _Region, u, w, absorbed, opts: ConciseOptions, ring
     rows = np.flatnonzero(~bad[owner])
     old_min = _group_reduce(np.minimum, min_angles(v, faces, n0_all)[g[rows]], owner[rows], m, 180.0)
     rows = rows[~gone[rows]]
-    new_min = _group_reduce(np.minimum, min_angles(v, new[rows], n1[rows]), owner[rows], m, 180.0)
+    new_min = _corner_min_angles(corners[0][rows], corners[1][rows], corners[2][rows], n1[rows])
+    new_min = _group_reduce(np.minimum, new_min, owner[rows], m, 180.0)
     bad |= new_min < np.minimum(opts.min_angle_deg, old_min)
     # the distance of the removed vertex's input position to its new fan, for what is left
     rows = rows[~bad[owner[rows]]]
-    nr = new[rows]
-    dist = point_triangle_distance(reg.origin[u[owner[rows]]], v[nr[:, 0]], v[nr[:, 1]], v[nr[:, 2]])
+    dist = point_triangle_distance(reg.origin[u[owner[rows]]], corners[0][rows], corners[1][rows], corners[2][rows])
     near = _group_reduce(np.minimum, dist, owner[rows], m, np.inf)
     return np.where(bad, np.inf, near)
 
@@ -369,17 +375,40 @@ def _independent(adj, u, cost, tolerance: float):
     return chosen
 
 
+def _extent(v, faces) -> float:
+    """The largest side of the bounding box of the vertices of ``faces`` (1 without faces)."""
+    if not faces.size:
+        return 1.0
+    used = np.zeros(len(v), dtype=bool)
+    used[faces.ravel()] = True
+    return max(float(np.ptp(v[used], axis=0).max()), 1e-300)
+
+
+def _near(faces, seeds, rings: int) -> np.ndarray:
+    """(F,) faces with a vertex within ``rings - 1`` rings of ``seeds`` (a vertex mask) over ``faces``."""
+    mask = seeds.copy()
+    hit = mask[faces].any(axis=1)
+    for _ in range(rings - 1):
+        mask[faces[hit].ravel()] = True
+        hit = mask[faces].any(axis=1)
+    return hit
+
+
 def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     """One round of independent collapses on ``reg``; returns how many were made.  Candidates are
     evaluated again only around the last round's collapses (``reg.dirty``)."""
     n = len(v)
     live = np.flatnonzero(reg.alive)
+    size = _extent(v, reg.faces[live])
+    # only the faces within reach of a vertex that may collapse this round: every vertex within one
+    # ring of those keeps its whole fan, which is all the topology, the costs and the independence
+    # test below look at (the same answers as on the whole region, for a fraction of it late on)
+    live = live[_near(reg.faces[live], reg.dirty | np.isfinite(reg.best_cost), rings=2)]
     faces = reg.faces[live]
     topo = build_topology(n, faces)
     u, w = _candidates(v, reg, topo)
     reg.best_cost[reg.dirty] = np.inf
     ring = _vertex_faces(n, faces)
-    size = max(float(np.ptp(v[faces.ravel()], axis=0).max()), 1e-300) if faces.size else 1.0
     if u.size:
         cost = _evaluate(v, faces, reg, u, w, opts, ring, size)
         ok = np.isfinite(cost)

@@ -77,11 +77,16 @@ def flip_to_delaunay(vertices: np.ndarray, faces: np.ndarray, flat: np.ndarray, 
     """
     faces = np.array(faces, dtype=np.int64, copy=True)
     flat = np.asarray(flat, dtype=np.int64)
-    topo = build_topology(len(vertices), faces)
-    known = set(map(tuple, topo.edges.tolist()))
+    n = len(vertices)
+    topo = build_topology(n, faces)
     # an edge of a flat face that more faces than two share is never flipped: its faces stay out
     shared = (topo.edge_face_count[topo.face_edges] > 2).any(axis=1)
     mine = np.flatnonzero((flat >= 0) & ~shared)
+    # the edges a new diagonal could repeat: both ends on the faces that may flip (keys a * n + b, a < b)
+    on = np.zeros(n, dtype=bool)
+    on[faces[mine].ravel()] = True
+    e = topo.edges[on[topo.edges].all(axis=1)]
+    known = set((e[:, 0] * np.int64(n) + e[:, 1]).tolist())
     total = 0
     for _ in range(max_rounds):
         g1, g2, j1, j2 = _candidates(vertices, faces[mine])
@@ -96,7 +101,7 @@ def flip_to_delaunay(vertices: np.ndarray, faces: np.ndarray, flat: np.ndarray, 
             if used[x1] or used[x2]:
                 continue
             c, d = int(faces[x1, k1]), int(faces[x2, k2])
-            key = (min(c, d), max(c, d))
+            key = min(c, d) * n + max(c, d)
             if key in known:
                 continue
             a, b = int(faces[x1, (k1 + 1) % 3]), int(faces[x1, (k1 + 2) % 3])
@@ -104,7 +109,7 @@ def flip_to_delaunay(vertices: np.ndarray, faces: np.ndarray, flat: np.ndarray, 
             faces[x1] = (a, d, c)
             faces[x2] = (d, b, c)
             known.add(key)
-            known.discard((min(a, b), max(a, b)))
+            known.discard(min(a, b) * n + max(a, b))
             used[x1] = used[x2] = True
             done += 1
         total += done

@@ -15,6 +15,7 @@ __all__ = [
     "MeshTopology",
     "build_topology",
     "face_normals",
+    "triangle_normals",
     "vertex_normals",
     "median_edge_length",
     "subgraph_components",
@@ -130,6 +131,15 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     a -= p0
     b = vertices[faces[:, 2]]
     b -= p0
+    return _cross(a, b)
+
+
+def triangle_normals(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """:func:`face_normals` of triangles given by their corners (three (M, 3) arrays); the same values."""
+    return _cross(p1 - p0, p2 - p0)
+
+
+def _cross(a, b):
     out = np.empty_like(a)
     np.multiply(a[:, 1], b[:, 2], out=out[:, 0])
     out[:, 0] -= a[:, 2] * b[:, 1]

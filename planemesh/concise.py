@@ -180,13 +180,18 @@ class _Region:
         self.reset()
         self.best_w = np.full(n, -1, dtype=np.int64)
 
-    def reset(self):
-        """Evaluate every removable vertex again (positions or planes changed)."""
+    def reset(self, moved: np.ndarray | None = None):
+        """Evaluate every removable vertex again (planes changed); the geometry of a collapse is kept
+        unless its fan has a vertex of ``moved`` (a vertex mask; None: every vertex moved)."""
         self.dirty = self.removable.copy()
         self.best_cost = np.full(len(self.removable), np.inf)
-        self.stale = np.ones(len(self.removable), dtype=bool)
-        self.geo_key = np.zeros(0, dtype=np.int64)
-        self.geo_near = np.zeros(0)
+        if moved is None:
+            self.stale = np.ones(len(self.removable), dtype=bool)
+            self.geo_key = np.zeros(0, dtype=np.int64)
+            self.geo_near = np.zeros(0)
+            return
+        faces = self.faces[self.alive]
+        self.stale[faces[moved[faces].any(axis=1)].ravel()] = True
 
 
 def _vertex_faces(n: int, faces: np.ndarray):
@@ -497,12 +502,15 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
     _rounds(v, reg, opts)
     n_snapped = 0
     if opts.snap_creases:
-        n_snapped = _snap_creases(v, reg, eq, surfaces, scale)
+        snapped = _snap_creases(v, reg, eq, surfaces, scale)
+        n_snapped = int(snapped.size)
         if n_snapped:
             topo = build_topology(len(v), reg.faces[reg.alive])
             reg.member = plane_membership(v, topo, _labels(vp, reg.member), eq, eps)
             reg.removable = zone & ~frozen & (np.bincount(reg.faces[reg.alive].ravel(), minlength=len(v)) > 0)
-            reg.reset()
+            moved = np.zeros(len(v), dtype=bool)
+            moved[snapped] = True
+            reg.reset(moved)
             _rounds(v, reg, opts)
     faces = f.copy()
     source = stitched.face_source.copy()
@@ -552,9 +560,9 @@ def _rounds(v, reg: _Region, opts: ConciseOptions) -> int:
     return total
 
 
-def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: float = 20.0) -> int:
+def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: float = 20.0) -> np.ndarray:
     """Move plane vertices next to another plane's vertices onto the planes' common line or corner
-    (see the module docstring); ``v`` is changed in place.  Returns how many moved."""
+    (see the module docstring); ``v`` is changed in place.  Returns the ids of those that moved."""
     n = len(v)
     faces = reg.faces[reg.alive]
     topo = build_topology(n, faces)
@@ -571,7 +579,7 @@ def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: fl
         pq.append(q[other])
     pu, pq = np.concatenate(pu), np.concatenate(pq)
     if pu.size == 0:
-        return 0
+        return np.zeros(0, dtype=np.int64)
     k = np.int64(len(eq))
     qk = np.unique(pu * k + pq)
     qu, qq = qk // k, qk % k
@@ -598,7 +606,7 @@ def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: fl
         ids.append(rows[sel])
         targets.append(x)
     if not ids:
-        return 0
+        return np.zeros(0, dtype=np.int64)
     ids, targets = np.concatenate(ids), np.vstack(targets)
     active = np.ones(ids.size, dtype=bool)
     mask = np.zeros(n, dtype=bool)
@@ -613,9 +621,9 @@ def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: fl
             break
         active &= ~np.isin(ids, touch[bad].ravel())
     else:
-        return 0
+        return np.zeros(0, dtype=np.int64)
     moved, where = ids[active], targets[active]
     v[moved] = where
     dist = np.linalg.norm(where - before[moved], axis=1)
     reg.err[moved] = reg.err[moved] + dist
-    return int(moved.size)
+    return moved

@@ -1,10 +1,10 @@
-"""Seam thinning and a light whole mesh: refine, ``--thin-seams`` and ``--simplify-rest`` against the peers.
+"""Seam thinning and a light whole mesh: refine, ``--keep-borders`` and ``--simplify-rest`` against the peers.
 
     python bench/concise_bench.py [--scenes small:0] [--ratios 0.3,0.15] [--real kinect_table_mug.ply] [--grid-grading R]
 
 For each generated room (and each shipped real scan named) planes are detected once, then
-planemesh refine runs as it ships, with seam thinning, and with seam thinning plus the quadric
-decimation of the rest at each ratio; fast_simplification and pymeshlab's quadric edge collapse run
+planemesh refine runs without seam thinning (``--keep-borders``), as it ships (thinned), and with the
+quadric decimation of the rest at each ratio; fast_simplification and pymeshlab's quadric edge collapse run
 alone to the vertex count of the lightest planemesh result (within 2%).  Every row: vertices (and
 % of the input's), planar vertices, F-score at 2 cm against the GT mesh (the input itself for a
 real scan), normal consistency of the planar reference, open and non-manifold edges, the
@@ -53,20 +53,17 @@ def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print, grading
     n_in = len(mesh.vertices)
     tol = 1e-9 * float(np.ptp(mesh.vertices, axis=0).max())
     rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, gt_mesh)]
-    variants = [("refine", []), ("refine --thin-seams", ["--thin-seams"])]
+    variants = [("refine --keep-borders", ["--keep-borders"]), ("refine", [])]
     if grading:
         g = ["--grid-grading", grading]
         variants += [
+            (f"refine --keep-borders --grid-grading {grading:g}", ["--keep-borders", *g]),
             (f"refine --grid-grading {grading:g}", g),
-            (f"refine --thin-seams --grid-grading {grading:g}", [*g, "--thin-seams"]),
         ]
-    variants += [(f"refine --thin-seams --simplify-rest {r:g}", ["--thin-seams", "--simplify-rest", r]) for r in ratios]
+    variants += [(f"refine --simplify-rest {r:g}", ["--simplify-rest", r]) for r in ratios]
     if grading:
         variants += [
-            (
-                f"refine --thin-seams --grid-grading {grading:g} --simplify-rest {r:g}",
-                ["--thin-seams", *g, "--simplify-rest", r],
-            )
+            (f"refine --grid-grading {grading:g} --simplify-rest {r:g}", [*g, "--simplify-rest", r])
             for r in ratios[-1:]
         ]
     for label, flags in variants:

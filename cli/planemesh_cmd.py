@@ -93,16 +93,18 @@ def _add_refine(sub) -> None:
         help="processes for the patches (default: one per core, at most 8, for meshes of 1M faces or more)",
     )
     r.add_argument(
-        "--keep-seams",
+        "--keep-borders",
         action="store_true",
-        help="keep the vertices where refined patches of one plane meet (tiles, repaired parts)",
+        help="keep every vertex where planes meet each other or the rest (default: thinned, creases onto the "
+        "planes' line, borders collapsed within one voxel of the input; keeping them is about 1.2-1.8x faster)",
     )
     r.add_argument(
-        "--thin-seams",
+        "--keep-seams",
         action="store_true",
-        help="thin the vertices where planes meet each other or the rest (creases onto the planes' line, "
-        "borders collapsed within one voxel of the input; experimental)",
+        help="keep every seam vertex: --keep-borders, and where refined patches of one plane meet (tiles, "
+        "repaired parts)",
     )
+    r.add_argument("--thin-seams", action="store_true", help=argparse.SUPPRESS)  # the default since 2026-12-17
     r.add_argument(
         "--simplify-rest",
         type=fraction,
@@ -331,7 +333,7 @@ def _cmd_refine(args) -> int:
             max_distance=args.max_distance,
             open_boundary_tolerance_factor=args.open_boundary_tolerance,
             merge_seams=not args.keep_seams,
-            concise_seams=args.thin_seams and not args.keep_seams,
+            concise_seams=not (args.keep_borders or args.keep_seams),
             snap_creases=not args.soft_creases,
             snap_flaps=not args.keep_flaps,
         )
@@ -501,7 +503,7 @@ def _cmd_support_correct(args) -> int:
     mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
     config = SupportConfig(
         extent=args.extent,
-        refine=planemesh.RefineConfig(voxel_size=args.voxel, grid_spacing=args.grid_spacing),
+        refine=planemesh.RefineConfig(voxel_size=args.voxel, grid_spacing=args.grid_spacing, concise_seams=False),
         up=up,
     )
     where = planes_path or mesh_path

@@ -12,8 +12,10 @@ on the stitched mesh, after the seams of one plane are merged:
    makes no sliver worse than the fan had (``min_angle_deg``), keeps the link condition (no
    non-manifold edge, no pinch), moves an open border only along itself, makes no edge longer
    than the grid spacing of the planes around it, and keeps a bound on the distance to the input
-   (the removed vertex's distance to the new fan, plus what its fan had already absorbed) within
-   ``tolerance``.  Collapses run in rounds of independent vertices (no two within two rings of
+   both ways (the removed vertex's distance to the new fan, the new faces' centroids' distance to
+   the old fan, and a border's new edge's distance to the removed vertex, plus what the fan had
+   already absorbed) within ``tolerance``.  Ties of cost go by the vertices' distance to the
+   centroid, so any numbering of the vertices gives the same result.  Collapses run in rounds of independent vertices (no two within two rings of
    each other), cheapest first, vectorised.
 2. **Crisp creases**: a vertex on plane A next to vertices of plane B (angle at least 20°) moves
    onto the line A∩B (or the corner of three planes) where it lies within B's tolerance and no
@@ -35,9 +37,22 @@ import scipy.sparse as sp
 from .guards import spoiled_faces
 from .snapping import crease_points
 from .stitch import StitchedMesh
-from .topology import build_topology, face_normals, triangle_normals
+from .topology import (
+    build_topology,
+    expand_rows,
+    face_normals,
+    group_reduce,
+    grow_rings,
+    ring_min,
+    triangle_normals,
+    vertex_faces,
+)
+from .trimetrics import corner_min_angles, dot, fan_deviation, min_angles, point_triangle_distance, segment_distance
 
 __all__ = ["ConciseOptions", "plane_membership", "concise_seams", "point_triangle_distance", "min_angles"]
+
+
+_CHUNK = 1 << 16  # candidate collapses evaluated at once
 
 
 @dataclass(frozen=True)
@@ -52,63 +67,6 @@ class ConciseOptions:
     min_angle_deg: float = 8.0
     max_rounds: int = 60
     snap_creases: bool = True
-
-
-def min_angles(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
-    """(M,) smallest interior angle of each face, in degrees (0 for a degenerate face).
-
-    The angle at a corner is ``atan2(|n|, u . w)`` with ``n`` the face normal (``u x w`` at every
-    corner); it falls as the dot product grows, so the smallest is at the largest of the three dots.
-    ``normals``: :func:`~planemesh.topology.face_normals` of the faces, when the caller has them.
-    """
-    faces = np.asarray(faces)
-    n = face_normals(vertices, faces) if normals is None else normals
-    return _corner_min_angles(vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]], n)
-
-
-def _corner_min_angles(p0, p1, p2, n):
-    """:func:`min_angles` of triangles given by their corners and normals."""
-    e0, e1, e2 = p1 - p0, p2 - p1, p0 - p2
-    dot = -_dot(e0, e2)
-    np.maximum(dot, -_dot(e0, e1), out=dot)
-    np.maximum(dot, -_dot(e1, e2), out=dot)
-    # the largest corner dot of a triangle is never negative (two of its angles are at most 90°);
-    # adding 0 turns the -0 of three coincident vertices into +0 (atan2(0, -0) is 180°)
-    np.maximum(dot, 0.0, out=dot)
-    dot += 0.0
-    return np.degrees(np.arctan2(np.sqrt(_dot(n, n)), dot))
-
-
-def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """(N,) distance from each point ``p`` to the triangle ``(a, b, c)`` of its row (Ericson's regions)."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = _dot(ab, ap), _dot(ac, ap)
-    bp = p - b
-    d3, d4 = _dot(ab, bp), _dot(ac, bp)
-    cp = p - c
-    d5, d6 = _dot(ab, cp), _dot(ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    denom = va + vb + vc
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # edges ab, ac, bc: the nearest point of each segment
-        t_ab = np.nan_to_num(np.clip(d1 / (d1 - d3), 0, 1))
-        t_ac = np.nan_to_num(np.clip(d2 / (d2 - d6), 0, 1))
-        t_bc = np.nan_to_num(np.clip((d4 - d3) / ((d4 - d3) + (d5 - d6)), 0, 1))
-    dist = np.linalg.norm(p - (a + ab * t_ab[:, None]), axis=1)
-    np.minimum(dist, np.linalg.norm(p - (a + ac * t_ac[:, None]), axis=1), out=dist)
-    np.minimum(dist, np.linalg.norm(p - (b + (c - b) * t_bc[:, None]), axis=1), out=dist)
-    inside = (va >= 0) & (vb >= 0) & (vc >= 0) & (denom > 0)
-    if inside.any():  # the projection falls inside the face: the distance to its plane
-        i = np.flatnonzero(inside)
-        q = a[i] + ab[i] * (vb[i] / denom[i])[:, None] + ac[i] * (vc[i] / denom[i])[:, None]
-        dist[i] = np.minimum(dist[i], np.linalg.norm(p[i] - q, axis=1))
-    return dist
-
-
-def _dot(x, y):
-    return np.einsum("ij,ij->i", x, y)
 
 
 def _reach(vertices, topology, vertex_plane, n_planes: int, rings: int):
@@ -166,6 +124,7 @@ class _Region:
     cap: np.ndarray  # (N,) longest edge a collapse of the vertex may make
     err: np.ndarray  # (N,) bound on the distance to the input absorbed around the vertex
     origin: np.ndarray  # (N, 3) where each vertex was in the input (removed ones are measured from there)
+    rank: np.ndarray  # (N,) order of the vertices by position (ties between collapses go by it, not by id)
     dirty: np.ndarray = None  # (N,) bool: vertices whose candidates must be evaluated again
     best_w: np.ndarray = None  # (N,) each vertex's cheapest collapse target ...
     best_cost: np.ndarray = None  # (N,) ... and its cost (inf: none)
@@ -194,26 +153,9 @@ class _Region:
         self.stale[faces[moved[faces].any(axis=1)].ravel()] = True
 
 
-def _vertex_faces(n: int, faces: np.ndarray):
-    """CSR (indptr, face ids) of the faces around each vertex."""
-    flat = faces.ravel()
-    order = np.argsort(flat, kind="stable")
-    ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
-    return ptr, order // 3
-
-
-def _expand(ptr: np.ndarray, rows: np.ndarray):
-    """For each of ``rows``, the positions ``ptr[r]..ptr[r+1]``: ``(row index, position)`` pairs."""
-    lo, hi = ptr[rows], ptr[rows + 1]
-    count = hi - lo
-    owner = np.repeat(np.arange(rows.size), count)
-    pos = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count) + np.repeat(lo, count)
-    return owner, pos
-
-
 def _candidates(v, reg: _Region, topo):
-    """Directed edges (u, w) a collapse u -> w may take, by topology and planes alone."""
+    """Directed edges (u, w) a collapse u -> w may take, by topology and planes alone, and for a
+    border vertex u its other neighbour along the border (-1 for an inner one)."""
     n = len(v)
     e, cnt = topo.edges, topo.edge_face_count
     n_nb = np.diff(topo.adjacency.indptr)
@@ -237,7 +179,7 @@ def _candidates(v, reg: _Region, topo):
     u, w, eid = u[keep], w[keep], eid[keep]
     # link condition: u and w share exactly the neighbours opposite their common edge
     adj = topo.adjacency
-    owner, pos = _expand(adj.indptr, u)
+    owner, pos = expand_rows(adj.indptr, u)
     x = adj.indices[pos]
     ekey = e[:, 0] * np.int64(n) + e[:, 1]
     a, b = np.minimum(x, w[owner]), np.maximum(x, w[owner])
@@ -245,21 +187,17 @@ def _candidates(v, reg: _Region, topo):
     at = np.minimum(np.searchsorted(ekey, key), len(ekey) - 1)
     common = np.bincount(owner, weights=(ekey[at] == key) & (x != w[owner]), minlength=u.size)
     keep = common == cnt[eid]
-    return u[keep], w[keep]
+    u, w = u[keep], w[keep]
+    # a border vertex's other border neighbour (its two border edges: the one it collapses along and this)
+    be = e[cnt == 1]
+    nb_sum = np.bincount(be.ravel(), weights=be[:, ::-1].ravel(), minlength=n).astype(np.int64)
+    other = np.where(open_count[u] > 0, nb_sum[u] - w, -1)
+    return u, w, other
 
 
-def _group_reduce(ufunc, values, owner, m: int, fill: float) -> np.ndarray:
-    """(m,) ``ufunc`` over the values of each owner (``owner`` sorted), ``fill`` where it has none."""
-    out = np.full(m, fill)
-    if owner.size:
-        starts = np.flatnonzero(np.concatenate(([True], owner[1:] != owner[:-1])))
-        out[owner[starts]] = ufunc.reduceat(values, starts)
-    return out
-
-
-def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring, scale: float):
+def _evaluate(v, faces, reg: _Region, u, w, x, opts: ConciseOptions, ring, scale: float):
     """Cost of each candidate collapse (inf where it is not allowed): the error its fan absorbed
-    already plus its distance to the input (:func:`_geometry`).  ``ring``: ``_vertex_faces`` of
+    already plus its distance to the input (:func:`_geometry`).  ``ring``: :func:`~planemesh.topology.vertex_faces` of
     ``faces``; ``scale``: the size of their vertices.  The geometric part of a collapse is kept in
     ``reg`` and computed again only once the faces around its vertex change: the absorbed error of its
     fan can grow meanwhile (a neighbour's collapse), its geometry cannot."""
@@ -280,7 +218,13 @@ def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring, scale: f
     todo = np.flatnonzero(~known)
     if todo.size:
         # absorbed errors only grow: a collapse over the tolerance now stays over it (inf is kept)
-        near[todo] = _geometry(v, faces, reg, u[todo], w[todo], absorbed[todo], opts, ring, scale)
+        # in chunks: a candidate's rows are its fan's faces, and the rows of all of them at once would
+        # cost a gigabyte on a million-vertex room (each candidate's answer is its own)
+        n0 = face_normals(v, faces)
+        old = (n0, np.sqrt(dot(n0, n0)), min_angles(v, faces, n0))
+        for lo in range(0, todo.size, _CHUNK):
+            t = todo[lo : lo + _CHUNK]
+            near[t] = _geometry(v, faces, old, reg, (u[t], w[t], x[t]), absorbed[t], opts, ring, scale)
         keep = ~reg.stale[reg.geo_key // np.int64(n)]
         all_key = np.concatenate([reg.geo_key[keep], key[todo]])
         all_near = np.concatenate([reg.geo_near[keep], near[todo]])
@@ -291,77 +235,77 @@ def _evaluate(v, faces, reg: _Region, u, w, opts: ConciseOptions, ring, scale: f
     return np.where(cost <= opts.tolerance, cost, np.inf)
 
 
-def _geometry(v, faces, reg: _Region, u, w, absorbed, opts: ConciseOptions, ring, scale: float):
+def _geometry(v, faces, old, reg: _Region, uwx, absorbed, opts: ConciseOptions, ring, scale: float):
     """The distance of each collapse's removed vertex (its input position) to its new fan, or inf
     where the collapse flips or degenerates a face, makes a sliver worse than the fan had (or than
     ``min_angle_deg``), an edge longer than the cap, or would pass the tolerance with ``absorbed``.
-    The checks run cheapest first, each on the candidates the ones before it leave."""
+    ``old``: the normals, their lengths and the smallest angles of ``faces``; ``uwx``: the collapses
+    u -> w and u's other border neighbour x (-1 inside), whose new border edge w-x must pass within
+    the distance too (the fan may cover u where a hole's corner is cut off).  The distance is the
+    larger of that, u's distance to the new fan and the new faces' (:func:`~planemesh.trimetrics.fan_deviation`).  The checks run
+    cheapest first, each on the candidates the ones before it leave."""
+    u, w, x = uwx
     m = u.size
     ptr, vf = ring
-    owner, pos = _expand(ptr, u)  # sorted by candidate
+    owner, pos = expand_rows(ptr, u)  # sorted by candidate
     g = vf[pos]
-    n0_all = face_normals(v, faces)
-    l0_all = np.sqrt(_dot(n0_all, n0_all))
+    n0_all, l0_all, a0_all = old
     tri = faces[g]
     wo = w[owner]
     gone = (tri == wo[:, None]).any(axis=1)
     new = np.where(tri == u[owner][:, None], wo[:, None], tri)
     corners = [v[new[:, j]] for j in range(3)]  # gathered once for the normals, edges and angles
     n1 = triangle_normals(*corners)
-    l1 = np.sqrt(_dot(n1, n1))
+    l1 = np.sqrt(dot(n1, n1))
     tiny = 1e-14 * scale * scale
     cos_turn = math.cos(math.radians(opts.max_turn_deg))
     l0 = l0_all[g]
-    turned = _dot(n0_all[g], n1) < cos_turn * np.maximum(l0 * l1, tiny)
+    turned = dot(n0_all[g], n1) < cos_turn * np.maximum(l0 * l1, tiny)
     fail = ~gone & ((l1 <= tiny) | (turned & (l0 > tiny)))
     # the edges of the new faces at w (sqrt of the largest square: the same as the largest length)
     longest2 = np.zeros(owner.size)
     pw = v[wo]
     for j in range(3):
         d = corners[j] - pw
-        np.maximum(longest2, np.where(gone | (new[:, j] == wo), 0.0, _dot(d, d)), out=longest2)
-    longest = np.sqrt(_group_reduce(np.maximum, longest2, owner, m, 0.0))
+        np.maximum(longest2, np.where(gone | (new[:, j] == wo), 0.0, dot(d, d)), out=longest2)
+    longest = np.sqrt(group_reduce(np.maximum, longest2, owner, m, 0.0))
     bad = np.bincount(owner, weights=fail, minlength=m) > 0
     bad |= longest > reg.cap[u]
     bad |= ~(absorbed <= opts.tolerance)
     # no sliver worse than the fan had (or than min_angle_deg)
     rows = np.flatnonzero(~bad[owner])
-    old_min = _group_reduce(np.minimum, min_angles(v, faces, n0_all)[g[rows]], owner[rows], m, 180.0)
+    old_min = group_reduce(np.minimum, a0_all[g[rows]], owner[rows], m, 180.0)
     rows = rows[~gone[rows]]
-    new_min = _corner_min_angles(corners[0][rows], corners[1][rows], corners[2][rows], n1[rows])
-    new_min = _group_reduce(np.minimum, new_min, owner[rows], m, 180.0)
+    new_min = corner_min_angles(corners[0][rows], corners[1][rows], corners[2][rows], n1[rows])
+    new_min = group_reduce(np.minimum, new_min, owner[rows], m, 180.0)
     bad |= new_min < np.minimum(opts.min_angle_deg, old_min)
     # the distance of the removed vertex's input position to its new fan, for what is left
     rows = rows[~bad[owner[rows]]]
     dist = point_triangle_distance(reg.origin[u[owner[rows]]], corners[0][rows], corners[1][rows], corners[2][rows])
-    near = _group_reduce(np.minimum, dist, owner[rows], m, np.inf)
+    near = group_reduce(np.minimum, dist, owner[rows], m, np.inf)
+    # and the new faces' distance to the old fan (the bound both ways), where it can still matter
+    rows = rows[near[owner[rows]] + absorbed[owner[rows]] <= opts.tolerance]
+    if rows.size:
+        limit = opts.tolerance - absorbed[owner[rows]]
+        dev = fan_deviation(v, tri, corners, n0_all[g], wo[rows], rows, owner, limit, scale)
+        near = np.maximum(near, group_reduce(np.maximum, dev, owner[rows], m, 0.0))
+    edge = np.flatnonzero(~bad & (x >= 0))
+    if edge.size:
+        a = v[w[edge]]
+        near[edge] = np.maximum(near[edge], segment_distance(reg.origin[u[edge]], a, v[x[edge]] - a))
     return np.where(bad, np.inf, near)
 
 
-def _ring_min(adj, m):
-    """Each vertex's smallest value of ``m`` over itself and its neighbours."""
-    out = m.copy()
-    rows = np.flatnonzero(np.diff(adj.indptr) > 0)
-    if rows.size:
-        vals = np.minimum.reduceat(m[adj.indices], adj.indptr[:-1][rows])
-        out[rows] = np.minimum(out[rows], vals)
-    return out
-
-
-def _grow(adj, mask, rings: int):
-    for _ in range(rings):
-        mask = mask | (adj @ mask.astype(np.int8) > 0)
-    return mask
-
-
-def _independent(adj, u, cost, tolerance: float):
+def _independent(adj, u, cost, tolerance: float, rank):
     """Among vertices ``u`` (one candidate each), a set no two of which lie within two rings of each
-    other: cheap ones first (cost in quarters of the tolerance), in hashed order within a quarter
-    (so a chain of equal costs does not go one by one from its end), passes until none is left."""
+    other: cheap ones first (cost in quarters of the tolerance), in hashed order of their ``rank``
+    within a quarter (so a chain of equal costs does not go one by one from its end), passes until
+    none is left."""
     n = adj.shape[0]
     bucket = np.minimum(np.floor(4.0 * cost / max(tolerance, 1e-300) + 1e-6), 4).astype(np.int64)
-    scramble = (u * np.int64(2654435761)) % np.int64(4294967291)
-    order = np.lexsort((u, scramble, bucket))
+    r = rank[u]
+    scramble = (r * np.int64(2654435761)) % np.int64(4294967291)
+    order = np.lexsort((r, scramble, bucket))
     big = np.iinfo(np.int64).max
     prio = np.full(n, big)
     prio[u[order]] = np.arange(u.size)
@@ -369,14 +313,14 @@ def _independent(adj, u, cost, tolerance: float):
     blocked = np.zeros(n, dtype=bool)
     for _ in range(4):
         p = np.where(blocked, big, prio)
-        m = _ring_min(adj, _ring_min(adj, p))
+        m = ring_min(adj, ring_min(adj, p))
         sel = (p[u] == m[u]) & (p[u] < big) & ~chosen
         if not sel.any():
             break
         chosen |= sel
         hit = np.zeros(n, dtype=bool)
         hit[u[sel]] = True
-        blocked |= _grow(adj, hit, 2)
+        blocked |= grow_rings(adj, hit, 2)
     return chosen
 
 
@@ -411,11 +355,11 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     live = live[_near(reg.faces[live], reg.dirty | np.isfinite(reg.best_cost), rings=2)]
     faces = reg.faces[live]
     topo = build_topology(n, faces)
-    u, w = _candidates(v, reg, topo)
+    u, w, x = _candidates(v, reg, topo)
     reg.best_cost[reg.dirty] = np.inf
-    ring = _vertex_faces(n, faces)
+    ring = vertex_faces(n, faces)
     if u.size:
-        cost = _evaluate(v, faces, reg, u, w, opts, ring, size)
+        cost = _evaluate(v, faces, reg, u, w, x, opts, ring, size)
         ok = np.isfinite(cost)
         u, w, cost = u[ok], w[ok], cost[ok]
     if u.size:
@@ -423,7 +367,7 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
         # so that a rotated copy of the mesh makes the same choices
         unit = 1e-9 * size
         length = np.round(np.linalg.norm(v[u] - v[w], axis=1) / unit)
-        order = np.lexsort((w, length, np.round(cost / unit), u))
+        order = np.lexsort((reg.rank[w], length, np.round(cost / unit), u))
         first = np.r_[True, u[order][1:] != u[order][:-1]]
         pick = order[first]
         reg.best_w[u[pick]] = w[pick]
@@ -432,12 +376,12 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     if u.size == 0:
         return 0
     w, cost = reg.best_w[u], reg.best_cost[u]
-    sel = _independent(topo.adjacency, u, cost, opts.tolerance)
+    sel = _independent(topo.adjacency, u, cost, opts.tolerance, reg.rank)
     u, w, cost = u[sel], w[sel], cost[sel]
     target = np.full(n, -1, dtype=np.int64)
     target[u] = w
     ptr, vf = ring
-    _, pos = _expand(ptr, u)
+    _, pos = expand_rows(ptr, u)
     tri = faces[vf[pos]]
     ring_cost = np.repeat(cost, np.diff(ptr)[u])
     for j in range(3):
@@ -454,7 +398,7 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     changed = np.zeros(n, dtype=bool)
     changed[tri.ravel()] = True
     reg.stale |= changed
-    reg.dirty = _grow(topo.adjacency, changed, 1) & reg.removable
+    reg.dirty = grow_rings(topo.adjacency, changed, 1) & reg.removable
     return int(u.size)
 
 
@@ -485,9 +429,10 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
     cap = np.full(len(v), np.inf)
     np.minimum.at(cap, r, opts.cap_factor * opts.spacing[c])
     # the region: faces within two rings of the zone; vertices with faces outside it stay
-    in_region = _grow(topo.adjacency, zone, 2)[f].any(axis=1)
+    in_region = grow_rings(topo.adjacency, zone, 2)[f].any(axis=1)
     frozen = np.zeros(len(v), dtype=bool)
     frozen[f[~in_region].ravel()] = True
+    origin = v.copy() if input_vertices is None else _origin(v, stitched.vertex_source, input_vertices)
     reg = _Region(
         faces=f[in_region].copy(),
         source=stitched.face_source[in_region].copy(),
@@ -497,7 +442,8 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
         member=member,
         cap=cap,
         err=np.zeros(len(v)),
-        origin=v.copy() if input_vertices is None else _origin(v, stitched.vertex_source, input_vertices),
+        origin=origin,
+        rank=_position_rank(origin),
     )
     _rounds(v, reg, opts)
     n_snapped = 0
@@ -531,6 +477,17 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
         vertex_plane=vp[used],
     )
     return out, attr[used], int(len(v) - used.sum()), n_snapped
+
+
+def _position_rank(p) -> np.ndarray:
+    """(N,) rank of each point by its distance to the points' centroid (ids break exact ties): the same
+    for any numbering of the vertices, and under a rigid motion or scaling of the mesh but where two
+    distances are equal to the last bits (a symmetric mesh without noise)."""
+    d = p - p.mean(axis=0)
+    order = np.lexsort((np.arange(len(p)), dot(d, d)))
+    rank = np.empty(len(p), dtype=np.int64)
+    rank[order] = np.arange(len(p))
+    return rank
 
 
 def _origin(v, source, input_vertices):

@@ -133,7 +133,8 @@ class RefineConfig:
         vertices next to a plane are removed by collapses into a neighbour (nothing moves, planar
         vertices stay on their planes, a crease vertex only slides along its line), each within
         ``seam_tolerance_factor * δ`` of the input, and the rows of two planes that meet go onto
-        their intersection line.  False: every border vertex stays (``--keep-seams``).
+        their intersection line.  False: every border vertex stays (``--keep-borders``; ``--keep-seams``
+        keeps the seams within one plane too).
     seam_tolerance_factor : float
         Bound on the distance to the input of what the seam thinning changes, in δ.
     snap_leftovers : bool
@@ -185,7 +186,7 @@ class RefineConfig:
     snap_creases: bool = True
     snap_flaps: bool = True
     merge_seams: bool = True
-    concise_seams: bool = False
+    concise_seams: bool = True
     seam_tolerance_factor: float = 1.0
     weld_duplicates: bool | None = None
 

@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .concise import min_angles
 from .io import as_mesh_arrays
 from .regions import planar_face_labels
 from .topology import compact_vertices
+from .trimetrics import min_angles
 
 __all__ = ["PatchReport", "RefineResult"]
 

@@ -15,6 +15,11 @@ __all__ = [
     "MeshTopology",
     "build_topology",
     "face_normals",
+    "grow_rings",
+    "vertex_faces",
+    "expand_rows",
+    "group_reduce",
+    "ring_min",
     "triangle_normals",
     "vertex_normals",
     "median_edge_length",
@@ -386,3 +391,47 @@ def pinched_vertices(n_vertices: int, faces: np.ndarray, *, topology: MeshTopolo
     lab = connected_components(g, directed=False)[1]
     fans = np.unique(np.stack([faces.ravel(), lab], axis=1), axis=0)[:, 0]
     return np.bincount(fans, minlength=n_vertices) > 1
+
+
+def ring_min(adj, m):
+    """Each vertex's smallest value of ``m`` over itself and its neighbours."""
+    out = m.copy()
+    rows = np.flatnonzero(np.diff(adj.indptr) > 0)
+    if rows.size:
+        vals = np.minimum.reduceat(m[adj.indices], adj.indptr[:-1][rows])
+        out[rows] = np.minimum(out[rows], vals)
+    return out
+
+
+def grow_rings(adj, mask, rings: int):
+    """``mask`` (vertices) grown by ``rings`` rings over the sparse adjacency ``adj``."""
+    for _ in range(rings):
+        mask = mask | (adj @ mask.astype(np.int8) > 0)
+    return mask
+
+
+def vertex_faces(n: int, faces: np.ndarray):
+    """CSR (indptr, face ids) of the faces around each vertex."""
+    flat = faces.ravel()
+    order = np.argsort(flat, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
+    return ptr, order // 3
+
+
+def expand_rows(ptr: np.ndarray, rows: np.ndarray):
+    """For each of ``rows``, the positions ``ptr[r]..ptr[r+1]``: ``(row index, position)`` pairs."""
+    lo, hi = ptr[rows], ptr[rows + 1]
+    count = hi - lo
+    owner = np.repeat(np.arange(rows.size), count)
+    pos = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count) + np.repeat(lo, count)
+    return owner, pos
+
+
+def group_reduce(ufunc, values, owner, m: int, fill: float) -> np.ndarray:
+    """(m,) ``ufunc`` over the values of each owner (``owner`` sorted), ``fill`` where it has none."""
+    out = np.full(m, fill)
+    if owner.size:
+        starts = np.flatnonzero(np.concatenate(([True], owner[1:] != owner[:-1])))
+        out[owner[starts]] = ufunc.reduceat(values, starts)
+    return out

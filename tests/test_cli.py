@@ -246,18 +246,18 @@ def test_refine_without_planes_on_a_curved_mesh(tmp_path, capsys):
     _bad(capsys, ["refine", str(mesh), "-o", str(tmp_path / "o.ply")], "no planes detected", tmp_path)
 
 
-def test_thin_seams_option_and_triangle_quality_in_the_report(tmp_path, inputs):
+def test_keep_borders_option_and_triangle_quality_in_the_report(tmp_path, inputs):
     mesh, planes = inputs
     a, b = tmp_path / "a.ply", tmp_path / "b.ply"
     ra, rb = tmp_path / "a.json", tmp_path / "b.json"
-    assert main(["refine", str(mesh), str(planes), "-o", str(a), "--report", str(ra), "-q"]) == 0
-    assert main(["refine", str(mesh), str(planes), "-o", str(b), "--report", str(rb), "-q", "--thin-seams"]) == 0
+    assert main(["refine", str(mesh), str(planes), "-o", str(a), "--report", str(ra), "-q", "--keep-borders"]) == 0
+    assert main(["refine", str(mesh), str(planes), "-o", str(b), "--report", str(rb), "-q"]) == 0
     sa, sb = json.loads(ra.read_text())["summary"], json.loads(rb.read_text())["summary"]
     assert sb["vertices_after"] == len(load_mesh(b).vertices) < sa["vertices_after"]
     for s in (sa, sb):
         assert s["refined_faces"] > 0 and 0 <= s["min_angle_p5_deg"] <= s["min_angle_median_deg"] <= 60
     c, rc = tmp_path / "c.ply", tmp_path / "c.json"
-    args = ["refine", str(mesh), str(planes), "-o", str(c), "--report", str(rc), "-q", "--thin-seams"]
+    args = ["refine", str(mesh), str(planes), "-o", str(c), "--report", str(rc), "-q"]
     assert main([*args, "--grid-grading", "1"]) == 0
     sc = json.loads(rc.read_text())["summary"]
     assert sc["min_angle_p5_deg"] > sb["min_angle_p5_deg"] and sc["min_angle_median_deg"] > sb["min_angle_median_deg"]
@@ -271,8 +271,8 @@ def test_simplify_rest_option(tmp_path, inputs, capsys):
     mesh, planes = inputs
     a, b = tmp_path / "a.ply", tmp_path / "b.ply"
     rb = tmp_path / "b.json"
-    assert main(["refine", str(mesh), str(planes), "-o", str(a), "-q", "--thin-seams"]) == 0
-    args = ["refine", str(mesh), str(planes), "-o", str(b), "-q", "--thin-seams", "--simplify-rest", "0.2"]
+    assert main(["refine", str(mesh), str(planes), "-o", str(a), "-q"]) == 0
+    args = ["refine", str(mesh), str(planes), "-o", str(b), "-q", "--simplify-rest", "0.2"]
     assert main(args + ["--report", str(rb)]) == 0
     va, vb = len(load_mesh(a).vertices), len(load_mesh(b).vertices)
     assert vb < va and json.loads(rb.read_text())["summary"]["vertices_after"] == vb

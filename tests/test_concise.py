@@ -40,7 +40,7 @@ def test_min_angles_of_known_triangles():
 
 def test_thin_seams_keep_the_invariants_and_drop_vertices(room):
     planes = scene_planes(room)
-    base = refine((room.vertices, room.faces), planes)
+    base = refine((room.vertices, room.faces), planes, config=RefineConfig(concise_seams=False))
     res = refine((room.vertices, room.faces), planes, config=THIN)
     check_refinement(
         room.vertices, room.faces, planes, res, hausdorff_bound=refine_bound(room), sample=room.voxel_size / 2
@@ -73,7 +73,7 @@ def test_crease_rows_go_onto_the_planes_line():
     f = np.array(f)
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0), Plane(id=1, normal=[1, 0, 0], offset=0.0)])
     cfg = RefineConfig(voxel_size=voxel, concise_seams=True)
-    base = refine((v, f), planes, config=RefineConfig(voxel_size=voxel))
+    base = refine((v, f), planes, config=RefineConfig(voxel_size=voxel, concise_seams=False))
     res = refine((v, f), planes, config=cfg)
     check_refinement(v, f, planes, res)
     on_line = (np.abs(res.vertices[:, 0]) < 1e-9) & (np.abs(res.vertices[:, 2]) < 1e-9)

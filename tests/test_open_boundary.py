@@ -87,7 +87,9 @@ def test_pinholes_close_and_real_holes_stay():
     st = edge_stats(res.n_vertices, res.faces)
     assert st["open"] == 8
     assert surface_area(res.vertices, res.faces) == pytest.approx(400 - 16)
-    off = refine((v, f), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5, fill_hole_area_factor=0))
+    # (the seam thinning off: it may cut a corner of the pinhole within δ)
+    cfg = RefineConfig(grid_spacing=0, max_distance=0.5, fill_hole_area_factor=0, concise_seams=False)
+    off = refine((v, f), FLOOR, config=cfg)
     assert surface_area(off.vertices, off.faces) == pytest.approx(400 - 17)
     assert edge_stats(off.n_vertices, off.faces)["open"] == 12
 
@@ -105,9 +107,14 @@ def test_shared_boundary_vertices_are_never_dropped():
         [np.stack([top[:-1], top[1:], ids_up[1:]], 1), np.stack([top[:-1], ids_up[1:], ids_up[:-1]], 1)]
     )
     faces = np.vstack([f, wall])
-    res = refine((w, faces), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5))
+    res = refine((w, faces), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5, concise_seams=False))
     check_refinement(w, faces, FLOOR, res)
     assert set(top.tolist()) <= set(res.vertex_source.tolist())
+    # the seam thinning (default) collapses that row, the wall strip staying within δ (1 here) of where it was
+    thin = refine((w, faces), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5))
+    check_refinement(w, faces, FLOOR, thin)
+    assert thin.n_vertices < res.n_vertices
+    assert hausdorff_distance((w, faces), (thin.vertices, thin.faces), 0.05) <= 1.0
 
 
 def test_workers_do_not_change_the_result(small_scene):

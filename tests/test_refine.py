@@ -8,6 +8,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from planemesh import InvalidMeshError, PatchError, Plane, PlaneSet, RefineConfig, RunOptions, build_topology, refine
+from planemesh.regions import planar_face_labels
 from planemesh.synth import grid_plane, scene_planes
 from planemesh.testing import surface_area
 
@@ -37,10 +38,12 @@ def test_room_invariants(room, with_points):
 
 def test_new_faces_face_the_room(room):
     planes, res = _run(room)
-    new = res.face_source < 0
+    # the new faces on a plane (the seam thinning also changes faces of creases and the rest)
+    lab = planar_face_labels(res.faces, res.vertex_plane)
+    new = (res.face_source < 0) & (lab >= 0)
     tri = res.vertices[res.faces[new]]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    plane = res.vertex_plane[res.faces[new][:, 0]]
+    plane = lab[new]
     eq = planes.as_array()
     # every GT plane normal of the room points into the room, like the input faces
     assert np.all(np.einsum("ij,ij->i", n, eq[plane, :3]) > 0)
@@ -113,12 +116,15 @@ def _canonical(res):
     scale=st.floats(0.1, 20.0),
 )
 def test_rigid_motion_and_scale_invariance(small_scene, quat, shift, scale):
+    # exact for the refinement; the seam thinning after it agrees within 1% (test_concise: its collapses'
+    # costs are compared in rounded units, which a rotation's last bits can move across)
     planes = scene_planes(small_scene)
-    base = refine((small_scene.vertices, small_scene.faces), planes)
+    keep = RefineConfig(concise_seams=False)
+    base = refine((small_scene.vertices, small_scene.faces), planes, config=keep)
     rot = Rotation.from_quat(quat)
     t = np.asarray(shift)
     v2 = scale * rot.apply(small_scene.vertices) + t
-    res = refine((v2, small_scene.faces), transform_planes(planes, rot, t, scale))
+    res = refine((v2, small_scene.faces), transform_planes(planes, rot, t, scale), config=keep)
     assert res.n_vertices == base.n_vertices and res.n_faces == base.n_faces
     assert res.n_planar_vertices == base.n_planar_vertices
     back = rot.inv().apply((res.vertices - t) / scale)
@@ -194,7 +200,7 @@ def test_strict_mode_raises_on_a_patch_that_cannot_be_refined():
     v = v.copy()
     v[1, :2] = [0.0, 2.5]  # a fold on the border: skipped (with repairs and border straightening off)
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
-    keep_border = dict(open_boundary_tolerance_factor=0)
+    keep_border = dict(open_boundary_tolerance_factor=0, concise_seams=False)
     res = refine((v, f), planes, config=RefineConfig(repair_iterations=0, max_distance=0.5, **keep_border))
     assert res.n_patches_skipped == 1 and "fold" in res.patches[0].reason
     assert np.array_equal(res.faces, f)
@@ -238,12 +244,13 @@ def test_flipped_input_faces_inside_a_plane_are_healed(small_scene, rng):
     from planemesh.testing import orientation_conflicts
 
     planes = scene_planes(small_scene)
-    base = refine((small_scene.vertices, small_scene.faces), planes)
+    keep = RefineConfig(concise_seams=False)  # the patches' own count (the thinning refuses to turn faces over)
+    base = refine((small_scene.vertices, small_scene.faces), planes, config=keep)
     f = small_scene.faces.copy()
     flip = rng.random(len(f)) < 0.01
     f[flip] = f[flip][:, ::-1]
+    assert refine((small_scene.vertices, f), planes, config=keep).n_planar_vertices <= base.n_planar_vertices * 1.02
     res = refine((small_scene.vertices, f), planes)
-    assert res.n_planar_vertices <= base.n_planar_vertices * 1.02
     assert orientation_conflicts(res.n_vertices, res.faces) < 0.5 * orientation_conflicts(len(small_scene.vertices), f)
     check_refinement(small_scene.vertices, f, planes, res)
 
@@ -294,7 +301,9 @@ def test_a_pinch_is_repaired_in_place_without_tiles():
     res = refine(
         (v, f),
         planes,
-        config=RefineConfig(max_distance=0.5, tile_size=8.0, min_tile_faces=100, fill_hole_area_factor=0),
+        config=RefineConfig(
+            max_distance=0.5, tile_size=8.0, min_tile_faces=100, fill_hole_area_factor=0, concise_seams=False
+        ),
     )
     assert [p.status for p in res.patches] == ["refined"]
     assert res.seam_vertices_removed == 0
@@ -326,9 +335,12 @@ def _floor_and_wall(n=20, noise=0.004, seed=0):
 
 def test_crease_between_two_planes_is_made_sharp():
     v, f, planes, crease = _floor_and_wall()
-    sharp = refine((v, f), planes, config=RefineConfig(voxel_size=0.1))
-    soft = refine((v, f), planes, config=RefineConfig(voxel_size=0.1, snap_creases=False))
+    # the snapping stage alone (the seam thinning, after it, samples the line more sparsely: below)
+    sharp = refine((v, f), planes, config=RefineConfig(voxel_size=0.1, concise_seams=False))
+    soft = refine((v, f), planes, config=RefineConfig(voxel_size=0.1, snap_creases=False, concise_seams=False))
+    thin = refine((v, f), planes, config=RefineConfig(voxel_size=0.1))
     check_refinement(v, f, planes, sharp)
+    check_refinement(v, f, planes, thin)
     eq = planes.as_array()
 
     def off_line(res):
@@ -338,6 +350,8 @@ def test_crease_between_two_planes_is_made_sharp():
 
     d_sharp, n_sharp = off_line(sharp)
     d_soft, _ = off_line(soft)
+    d_thin, n_thin = off_line(thin)
+    assert 2 <= n_thin < n_sharp and np.all(d_thin <= 1e-9)
     # the crease vertices stay (they belong to both planes), and now lie on both
     assert n_sharp >= 15
     assert np.median(d_soft) > 1e-3
@@ -359,6 +373,7 @@ def test_boundary_vertex_whose_move_would_flip_a_face_is_pinned():
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0, points=pts)])
     # (p and q, off the floor at its open border, would otherwise be snapped onto it as a flap)
     cfg = dict(voxel_size=0.2, grow=False, max_distance=0.3, open_boundary_tolerance_factor=0, snap_flaps=False)
+    cfg["concise_seams"] = False  # b, pinned, would otherwise be collapsed away
     res = refine((v, f), planes, config=RefineConfig(fill_hole_area_factor=0, **cfg))
     (patch,) = [x for x in res.patches if x.status == "refined"]
     assert patch.n_pinned_vertices == 1 and res.n_patches_skipped == 0
@@ -413,7 +428,7 @@ def test_curled_flap_at_an_open_border_goes_onto_the_plane():
     flap = (ij[:, 0] >= 18) & (ij[:, 1] >= 18)  # a 3 x 3 corner on the border
     v[flap, 2] = 0.02 + 0.005 * (ij[flap, 0] - 18)
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0, points=v[~flap])])
-    base = dict(voxel_size=0.05, max_distance=0.01, grow=False)
+    base = dict(voxel_size=0.05, max_distance=0.01, grow=False, concise_seams=False)
     on = refine((v, f), planes, config=RefineConfig(**base))
     off = refine((v, f), planes, config=RefineConfig(snap_flaps=False, **base))
     assert np.all(on.input_vertex_plane[flap] == -1)

@@ -118,7 +118,7 @@ def support_correct(
         Auto mode found no supportive plane with objects on it.
     """
     config = config or SupportConfig()
-    rconf = config.refine or RefineConfig()
+    rconf = config.refine or RefineConfig(concise_seams=False)
     if not isinstance(planes, PlaneSet):
         raise PlanesSchemaError(f"planes: expected a PlaneSet, got {type(planes).__name__}")
     chosen, auto = _chosen_planes(planes, plane_ids)

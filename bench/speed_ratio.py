@@ -1,6 +1,6 @@
 """Whole-process speed: ``planemesh refine`` against fast_simplification at the same vertex count.
 
-    python bench/speed_ratio.py MESH PLANES [--runs 3] [-- extra refine options]
+    python bench/speed_ratio.py MESH PLANES [--runs 3] [-- extra refine options, e.g. --keep-borders]
 
 Each run is one fresh process per tool, timed from its start to its exit (interpreter start, imports,
 reading the PLY, the work and writing the PLY all included), alternating refine and the peer so that
@@ -45,8 +45,13 @@ def main() -> None:
     ap.add_argument("mesh")
     ap.add_argument("planes")
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("extra", nargs="*", help="options passed on to planemesh refine (after --)")
-    args = ap.parse_args()
+    argv = sys.argv[1:]
+    # everything after "--" goes to planemesh refine (split here: argparse cannot take a second
+    # positional list after the options)
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
+    argv = argv[: argv.index("--")] if "--" in argv else argv
+    args = ap.parse_args(argv)
+    args.extra = extra
     from planemesh import load_mesh
 
     with tempfile.TemporaryDirectory(prefix="speed_ratio_") as tmp:

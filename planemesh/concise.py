@@ -15,8 +15,8 @@ on the stitched mesh, after the seams of one plane are merged:
    both ways (the removed vertex's distance to the new fan, the new faces' centroids' distance to
    the old fan, and a border's new edge's distance to the removed vertex, plus what the fan had
    already absorbed) within ``tolerance``.  Ties of cost go by the vertices' distance to the
-   centroid, so any numbering of the vertices gives the same result.  Collapses run in rounds of independent vertices (no two within two rings of
-   each other), cheapest first, vectorised.
+   centroid, so any numbering of the vertices gives the same result.  Collapses run in rounds
+   of independent vertices (no two within two rings of each other), cheapest first, vectorised.
 2. **Crisp creases**: a vertex on plane A next to vertices of plane B (angle at least 20°) moves
    onto the line A∩B (or the corner of three planes) where it lies within B's tolerance and no
    face flips: the faces between the two rows then lie on B exactly, and the crease is the
@@ -197,8 +197,8 @@ def _candidates(v, reg: _Region, topo):
 
 def _evaluate(v, faces, reg: _Region, u, w, x, opts: ConciseOptions, ring, scale: float):
     """Cost of each candidate collapse (inf where it is not allowed): the error its fan absorbed
-    already plus its distance to the input (:func:`_geometry`).  ``ring``: :func:`~planemesh.topology.vertex_faces` of
-    ``faces``; ``scale``: the size of their vertices.  The geometric part of a collapse is kept in
+    already plus its distance to the input (:func:`_geometry`).  ``ring``:
+    :func:`~planemesh.topology.vertex_faces` of ``faces``; ``scale``: the size of their vertices.  The geometric part of a collapse is kept in
     ``reg`` and computed again only once the faces around its vertex change: the absorbed error of its
     fan can grow meanwhile (a neighbour's collapse), its geometry cannot."""
     n = len(v)
@@ -242,8 +242,9 @@ def _geometry(v, faces, old, reg: _Region, uwx, absorbed, opts: ConciseOptions, 
     ``old``: the normals, their lengths and the smallest angles of ``faces``; ``uwx``: the collapses
     u -> w and u's other border neighbour x (-1 inside), whose new border edge w-x must pass within
     the distance too (the fan may cover u where a hole's corner is cut off).  The distance is the
-    larger of that, u's distance to the new fan and the new faces' (:func:`~planemesh.trimetrics.fan_deviation`).  The checks run
-    cheapest first, each on the candidates the ones before it leave."""
+    larger of that, u's distance to the new fan and the new faces'
+    (:func:`~planemesh.trimetrics.fan_deviation`).  The checks run cheapest first, each on the
+    candidates the ones before it leave."""
     u, w, x = uwx
     m = u.size
     ptr, vf = ring

@@ -188,9 +188,8 @@ def median_edge_length(vertices: np.ndarray, edges: np.ndarray) -> float:
 
 def gather_rows(csr: sp.csr_matrix, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Column indices of the given rows of a CSR matrix, and the position in ``rows`` each came from."""
-    start, count = csr.indptr[rows], csr.indptr[rows + 1] - csr.indptr[rows]
-    offsets = np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
-    return csr.indices[offsets], np.repeat(np.arange(len(rows)), count)
+    owner, pos = expand_rows(csr.indptr, rows)
+    return csr.indices[pos], owner
 
 
 def face_adjacency_pairs(face_edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .topology import face_normals, group_reduce
+from .topology import expand_rows, face_normals, group_reduce
 
 __all__ = ["min_angles", "corner_min_angles", "point_triangle_distance", "segment_distance", "fan_deviation", "dot"]
 
@@ -95,13 +95,11 @@ def fan_deviation(v, tri, corners, n0, w_rows, rows, owner, limit, scale):
     if far.size == 0:
         return out
     sel, r, samples = sel[far], r[far], samples[far]
-    so = owner[r]
-    count = np.bincount(owner)
-    start = np.cumsum(count) - count
-    c = count[so]
-    pair_s = np.repeat(np.arange(so.size), c)
-    pair_old = np.arange(pair_s.size) - np.repeat(np.cumsum(c) - c, c) + np.repeat(start[so], c)
+    # each sample against every row of its candidate (the rows are sorted by candidate)
+    ptr = np.zeros(int(owner.max()) + 2, dtype=np.int64)
+    np.cumsum(np.bincount(owner), out=ptr[1:])
+    pair_s, pair_old = expand_rows(ptr, owner[r])
     t = tri[pair_old]
     d = point_triangle_distance(samples[pair_s], v[t[:, 0]], v[t[:, 1]], v[t[:, 2]])
-    out[sel] = group_reduce(np.minimum, d, pair_s, so.size, np.inf)
+    out[sel] = group_reduce(np.minimum, d, pair_s, r.size, np.inf)
     return out

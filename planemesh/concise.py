@@ -41,6 +41,7 @@ from .topology import (
     build_topology,
     expand_rows,
     face_normals,
+    faces_near,
     group_reduce,
     grow_rings,
     ring_min,
@@ -133,9 +134,11 @@ class _Region:
     geo_key: np.ndarray = None
     geo_near: np.ndarray = None
     stale: np.ndarray = None
+    size: float = 1.0  # the region's extent at the start (ties and "tiny" are measured by it)
 
     def __post_init__(self):
         n = len(self.removable)
+        self.size = _extent(self.origin, self.faces)
         self.reset()
         self.best_w = np.full(n, -1, dtype=np.int64)
 
@@ -209,7 +212,9 @@ def _evaluate(v, faces, reg: _Region, u, w, x, opts: ConciseOptions, ring, scale
     fan_err = np.zeros(n)
     if has.size:
         fan_err[has] = np.maximum.reduceat(face_err, ptr[has])
-    absorbed = fan_err[u]
+    # an inner vertex whose fan lies on its planes changes no surface by its collapse along them (the
+    # new fan covers the same polygons): what its fan absorbed before is not added to its cost
+    absorbed = np.where(_flat(faces, reg.member, n)[u] & (x < 0), 0.0, fan_err[u])
     key = u * np.int64(n) + w
     at = np.minimum(np.searchsorted(reg.geo_key, key), max(reg.geo_key.size - 1, 0))
     known = ~reg.stale[u] & (reg.geo_key[at] == key) if reg.geo_key.size else np.zeros(u.size, dtype=bool)
@@ -233,6 +238,18 @@ def _evaluate(v, faces, reg: _Region, u, w, x, opts: ConciseOptions, ring, scale
         reg.stale[u[todo]] = False
     cost = absorbed + near
     return np.where(cost <= opts.tolerance, cost, np.inf)
+
+
+def _flat(faces, member, n: int) -> np.ndarray:
+    """(N,) whether every face around each vertex lies on a plane (its three vertices members of it),
+    then one of the vertex's: a plane's interior, or a straight crease between two planes, where a
+    collapse along the planes moves no surface."""
+    m = member[faces]  # (F, 3 vertices, 3 planes)
+    on = np.zeros(len(faces), dtype=bool)
+    for j in range(3):
+        p = m[:, 0, j][:, None]
+        on |= (p[:, 0] >= 0) & (m[:, 1] == p).any(axis=1) & (m[:, 2] == p).any(axis=1)
+    return (np.bincount(faces[~on].ravel(), minlength=n) == 0) & (member[:, 0] >= 0)
 
 
 def _geometry(v, faces, old, reg: _Region, uwx, absorbed, opts: ConciseOptions, ring, scale: float):
@@ -334,26 +351,16 @@ def _extent(v, faces) -> float:
     return max(float(np.ptp(v[used], axis=0).max()), 1e-300)
 
 
-def _near(faces, seeds, rings: int) -> np.ndarray:
-    """(F,) faces with a vertex within ``rings - 1`` rings of ``seeds`` (a vertex mask) over ``faces``."""
-    mask = seeds.copy()
-    hit = mask[faces].any(axis=1)
-    for _ in range(rings - 1):
-        mask[faces[hit].ravel()] = True
-        hit = mask[faces].any(axis=1)
-    return hit
-
-
 def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     """One round of independent collapses on ``reg``; returns how many were made.  Candidates are
     evaluated again only around the last round's collapses (``reg.dirty``)."""
     n = len(v)
     live = np.flatnonzero(reg.alive)
-    size = _extent(v, reg.faces[live])
+    size = reg.size
     # only the faces within reach of a vertex that may collapse this round: every vertex within one
     # ring of those keeps its whole fan, which is all the topology, the costs and the independence
     # test below look at (the same answers as on the whole region, for a fraction of it late on)
-    live = live[_near(reg.faces[live], reg.dirty | np.isfinite(reg.best_cost), rings=2)]
+    live = live[faces_near(reg.faces[live], reg.dirty | np.isfinite(reg.best_cost), rings=2)]
     faces = reg.faces[live]
     topo = build_topology(n, faces)
     u, w, x = _candidates(v, reg, topo)
@@ -584,4 +591,7 @@ def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: fl
     v[moved] = where
     dist = np.linalg.norm(where - before[moved], axis=1)
     reg.err[moved] = reg.err[moved] + dist
+    mask[:] = False
+    mask[moved] = True
+    reg.source[mask[reg.faces].any(axis=1)] = -1  # their faces are new ones now
     return moved

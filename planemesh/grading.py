@@ -18,6 +18,7 @@ import numpy as np
 __all__ = ["graded_points"]
 
 _MAX_LEVELS = 8
+_TIE = 1e-9  # relative
 
 
 def graded_points(
@@ -29,10 +30,12 @@ def graded_points(
     *,
     margin: float,
     rate: float,
+    min_cell: float = 0.0,
 ) -> np.ndarray:
     """Grid points of ``rect`` (4 corners, as :func:`~planemesh.retriangulate.grid_in_rectangle`)
     inside ``poly``, with the cells near the loops ``seg`` of ``xy`` refined (``rate`` > 0, see the
-    module); a point is kept when it lies at least ``margin`` times its cell's size from every loop."""
+    module) but never below ``min_cell``; a point is kept when it lies at least ``margin`` times its
+    cell's size from every loop."""
     import shapely
 
     from .retriangulate import grid_in_rectangle
@@ -66,8 +69,12 @@ def graded_points(
         if pi.size:
             want = seglen[sj] + rate * shapely.distance(pts[pi], lines[sj])
             np.minimum.at(size, pi, want)
-        split = (s > size) & (s > 0.5 * smallest) & (level < _MAX_LEVELS)
-        leaf = ~split & (d >= margin * s)
+        # ties within rounding (a boundary along the grid's lines, exactly half a cell from the centres)
+        # go one way, so that a moved or rotated copy of the patch gets the same points
+        split = (
+            (s > size * (1 + _TIE)) & (s > 0.5 * smallest) & (0.5 * s >= min_cell * (1 - _TIE)) & (level < _MAX_LEVELS)
+        )
+        leaf = ~split & (d >= margin * s * (1 - _TIE))
         if leaf.any():
             keep = leaf.copy()
             keep[leaf] = shapely.contains_xy(poly, centres[leaf, 0], centres[leaf, 1])

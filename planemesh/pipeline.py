@@ -38,7 +38,7 @@ from .limits import check_limit
 from .patch_queue import PatchJob, PatchRunner, RefinedPatch, default_workers
 from .planes import PlaneSet
 from .progress import progress_bar
-from .regions import planar_face_labels, plane_patches, shrink_patch, split_patches
+from .regions import exact_face_labels, planar_face_labels, plane_patches, shrink_patch, split_patches
 from .result import PatchReport, RefineResult, empty_result
 from .seams import attribute_source, merge_seams, regrade_planes
 from .snapping import leftover_targets, snap_leftovers
@@ -166,23 +166,37 @@ def refine(
     if config.merge_seams:
         stitched, attr, n_seam = merge_seams(stitched, attr, planes, delta)
     if config.concise_seams:
-        opts = _concise_options(config, assignment, results, delta)
-        stitched, attr, n_concise, _ = concise_seams(
-            stitched, attr, planes, assignment.surfaces, opts, input_vertices=vertices
-        )
+        stitched, attr, n_concise = _thin(stitched, attr, planes, assignment, results, delta, vertices, config, workers)
         n_seam += n_concise
-        if config.grid_grading > 0:
-            stitched, attr = regrade_planes(
-                stitched, attr, planes, delta, opts.spacing, margin=config.grid_margin, rate=config.grid_grading
-            )
-        stitched = _delaunay_flips(stitched)
     return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0)
 
 
-def _delaunay_flips(stitched: StitchedMesh) -> StitchedMesh:
-    """Flip the diagonals of flat quads of new faces on one plane to the Delaunay criterion (the
-    collapses of the seam thinning leave fans that are not): nothing moves, no face flips."""
-    lab = planar_face_labels(stitched.faces, stitched.vertex_plane)
+def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, delta, vertices, config, workers):
+    """The seam thinning, the planes graded again from their thinned borders, the Delaunay flips:
+    ``(stitched, attribute source, vertices removed)``."""
+    opts = _concise_options(config, assignment, results, delta)
+    stitched, attr, n_concise, _ = concise_seams(
+        stitched, attr, planes, assignment.surfaces, opts, input_vertices=vertices
+    )
+    if config.grid_grading > 0:
+        stitched, attr = regrade_planes(
+            stitched,
+            attr,
+            planes,
+            delta,
+            opts.spacing,
+            margin=config.grid_margin,
+            rate=config.grid_grading,
+            workers=workers,
+        )
+    return _delaunay_flips(stitched, planes), attr, n_concise
+
+
+def _delaunay_flips(stitched: StitchedMesh, planes: PlaneSet) -> StitchedMesh:
+    """Flip the diagonals of flat quads of new faces on one plane (along creases too) to the Delaunay
+    criterion (the collapses of the seam thinning leave fans that are not): nothing moves, no face
+    flips."""
+    lab = exact_face_labels(stitched.vertices, stitched.faces, stitched.vertex_plane, planes.as_array())
     faces, _ = flip_to_delaunay(stitched.vertices, stitched.faces, np.where(stitched.face_source < 0, lab, -1))
     return dataclasses.replace(stitched, faces=faces)
 
@@ -284,6 +298,7 @@ def _result(stitched, attr, n_seam, planes, assignment: Assignment, reports, del
         seam_vertices_removed=n_seam,
         twin_group=assignment.twins,
         plane_ids=planes.ids,
+        plane_equations=planes.as_array(),
         assigned_counts=assignment.counts(len(planes)),
         input_vertex_plane=assignment.vertex_plane,
         patches=reports,

@@ -33,6 +33,7 @@ __all__ = [
     "PatchTopology",
     "PatchProblem",
     "planar_face_labels",
+    "exact_face_labels",
     "split_patches",
     "plane_patches",
     "split_by_label",
@@ -92,6 +93,30 @@ def planar_face_labels(faces: np.ndarray, vertex_plane: np.ndarray) -> np.ndarra
     same = (lab[:, 0] >= 0) & (lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])
     distinct = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     return np.where(same & distinct, lab[:, 0], -1).astype(np.int64)
+
+
+def exact_face_labels(vertices, faces, vertex_plane, equations, eps: float | None = None) -> np.ndarray:
+    """(M,) plane index of faces whose three vertices lie on one plane (within ``eps``; default 1e-9 of
+    the mesh's size) among their vertices' labels, else -1: :func:`planar_face_labels`, plus the faces
+    along a crease, whose vertices on the line carry the other plane's label."""
+    lab = planar_face_labels(faces, vertex_plane)
+    eq = np.asarray(equations, dtype=np.float64).reshape(-1, 4)
+    todo = np.flatnonzero((lab < 0) & (vertex_plane[faces] >= 0).any(axis=1))
+    if todo.size == 0 or len(eq) == 0:
+        return lab
+    if eps is None:
+        eps = 1e-9 * float(np.ptp(vertices, axis=0).max())
+    tri = faces[todo]
+    distinct = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
+    p = vertices[tri]  # (T, 3, 3)
+    for j in range(3):
+        k = vertex_plane[tri[:, j]]
+        free = (lab[todo] < 0) & (k >= 0) & distinct
+        e = eq[np.maximum(k, 0)]
+        d = np.abs(np.einsum("tvi,ti->tv", p, e[:, :3]) + e[:, 3:4])
+        hit = free & (d <= eps).all(axis=1)
+        lab[todo[hit]] = k[hit]
+    return lab
 
 
 def split_patches(topology: MeshTopology, face_ids: np.ndarray) -> list[np.ndarray]:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .io import as_mesh_arrays
-from .regions import planar_face_labels
+from .regions import exact_face_labels, planar_face_labels
 from .topology import compact_vertices
 from .trimetrics import min_angles
 
@@ -75,6 +75,8 @@ class RefineResult:
     twin_group : (K,) int64
         Twin group of each plane index: planes found to be one surface (coplanar, either way round)
         share a group, and the surface went whole to one of them; a plane alone has its own index.
+    plane_equations : (K, 4) float64
+        ``(a, b, c, d)`` of each plane index (the faces along a crease are told by them).
     """
 
     vertices: np.ndarray
@@ -93,6 +95,7 @@ class RefineResult:
     seconds: float = 0.0
     seam_vertices_removed: int = 0
     twin_group: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    plane_equations: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
     @property
     def n_vertices(self) -> int:
@@ -168,11 +171,11 @@ class RefineResult:
         }
 
     def triangle_quality(self) -> dict:
-        """Smallest angle (degrees) of the faces on refined planes (all three vertices on one plane):
-        5th percentile and median, and the number of such faces."""
+        """Smallest angle (degrees) of the faces on refined planes (all three vertices on one plane,
+        those along a crease included): 5th percentile and median, and the number of such faces."""
         if len(self.faces) == 0:
             return {"refined_faces": 0, "min_angle_p5_deg": None, "min_angle_median_deg": None}
-        on = planar_face_labels(self.faces, self.vertex_plane) >= 0
+        on = exact_face_labels(self.vertices, self.faces, self.vertex_plane, self.plane_equations) >= 0
         if not on.any():
             return {"refined_faces": 0, "min_angle_p5_deg": None, "min_angle_median_deg": None}
         ang = min_angles(self.vertices, self.faces[on])

@@ -136,6 +136,9 @@ def grid_in_rectangle(rect: np.ndarray, spacing: float) -> np.ndarray:
 
 
 _SMALL_SEGMENTS = 48  # up to this many segments, all pairs are tested at once instead of through a tree
+# graded cells stop at this many δ: a boundary's voxel-sized steps get points about their size away,
+# not a cascade of cells down to half a voxel (more vertices for no better angles past ~10 degrees)
+_MIN_CELL = 2.0
 
 
 def _intersecting_pairs(xy: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -346,14 +349,16 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
 
     if spacing is None:
         spacing = auto_grid_spacing(area2d, voxel_size, spacing_factor=spacing_factor, grid_cells=grid_cells)
-    filled = triangulate_polygon(xy, seg, poly, spacing=spacing, margin=margin, grading=grading)
+    filled = triangulate_polygon(
+        xy, seg, poly, spacing=spacing, margin=margin, grading=grading, min_cell=_MIN_CELL * voxel_size
+    )
     if isinstance(filled, PatchProblem):
         return PatchProblem(filled.reason, bids[filled.bad_vertex_ids])
     grid, tris = filled
     return grid, tris, spacing
 
 
-def _interior_points(xy, seg, poly, spacing: float, margin: float, grading: float):
+def _interior_points(xy, seg, poly, spacing: float, margin: float, grading: float, min_cell: float = 0.0):
     """The grid points (graded with ``grading`` > 0) inside ``poly`` that :func:`triangulate_polygon`
     inserts, or a PatchProblem when the grid would be too large."""
     import shapely
@@ -371,7 +376,7 @@ def _interior_points(xy, seg, poly, spacing: float, margin: float, grading: floa
     rect = np.asarray(mer.exterior.coords)[:4]
     try:
         if grading > 0:  # graded points come inside and clear of the loops already
-            return graded_points(xy, seg, poly, rect, spacing, margin=margin, rate=grading)
+            return graded_points(xy, seg, poly, rect, spacing, margin=margin, rate=grading, min_cell=min_cell)
         grid = grid_in_rectangle(rect, spacing)
     except ValueError as exc:
         return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
@@ -400,6 +405,7 @@ def triangulate_polygon(
     margin: float = 0.5,
     extra: np.ndarray | None = None,
     grading: float = 0.0,
+    min_cell: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray] | PatchProblem:
     """Constrained Delaunay triangulation of a polygon with holes, plus a grid inside it.
 
@@ -432,7 +438,7 @@ def triangulate_polygon(
 
     area2d = float(poly.area)
     n_holes = len(poly.interiors)
-    grid = _interior_points(xy, seg, poly, spacing, margin, grading)
+    grid = _interior_points(xy, seg, poly, spacing, margin, grading, min_cell)
     if isinstance(grid, PatchProblem):
         return grid
     if extra is not None and len(extra):

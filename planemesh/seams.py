@@ -10,9 +10,18 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .forkpool import fork_available, fork_map, state
 from .guards import EdgeGuard, PatchTracker
 from .planes import PlaneSet
-from .regions import PatchProblem, patch_topology, planar_face_labels, shrink_patch, split_by_label, split_patches
+from .regions import (
+    PatchProblem,
+    exact_face_labels,
+    patch_topology,
+    planar_face_labels,
+    shrink_patch,
+    split_by_label,
+    split_patches,
+)
 from .retriangulate import retriangulate_patch
 from .stitch import StitchedMesh, stitch_patches
 from .topology import build_topology
@@ -53,27 +62,48 @@ def merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delt
     return (*out, len(v) - len(out[0].vertices)) if out else (stitched, attr, 0)
 
 
-def _retriangulate(v, topo, face_ids, labels, planes: PlaneSet, delta: float, spacing, *, skip_flat=False, **kw):
+def _retriangulate(v, topo, face_ids, labels, planes: PlaneSet, delta: float, spacing, *, workers=1, **kw):
     """Re-triangulate each component of ``face_ids`` (labelled with their plane) from its boundary
-    loops, with ``spacing(k)`` grid points (:func:`retriangulate_patch`, ``kw`` passed on).  Where
-    fans touch at one vertex (a pinch) or the projection folds, that vertex's faces stay and the
-    rest is retried (3 times).  ``skip_flat``: components without interior vertices are left."""
+    loops, with ``spacing(k)`` grid points (:func:`retriangulate_patch`, ``kw`` passed on; see
+    :func:`_component`), in ``workers`` forked processes where there are several components; the
+    results come in the components' order whatever the number of workers."""
+    comps = split_by_label(topo, face_ids, labels)
+    jobs = [(k, comp, float(spacing(k))) for k, comp in comps]
+    if workers > 1 and len(jobs) > 1 and fork_available():
+        cost = [len(comp) for _, comp, _ in jobs]
+        found = fork_map(_component_job, jobs, workers, (v, topo, planes, delta, kw), cost)
+    else:
+        found = [_component(v, topo, planes, delta, kw, job) for job in jobs]
+    return [r for part in found for r in part]
+
+
+def _component_job(job):
+    return _component(*state(), job)
+
+
+def _component(v, topo, planes: PlaneSet, delta: float, kw, job) -> list:
+    """The re-triangulated parts of one component ``job = (plane, faces, spacing)``: where fans touch
+    at one vertex (a pinch) or the projection folds, that vertex's faces stay and the rest is retried
+    (3 times).  ``kw["skip_flat"]``: a part without interior vertices is left as it is."""
+    k, comp, spacing = job
+    kw = dict(kw)
+    skip_flat = kw.pop("skip_flat", False)
     results = []
-    todo = [(k, comp, 0) for k, comp in split_by_label(topo, face_ids, labels)]
+    todo = [(comp, 0)]
     while todo:
-        k, comp, tries = todo.pop()
+        comp, tries = todo.pop()
         out = patch_topology(topo, k, comp)
         if not isinstance(out, PatchProblem):
             if skip_flat and out.interior_vertex_ids.size == 0:
                 continue
             patch = out
-            out = retriangulate_patch(v, patch, planes.planes[k], spacing=spacing(k), voxel_size=delta, **kw)
+            out = retriangulate_patch(v, patch, planes.planes[k], spacing=spacing, voxel_size=delta, **kw)
             if not isinstance(out, PatchProblem):
                 results.append((patch, out))
                 continue
         if out.bad_vertex_ids.size and tries < 3:
             rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
-            todo.extend((k, c, tries + 1) for c in split_patches(topo, rest))
+            todo.extend((c, tries + 1) for c in split_patches(topo, rest))
     return results
 
 
@@ -108,22 +138,24 @@ def _restitch(stitched: StitchedMesh, attr: np.ndarray, results):
     )
 
 
-def regrade_planes(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float, spacing, *, margin, rate):
+def regrade_planes(
+    stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float, spacing, *, margin, rate, workers=1
+):
     """Re-triangulate each component of new faces on one plane from its boundary loops with a fresh
     grid of its plane's ``spacing[k]`` and graded points (:mod:`planemesh.grading`): run after the
     seam thinning, whose collapses leave the grid of the first triangulation next to much sparser
     borders.  Boundary vertices stay; a component whose loops do not make a valid polygon keeps its
-    faces (where it pinches or folds: the faces around that vertex).
+    faces (where it pinches or folds: the faces around that vertex).  ``workers``: forked processes.
     Returns ``(stitched, attribute_source)``."""
     v, f = stitched.vertices, stitched.faces
-    lab = planar_face_labels(f, stitched.vertex_plane)
+    lab = exact_face_labels(v, f, stitched.vertex_plane, planes.as_array())  # crease faces too
     lab[stitched.face_source >= 0] = -1  # only new faces
     if not np.any(lab >= 0):
         return stitched, attr
     topo = build_topology(len(v), f)
     on = np.flatnonzero(lab >= 0)
     results = _retriangulate(
-        v, topo, on, lab[on], planes, delta, lambda k: float(spacing[k]), margin=margin, grading=rate
+        v, topo, on, lab[on], planes, delta, lambda k: float(spacing[k]), workers=workers, margin=margin, grading=rate
     )
     out = _restitch(stitched, attr, results)
     return out if out else (stitched, attr)

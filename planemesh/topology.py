@@ -16,6 +16,7 @@ __all__ = [
     "build_topology",
     "face_normals",
     "grow_rings",
+    "faces_near",
     "vertex_faces",
     "expand_rows",
     "group_reduce",
@@ -407,6 +408,16 @@ def grow_rings(adj, mask, rings: int):
     for _ in range(rings):
         mask = mask | (adj @ mask.astype(np.int8) > 0)
     return mask
+
+
+def faces_near(faces, seeds, rings: int) -> np.ndarray:
+    """(F,) faces with a vertex within ``rings - 1`` rings of ``seeds`` (a vertex mask) over ``faces``."""
+    mask = seeds.copy()
+    hit = mask[faces].any(axis=1)
+    for _ in range(rings - 1):
+        mask[faces[hit].ravel()] = True
+        hit = mask[faces].any(axis=1)
+    return hit
 
 
 def vertex_faces(n: int, faces: np.ndarray):

@@ -3,10 +3,10 @@
     python bench/concise_bench.py [--scenes small:0] [--ratios 0.3,0.15] [--real kinect_table_mug.ply] [--grid-grading R]
 
 For each generated room (and each shipped real scan named) planes are detected once, then
-planemesh refine runs without seam thinning (``--keep-borders``), as it ships (thinned), and with the
+planemesh refine runs without seam thinning (``--keep-borders``), as it ships (thinned, graded), and with the
 quadric decimation of the rest at each ratio; fast_simplification and pymeshlab's quadric edge collapse run
 alone to the vertex count of the lightest planemesh result (within 2%).  Every row: vertices (and
-% of the input's), planar vertices, F-score at 2 cm against the GT mesh (the input itself for a
+% of the input's), planar vertices (% of the input's vertices and of its planar ones), F-score at 2 cm against the GT mesh (the input itself for a
 real scan), normal consistency of the planar reference, open and non-manifold edges, the
 smallest-angle distribution of faces lying on a plane, and the median of 3 timed runs (compute
 only, in its own process).  Prints a Markdown table.
@@ -43,7 +43,7 @@ def on_plane_angles(v, f, planes, tol) -> tuple[float, float]:
     return float(np.percentile(a, 5)), float(np.median(a))
 
 
-def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print, grading=0.0) -> list[dict]:
+def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print, grading=None) -> list[dict]:
     mesh = load_mesh(mesh_path)
     planes_path = work / f"{name}.planes.json"
     if not planes_path.exists():
@@ -54,14 +54,14 @@ def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print, grading
     tol = 1e-9 * float(np.ptp(mesh.vertices, axis=0).max())
     rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, gt_mesh)]
     variants = [("refine --keep-borders", ["--keep-borders"]), ("refine", [])]
-    if grading:
+    if grading is not None:
         g = ["--grid-grading", grading]
         variants += [
             (f"refine --keep-borders --grid-grading {grading:g}", ["--keep-borders", *g]),
             (f"refine --grid-grading {grading:g}", g),
         ]
     variants += [(f"refine --simplify-rest {r:g}", ["--simplify-rest", r]) for r in ratios]
-    if grading:
+    if grading is not None:
         variants += [
             (f"refine --grid-grading {grading:g} --simplify-rest {r:g}", [*g, "--simplify-rest", r])
             for r in ratios[-1:]
@@ -85,6 +85,7 @@ def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print, grading
     for r in rows:
         r["vertex_share"] = r["vertices"] / n_in
         r["planar_share"] = r["planar_vertices"] / n_in
+        r["planar_ratio"] = r["planar_vertices"] / max(rows[0]["planar_vertices"], 1)
     return rows
 
 
@@ -94,7 +95,7 @@ def _cell(x, fmt):
 
 def table(name, rows) -> list[str]:
     head = (
-        "| tool | vertices | % of input | planar (% of input) | F@2cm | normals (own) | open | non-manifold "
+        "| tool | vertices | % of input | planar (% of input / of its planar) | F@2cm | normals (own) | open | non-manifold "
         "| min angle p5 / median | seconds |"
     )
     out = [f"**{name}**", "", head, "|" + "---|" * 10]
@@ -102,7 +103,7 @@ def table(name, rows) -> list[str]:
         ang = f"{_cell(r.get('min_angle_p5'), '.1f')}° / {_cell(r.get('min_angle_median'), '.1f')}°"
         out.append(
             f"| {r['tool']} | {r['vertices']:,} | {100 * r['vertex_share']:.2f}% | {r['planar_vertices']:,} "
-            f"({100 * r['planar_share']:.2f}%) | {r['f2']:.4f} | {r['normals_own']:.4f} | {r['open']:,} "
+            f"({100 * r['planar_share']:.2f}% / {100 * r['planar_ratio']:.2f}%) | {r['f2']:.4f} | {r['normals_own']:.4f} | {r['open']:,} "
             f"| {r['non_manifold']:,} | {ang if 'min_angle_p5' in r else '-'} | {_cell(r.get('seconds'), '.2f')} |"
         )
     return out + [""]
@@ -114,7 +115,9 @@ def main() -> None:
     ap.add_argument("--scenes", default="small:0", help="comma-separated size:seed generated rooms")
     ap.add_argument("--ratios", default="0.3,0.15", help="comma-separated --simplify-rest ratios")
     ap.add_argument("--real", default="kinect_table_mug.ply", help="comma-separated shipped real scans")
-    ap.add_argument("--grid-grading", type=float, default=0.0, help="also rows with --grid-grading R (0: none)")
+    ap.add_argument(
+        "--grid-grading", type=float, default=None, help="also rows with --grid-grading R (0: the plain grid)"
+    )
     a = ap.parse_args()
     cache = Path(a.cache)
     work = cache / "work"

@@ -70,7 +70,8 @@ def _add_refine(sub) -> None:
         metavar="R",
         default=default_of(RefineConfig, "grid_grading"),
         help="graded points between plane borders and the grid, cells near a border down to its spacing + R x the "
-        "distance: no fans of slivers, some more vertices (1-1.5 is a good range; default: %(default)s = the plain grid)",
+        "distance (never below 2δ): no fans of slivers, some more vertices (default: %(default)s; 0 = the plain grid, "
+        "the paper's)",
     )
     r.add_argument(
         "--open-boundary-tolerance",

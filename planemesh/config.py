@@ -85,8 +85,9 @@ class RefineConfig:
     grid_grading : float
         > 0: graded points between a patch's boundary and its grid, the grid's cells quartered
         near the boundary to ``local boundary spacing + grid_grading * distance``
-        (:mod:`planemesh.grading`): well-shaped triangles instead of fans of slivers from a dense
-        border to the coarse grid, for some more vertices.  0: the plain grid (the paper's).
+        (:mod:`planemesh.grading`; cells no smaller than 2δ): well-shaped triangles instead of fans of
+        slivers from a dense border to the coarse grid, for some more vertices; after the seam thinning
+        the planes are graded again from their thinned borders.  0: the plain grid (the paper's).
     open_boundary_tolerance_factor : float
         Boundary vertices of a patch that lie on an open boundary of the mesh (holes,
         the scan's border) and belong to no other face are dropped where the
@@ -95,7 +96,8 @@ class RefineConfig:
         stay.  0: keep every boundary vertex (the paper's behaviour).
     fill_hole_area_factor : float
         Holes inside a patch, bounded by vertices of no other face, with an area of at most
-        ``fill_hole_area_factor * δ²`` are closed (pinholes of a reconstruction).  0: none.
+        ``fill_hole_area_factor * δ²`` (5δ x 5δ by default) are closed (pinholes of a reconstruction,
+        which a depth sensor leaves by the hundred on a table).  0: none.
     tile_size : float or None
         A patch of at least ``min_tile_faces`` faces that cannot be refined as a whole
         (pinch, fold) is cut into square tiles of this side on its plane and each tile is
@@ -172,9 +174,9 @@ class RefineConfig:
     grid_spacing_factor: float = 10.0
     grid_cells: float = 8.0
     grid_margin: float = 0.5
-    grid_grading: float = 0.0
+    grid_grading: float = 1.5
     open_boundary_tolerance_factor: float = 0.5
-    fill_hole_area_factor: float = 4.0
+    fill_hole_area_factor: float = 25.0
     tile_size: float | None = None
     tile_size_factor: float = 150.0
     min_tile_faces: int = 20_000

@@ -79,19 +79,20 @@ def _without_cells(nx, ny, cells):
 
 def test_pinholes_close_and_real_holes_stay():
     pin = [(3, 3)]  # one missing cell: area 1 = δ²
-    hole = [(i, j) for i in range(10, 14) for j in range(10, 14)]  # 4 x 4 cells: 16 δ²
-    v, f = _without_cells(20, 20, pin + hole)
+    mid = [(i, j) for i in range(3, 7) for j in range(12, 16)]  # 4 x 4 cells: 16 δ², under the default 25 δ²
+    hole = [(i, j) for i in range(10, 16) for j in range(10, 16)]  # 6 x 6 cells: 36 δ²
+    v, f = _without_cells(20, 20, pin + mid + hole)
     res = refine((v, f), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5))
     check_refinement(v, f, FLOOR, res)
-    # the border (80) and the big hole (16) stay open, straightened to their corners; the pinhole is closed
+    # the border (80) and the big hole (24) stay open, straightened to their corners; the pinholes are closed
     st = edge_stats(res.n_vertices, res.faces)
     assert st["open"] == 8
-    assert surface_area(res.vertices, res.faces) == pytest.approx(400 - 16)
+    assert surface_area(res.vertices, res.faces) == pytest.approx(400 - 36)
     # (the seam thinning off: it may cut a corner of the pinhole within δ)
     cfg = RefineConfig(grid_spacing=0, max_distance=0.5, fill_hole_area_factor=0, concise_seams=False)
     off = refine((v, f), FLOOR, config=cfg)
-    assert surface_area(off.vertices, off.faces) == pytest.approx(400 - 17)
-    assert edge_stats(off.n_vertices, off.faces)["open"] == 12
+    assert surface_area(off.vertices, off.faces) == pytest.approx(400 - 53)
+    assert edge_stats(off.n_vertices, off.faces)["open"] == 16
 
 
 def test_shared_boundary_vertices_are_never_dropped():

@@ -96,8 +96,9 @@ class RefineConfig:
         stay.  0: keep every boundary vertex (the paper's behaviour).
     fill_hole_area_factor : float
         Holes inside a patch, bounded by vertices of no other face, with an area of at most
-        ``fill_hole_area_factor * δ²`` (5δ x 5δ by default) are closed (pinholes of a reconstruction,
-        which a depth sensor leaves by the hundred on a table).  0: none.
+        ``fill_hole_area_factor * δ²`` (25 δ² by default) and every point within δ of their border are
+        closed (pinholes and slits of a reconstruction, which a depth sensor leaves by the hundred on a
+        table; the surface added stays within δ of the input).  0: none.
     tile_size : float or None
         A patch of at least ``min_tile_faces`` faces that cannot be refined as a whole
         (pinch, fold) is cut into square tiles of this side on its plane and each tile is

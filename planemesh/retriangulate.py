@@ -117,6 +117,17 @@ def auto_grid_spacing(area: float, voxel_size: float, *, spacing_factor: float, 
     return max(spacing_factor * voxel_size, np.sqrt(area) / max(grid_cells, 1e-9))
 
 
+def _narrow(xy, starts, sizes, radius: float) -> np.ndarray:
+    """Whether every point of each loop's polygon lies within ``radius`` of the loop (its inward
+    buffer by ``radius`` is empty)."""
+    import shapely
+
+    if len(starts) == 0:
+        return np.zeros(0, dtype=bool)
+    polys = [shapely.Polygon(xy[s : s + n]) for s, n in zip(starts.tolist(), sizes.tolist())]
+    return shapely.is_empty(shapely.buffer(np.array(polys, dtype=object), -radius))
+
+
 def grid_in_rectangle(rect: np.ndarray, spacing: float) -> np.ndarray:
     """Cell-centred grid points in a rectangle given by its 4 corners (4, 2)."""
     c = rect.mean(axis=0)
@@ -256,11 +267,13 @@ def retriangulate_patch(
 
     free = patch.free_boundary
     if fill_hole_area > 0 and free is not None and len(sizes) > 1:
-        # pinholes: holes (clockwise loops) of only free vertices, smaller than fill_hole_area, are closed
+        # pinholes: holes (clockwise loops) of only free vertices, smaller than fill_hole_area and with
+        # every point within δ of their border (the surface added stays within δ of the input), are closed
         starts = loop_starts(sizes)
         areas = loop_areas(xy, sizes)
         all_free = np.logical_and.reduceat(free, starts)
         drop = (areas < 0) & (-areas <= fill_hole_area) & all_free
+        drop[drop] = _narrow(xy, starts[drop], sizes[drop], voxel_size)
         if drop.any() and not drop.all():
             take = np.repeat(~drop, sizes)
             bids, proj, xy, free, sizes = bids[take], proj[take], xy[take], free[take], sizes[~drop]

@@ -78,21 +78,23 @@ def _without_cells(nx, ny, cells):
 
 
 def test_pinholes_close_and_real_holes_stay():
-    pin = [(3, 3)]  # one missing cell: area 1 = δ²
-    mid = [(i, j) for i in range(3, 7) for j in range(12, 16)]  # 4 x 4 cells: 16 δ², under the default 25 δ²
-    hole = [(i, j) for i in range(10, 16) for j in range(10, 16)]  # 6 x 6 cells: 36 δ²
-    v, f = _without_cells(20, 20, pin + mid + hole)
+    # δ = 1 (the cells' edge); pinholes close when under 25 δ² and every point within δ of their border
+    pin = [(3, 3)]  # one missing cell: area 1
+    slit = [(8, j) for j in range(2, 14)]  # 1 x 12 cells: area 12, every point within δ/2 of its border
+    wide = [(i, j) for i in range(2, 6) for j in range(12, 16)]  # 4 x 4: area 16, but its centre 2δ from it
+    hole = [(i, j) for i in range(11, 17) for j in range(11, 17)]  # 6 x 6: area 36
+    v, f = _without_cells(20, 20, pin + slit + wide + hole)
     res = refine((v, f), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5))
     check_refinement(v, f, FLOOR, res)
-    # the border (80) and the big hole (24) stay open, straightened to their corners; the pinholes are closed
+    # the border (80) and the two real holes (16, 24) stay open, straightened to their corners
     st = edge_stats(res.n_vertices, res.faces)
-    assert st["open"] == 8
-    assert surface_area(res.vertices, res.faces) == pytest.approx(400 - 36)
+    assert st["open"] == 12
+    assert surface_area(res.vertices, res.faces) == pytest.approx(400 - 16 - 36)
     # (the seam thinning off: it may cut a corner of the pinhole within δ)
     cfg = RefineConfig(grid_spacing=0, max_distance=0.5, fill_hole_area_factor=0, concise_seams=False)
     off = refine((v, f), FLOOR, config=cfg)
-    assert surface_area(off.vertices, off.faces) == pytest.approx(400 - 53)
-    assert edge_stats(off.n_vertices, off.faces)["open"] == 16
+    assert surface_area(off.vertices, off.faces) == pytest.approx(400 - 1 - 12 - 16 - 36)
+    assert edge_stats(off.n_vertices, off.faces)["open"] == 20
 
 
 def test_shared_boundary_vertices_are_never_dropped():

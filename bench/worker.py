@@ -42,7 +42,12 @@ def main() -> None:
     ap.add_argument("--workers", type=int, help="planemesh: worker processes (default: RunOptions' auto)")
     ap.add_argument("--keep-borders", action="store_true", help="planemesh: RefineConfig(concise_seams=False)")
     ap.add_argument("--simplify-rest", type=float, help="planemesh: then simplify_rest(result, RATIO)")
-    ap.add_argument("--grid-grading", type=float, default=0.0, help="planemesh: RefineConfig(grid_grading=R)")
+    ap.add_argument(
+        "--grid-grading",
+        type=float,
+        default=None,
+        help="planemesh: RefineConfig(grid_grading=R) (default: its default)",
+    )
     a = ap.parse_args()
     mesh = load_mesh(a.mesh)
     planes = read_planes(a.planes) if a.planes else None
@@ -52,7 +57,8 @@ def main() -> None:
         from planemesh.patch_queue import default_workers
 
         workers = a.workers or default_workers(len(mesh.faces))
-        config = RefineConfig(concise_seams=not a.keep_borders, grid_grading=a.grid_grading)
+        grading = {} if a.grid_grading is None else {"grid_grading": a.grid_grading}
+        config = RefineConfig(concise_seams=not a.keep_borders, **grading)
         res = refine(mesh, planes, config=config, run=RunOptions(workers=a.workers))
         if a.simplify_rest:
             from planemesh.simplify import simplify_rest

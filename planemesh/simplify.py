@@ -77,8 +77,8 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
     if ratio >= 1 or n_sel == 0 or target >= n_sel:
         return result
     # in halving stages, each kept only when it adds no non-manifold edge, pinch or topology change; a stage
-    # that does is run again with the surroundings of the defects pinned (their faces locked from then on),
-    # and at last with the open borders kept
+    # that does is run again with the surroundings of the defects pinned (their faces locked from then on;
+    # 2, 4, 8 rings on the tries after each other), and at last with the open borders kept
     t0 = time.perf_counter()
     n_stages = max(1, math.ceil(math.log(ratio) / math.log(0.5)))
     before = topology_summary(len(result.vertices), result.faces)
@@ -96,7 +96,7 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
             if _same_shape(topology_summary(len(out.vertices), out.faces), before):
                 cur, pinned = out, pinned[old]
                 break
-            pinned |= _around(cur, old[_defects(out.faces, len(out.vertices))])
+            pinned |= _around(cur, old[_defects(out.faces, len(out.vertices))], rings=2 << attempt)
         else:
             log.warning(
                 "simplify_rest: collapses kept pinching the mesh; stopped at %d of %d stages", stage - 1, n_stages

@@ -124,8 +124,11 @@ def _narrow(xy, starts, sizes, radius: float) -> np.ndarray:
 
     if len(starts) == 0:
         return np.zeros(0, dtype=bool)
-    polys = [shapely.Polygon(xy[s : s + n]) for s, n in zip(starts.tolist(), sizes.tolist())]
-    return shapely.is_empty(shapely.buffer(np.array(polys, dtype=object), -radius))
+    out = np.ones(len(starts), dtype=bool)  # a loop of under 3 vertices encloses nothing
+    big = np.flatnonzero(np.asarray(sizes) >= 3)
+    polys = [shapely.Polygon(xy[starts[k] : starts[k] + sizes[k]]) for k in big.tolist()]
+    out[big] = shapely.is_empty(shapely.buffer(np.array(polys, dtype=object), -radius))
+    return out
 
 
 def grid_in_rectangle(rect: np.ndarray, spacing: float) -> np.ndarray:
@@ -440,6 +443,8 @@ def triangulate_polygon(
         > 0: the grid's cells near the loops are refined as a quadtree to ``local loop spacing +
         grading * distance`` (:func:`~planemesh.grading.graded_points`): no fans of slivers from a
         dense boundary to a coarse grid.  0: the plain grid (the paper's).
+    min_cell : float
+        With ``grading``: no graded cell smaller than this.
 
     Returns
     -------

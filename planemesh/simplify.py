@@ -78,7 +78,7 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
         return result
     # in halving stages, each kept only when it adds no non-manifold edge, pinch or topology change; a stage
     # that does is run again with the surroundings of the defects pinned (their faces locked from then on;
-    # 2, 4, 8 rings on the tries after each other), and at last with the open borders kept
+    # 2, 4, 8, 16 rings on the tries after each other), and at last with the open borders kept
     t0 = time.perf_counter()
     n_stages = max(1, math.ceil(math.log(ratio) / math.log(0.5)))
     before = topology_summary(len(result.vertices), result.faces)

@@ -14,8 +14,9 @@ on the stitched mesh, after the seams of one plane are merged:
    than the grid spacing of the planes around it, and keeps a bound on the distance to the input
    both ways (the removed vertex's distance to the new fan, the new faces' centroids' distance to
    the old fan, and a border's new edge's distance to the removed vertex, plus what the fan had
-   already absorbed) within ``tolerance``.  Ties of cost go by the vertices' distance to the
-   centroid, so any numbering of the vertices gives the same result.  Collapses run in rounds
+   already absorbed) within ``tolerance``; a collapse that moves no surface (every face around the
+   vertex on one of its planes) is not charged what its fan absorbed.  Ties of cost go by the
+   vertices' distance to the centroid, so any numbering of the vertices gives the same result.  Collapses run in rounds
    of independent vertices (no two within two rings of each other), cheapest first, vectorised.
 2. **Crisp creases**: a vertex on plane A next to vertices of plane B (angle at least 20°) moves
    onto the line A∩B (or the corner of three planes) where it lies within B's tolerance and no
@@ -201,9 +202,10 @@ def _candidates(v, reg: _Region, topo):
 def _evaluate(v, faces, reg: _Region, u, w, x, opts: ConciseOptions, ring, scale: float):
     """Cost of each candidate collapse (inf where it is not allowed): the error its fan absorbed
     already plus its distance to the input (:func:`_geometry`).  ``ring``:
-    :func:`~planemesh.topology.vertex_faces` of ``faces``; ``scale``: the size of their vertices.  The geometric part of a collapse is kept in
-    ``reg`` and computed again only once the faces around its vertex change: the absorbed error of its
-    fan can grow meanwhile (a neighbour's collapse), its geometry cannot."""
+    :func:`~planemesh.topology.vertex_faces` of ``faces``; ``scale``: the size of their vertices.  The
+    geometric part of a collapse is kept in ``reg`` and computed again only once the faces around its
+    vertex change: the absorbed error of its fan can grow meanwhile (a neighbour's collapse), its
+    geometry cannot."""
     n = len(v)
     ptr, vf = ring
     # the error each vertex's fan absorbed already: the largest of its faces' vertices'
@@ -356,7 +358,6 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     evaluated again only around the last round's collapses (``reg.dirty``)."""
     n = len(v)
     live = np.flatnonzero(reg.alive)
-    size = reg.size
     # only the faces within reach of a vertex that may collapse this round: every vertex within one
     # ring of those keeps its whole fan, which is all the topology, the costs and the independence
     # test below look at (the same answers as on the whole region, for a fraction of it late on)
@@ -367,13 +368,13 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     reg.best_cost[reg.dirty] = np.inf
     ring = vertex_faces(n, faces)
     if u.size:
-        cost = _evaluate(v, faces, reg, u, w, x, opts, ring, size)
+        cost = _evaluate(v, faces, reg, u, w, x, opts, ring, reg.size)
         ok = np.isfinite(cost)
         u, w, cost = u[ok], w[ok], cost[ok]
     if u.size:
         # each vertex's cheapest collapse (ties: the shorter edge, then the lower id); both rounded,
         # so that a rotated copy of the mesh makes the same choices
-        unit = 1e-9 * size
+        unit = 1e-9 * reg.size
         length = np.round(np.linalg.norm(v[u] - v[w], axis=1) / unit)
         order = np.lexsort((reg.rank[w], length, np.round(cost / unit), u))
         first = np.r_[True, u[order][1:] != u[order][:-1]]

@@ -62,18 +62,21 @@ def merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delt
     return (*out, len(v) - len(out[0].vertices)) if out else (stitched, attr, 0)
 
 
-def _retriangulate(v, topo, face_ids, labels, planes: PlaneSet, delta: float, spacing, *, workers=1, **kw):
+def _retriangulate(
+    v, topo, face_ids, labels, planes: PlaneSet, delta: float, spacing, *, skip_flat=False, workers=1, **kw
+):
     """Re-triangulate each component of ``face_ids`` (labelled with their plane) from its boundary
     loops, with ``spacing(k)`` grid points (:func:`retriangulate_patch`, ``kw`` passed on; see
     :func:`_component`), in ``workers`` forked processes where there are several components; the
-    results come in the components' order whatever the number of workers."""
+    results come in the components' order whatever the number of workers.  ``skip_flat``: parts
+    without interior vertices are left as they are."""
     comps = split_by_label(topo, face_ids, labels)
     jobs = [(k, comp, float(spacing(k))) for k, comp in comps]
+    shared = (v, topo, planes, delta, skip_flat, kw)
     if workers > 1 and len(jobs) > 1 and fork_available():
-        cost = [len(comp) for _, comp, _ in jobs]
-        found = fork_map(_component_job, jobs, workers, (v, topo, planes, delta, kw), cost)
+        found = fork_map(_component_job, jobs, workers, shared, [len(comp) for _, comp, _ in jobs])
     else:
-        found = [_component(v, topo, planes, delta, kw, job) for job in jobs]
+        found = [_component(*shared, job) for job in jobs]
     return [r for part in found for r in part]
 
 
@@ -81,13 +84,11 @@ def _component_job(job):
     return _component(*state(), job)
 
 
-def _component(v, topo, planes: PlaneSet, delta: float, kw, job) -> list:
+def _component(v, topo, planes: PlaneSet, delta: float, skip_flat: bool, kw, job) -> list:
     """The re-triangulated parts of one component ``job = (plane, faces, spacing)``: where fans touch
     at one vertex (a pinch) or the projection folds, that vertex's faces stay and the rest is retried
-    (3 times).  ``kw["skip_flat"]``: a part without interior vertices is left as it is."""
+    (3 times)."""
     k, comp, spacing = job
-    kw = dict(kw)
-    skip_flat = kw.pop("skip_flat", False)
     results = []
     todo = [(comp, 0)]
     while todo:

@@ -64,6 +64,7 @@ def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.n
 
 
 def dot(x, y):
+    """(N,) row-wise dot products of two (N, 3) arrays."""
     return np.einsum("ij,ij->i", x, y)
 
 

@@ -16,8 +16,10 @@ on the stitched mesh, after the seams of one plane are merged:
    the old fan, and a border's new edge's distance to the removed vertex, plus what the fan had
    already absorbed) within ``tolerance``; a collapse that moves no surface (every face around the
    vertex on one of its planes) is not charged what its fan absorbed.  Ties of cost go by the
-   vertices' distance to the centroid, so any numbering of the vertices gives the same result.  Collapses run in rounds
-   of independent vertices (no two within two rings of each other), cheapest first, vectorised.
+   vertices' distance to the centroid, so any numbering of the vertices gives the same result.  Collapses run one
+   at a time, cheapest first, in the C kernel of :mod:`planemesh.native` (only the vertices within two rings of
+   a collapse are evaluated again); without a C compiler, in vectorised rounds of independent vertices (no two
+   within two rings of each other), cheapest first, under the same rules.
 2. **Crisp creases**: a vertex on plane A next to vertices of plane B (angle at least 20°) moves
    onto the line A∩B (or the corner of three planes) where it lies within B's tolerance and no
    face flips: the faces between the two rows then lie on B exactly, and the crease is the
@@ -35,8 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .guards import spoiled_faces
-from .snapping import crease_points
+from .native import collapse_kernel
+from .snapping import snap_crease_rows
 from .stitch import StitchedMesh
 from .topology import (
     build_topology,
@@ -457,7 +459,8 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
     _rounds(v, reg, opts)
     n_snapped = 0
     if opts.snap_creases:
-        snapped = _snap_creases(v, reg, eq, surfaces, scale)
+        faces = reg.faces[reg.alive]
+        snapped, dist = snap_crease_rows(v, faces, reg.member, reg.frozen, eq, surfaces, scale)
         n_snapped = int(snapped.size)
         if n_snapped:
             topo = build_topology(len(v), reg.faces[reg.alive])
@@ -465,6 +468,8 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
             reg.removable = zone & ~frozen & (np.bincount(reg.faces[reg.alive].ravel(), minlength=len(v)) > 0)
             moved = np.zeros(len(v), dtype=bool)
             moved[snapped] = True
+            reg.err[snapped] += dist
+            reg.source[moved[reg.faces].any(axis=1)] = -1  # their faces are new ones now
             reg.reset(moved)
             _rounds(v, reg, opts)
     faces = f.copy()
@@ -515,6 +520,17 @@ def _labels(vp, member):
 
 
 def _rounds(v, reg: _Region, opts: ConciseOptions) -> int:
+    """The collapses: one at a time, cheapest first, in the compiled kernel (:mod:`planemesh.native`),
+    else in rounds of independent vertices (:func:`_collapse_round`)."""
+    kernel = collapse_kernel()
+    if kernel is not None:
+        as_u8 = [np.ascontiguousarray(a).view(np.uint8) for a in (reg.frozen, reg.alive, reg.removable)]
+        made = kernel(len(v), len(reg.faces), v, reg.origin, reg.cap, reg.member, reg.rank, as_u8[0], reg.faces,
+                      reg.source, as_u8[1], as_u8[2], reg.err, opts.tolerance, opts.max_turn_deg,
+                      opts.min_angle_deg, reg.size)  # fmt: skip
+        if made < 0:
+            raise MemoryError("concise seams: out of memory in the collapse kernel")
+        return int(made)
     total = 0
     first = None
     for _ in range(opts.max_rounds):
@@ -524,75 +540,3 @@ def _rounds(v, reg: _Region, opts: ConciseOptions) -> int:
         if k == 0 or k < 0.002 * first:
             break
     return total
-
-
-def _snap_creases(v, reg: _Region, eq, surfaces, scale: float, min_angle_deg: float = 20.0) -> np.ndarray:
-    """Move plane vertices next to another plane's vertices onto the planes' common line or corner
-    (see the module docstring); ``v`` is changed in place.  Returns the ids of those that moved."""
-    n = len(v)
-    faces = reg.faces[reg.alive]
-    topo = build_topology(n, faces)
-    e = topo.edges
-    a, b = np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]]
-    mem = reg.member
-    ok = (mem[a, 0] >= 0) & ~reg.frozen[a]
-    a, b = a[ok], b[ok]
-    pu, pq = [], []
-    for j in range(3):
-        q = mem[b, j]
-        other = (q >= 0) & ~(mem[a] == q[:, None]).any(axis=1)
-        pu.append(a[other])
-        pq.append(q[other])
-    pu, pq = np.concatenate(pu), np.concatenate(pq)
-    if pu.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    k = np.int64(len(eq))
-    qk = np.unique(pu * k + pq)
-    qu, qq = qk // k, qk % k
-    min_q = np.full(n, k)
-    np.minimum.at(min_q, qu, qq)
-    own = mem[:, 0]  # sorted: the lowest own plane
-    # all planes of the crease: own and the neighbours'
-    pairs = [qk]
-    for j in range(3):
-        has = np.flatnonzero((mem[:, j] >= 0) & (min_q < k))
-        pairs.append(has * k + mem[has, j])
-    tk = np.unique(np.concatenate(pairs))
-    tu, tp = tk // k, tk % k
-    count = np.bincount(tu, minlength=n)
-    starts = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(count, out=starts[1:])
-    ids, targets = [], []
-    for m in (2, 3):
-        rows = np.flatnonzero((count == m) & (own >= 0) & (own < min_q))
-        if rows.size == 0:
-            continue
-        ks = tp[starts[rows][:, None] + np.arange(m)]
-        sel, x = crease_points(v[rows], ks, eq, surfaces, min_angle_deg)
-        ids.append(rows[sel])
-        targets.append(x)
-    if not ids:
-        return np.zeros(0, dtype=np.int64)
-    ids, targets = np.concatenate(ids), np.vstack(targets)
-    active = np.ones(ids.size, dtype=bool)
-    mask = np.zeros(n, dtype=bool)
-    mask[ids] = True
-    touch = faces[mask[faces].any(axis=1)]
-    before = v.copy()
-    for _ in range(20):
-        trial = before.copy()
-        trial[ids[active]] = targets[active]
-        bad = spoiled_faces(before, trial, touch, scale * scale)
-        if not bad.any():
-            break
-        active &= ~np.isin(ids, touch[bad].ravel())
-    else:
-        return np.zeros(0, dtype=np.int64)
-    moved, where = ids[active], targets[active]
-    v[moved] = where
-    dist = np.linalg.norm(where - before[moved], axis=1)
-    reg.err[moved] = reg.err[moved] + dist
-    mask[:] = False
-    mask[moved] = True
-    reg.source[mask[reg.faces].any(axis=1)] = -1  # their faces are new ones now
-    return moved

@@ -18,9 +18,9 @@ import numpy as np
 from .guards import corner_count, rows_differ, spoiled_faces
 from .islands import island_planes
 from .stitch import moved_positions
-from .topology import gather_rows
+from .topology import build_topology, gather_rows
 
-__all__ = ["onto_planes", "snap_leftovers", "leftover_targets", "crease_targets", "crease_points"]
+__all__ = ["onto_planes", "snap_leftovers", "leftover_targets", "crease_targets", "crease_points", "snap_crease_rows"]
 
 
 def onto_planes(points: np.ndarray, eq: np.ndarray) -> np.ndarray:
@@ -171,3 +171,73 @@ def crease_points(points: np.ndarray, ks: np.ndarray, equations: np.ndarray, sur
     close = np.all(to_surface <= tol, axis=1)
     close &= np.linalg.norm(x - pg, axis=1) <= (tol + drift).min(axis=1)
     return good[close], x[close]
+
+
+def snap_crease_rows(v, faces, member, frozen, eq, surfaces, scale: float, min_angle_deg: float = 20.0):
+    """Move the vertices of plane A next to vertices of plane B onto the line A∩B (or the corner of three
+    planes) where they lie within B's tolerance and no face of ``faces`` flips (the crisp creases of
+    :mod:`~planemesh.concise`); only the vertices of the lower-index plane of a pair move.  ``member``:
+    the (N, 3) planes each vertex lies on (-1 padded); ``frozen`` vertices stay; ``v`` is changed in
+    place.  Returns ``(ids that moved, how far each moved)``."""
+    n = len(v)
+    none = np.zeros(0, dtype=np.int64), np.zeros(0)
+    topo = build_topology(n, faces)
+    e = topo.edges
+    a, b = np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]]
+    mem = member
+    ok = (mem[a, 0] >= 0) & ~frozen[a]
+    a, b = a[ok], b[ok]
+    pu, pq = [], []
+    for j in range(3):
+        q = mem[b, j]
+        other = (q >= 0) & ~(mem[a] == q[:, None]).any(axis=1)
+        pu.append(a[other])
+        pq.append(q[other])
+    pu, pq = np.concatenate(pu), np.concatenate(pq)
+    if pu.size == 0:
+        return none
+    k = np.int64(len(eq))
+    qk = np.unique(pu * k + pq)
+    qu, qq = qk // k, qk % k
+    min_q = np.full(n, k)
+    np.minimum.at(min_q, qu, qq)
+    own = mem[:, 0]  # sorted: the lowest own plane
+    # all planes of the crease: own and the neighbours'
+    pairs = [qk]
+    for j in range(3):
+        has = np.flatnonzero((mem[:, j] >= 0) & (min_q < k))
+        pairs.append(has * k + mem[has, j])
+    tk = np.unique(np.concatenate(pairs))
+    tu, tp = tk // k, tk % k
+    count = np.bincount(tu, minlength=n)
+    starts = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(count, out=starts[1:])
+    ids, targets = [], []
+    for m in (2, 3):
+        rows = np.flatnonzero((count == m) & (own >= 0) & (own < min_q))
+        if rows.size == 0:
+            continue
+        ks = tp[starts[rows][:, None] + np.arange(m)]
+        sel, x = crease_points(v[rows], ks, eq, surfaces, min_angle_deg)
+        ids.append(rows[sel])
+        targets.append(x)
+    if not ids:
+        return none
+    ids, targets = np.concatenate(ids), np.vstack(targets)
+    active = np.ones(ids.size, dtype=bool)
+    mask = np.zeros(n, dtype=bool)
+    mask[ids] = True
+    touch = faces[mask[faces].any(axis=1)]
+    before = v.copy()
+    for _ in range(20):
+        trial = before.copy()
+        trial[ids[active]] = targets[active]
+        bad = spoiled_faces(before, trial, touch, scale * scale)
+        if not bad.any():
+            break
+        active &= ~np.isin(ids, touch[bad].ravel())
+    else:
+        return none
+    moved, where = ids[active], targets[active]
+    v[moved] = where
+    return moved, np.linalg.norm(where - before[moved], axis=1)

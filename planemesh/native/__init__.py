@@ -1,0 +1,128 @@
+"""Compiled kernels: plain C (no Python headers) loaded with ctypes, built on first use.
+
+The C source ships inside the package.  The first process that needs it compiles it with the system's C
+compiler (``$CC``, else ``cc`` or ``gcc``: ``-O2 -shared -fPIC``, about a second) into a per-user cache
+(``$PLANEMESH_CACHE``, else ``$XDG_CACHE_HOME/planemesh``, else ``~/.cache/planemesh``), named by a hash of
+the source and the flags, written under a temporary name and renamed, so concurrent first runs do not
+clash and a half-written library is never loaded.  A cache directory that is not the user's own, or that
+others may write to, is not used (the library is then built in a private temporary directory).
+
+Where no compiler is found, the build fails, or ``PLANEMESH_NATIVE=0``, :func:`collapse_kernel` returns
+None and the callers run their numpy path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import shutil
+import stat
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["collapse_kernel", "native_enabled"]
+
+log = logging.getLogger(__name__)
+
+_FLAGS = ["-O2", "-std=c99", "-shared", "-fPIC"]
+_SOURCE = Path(__file__).with_name("collapse.c")
+_LOADED: dict = {}  # (source, the environment that picks the build) -> library or None
+
+
+def native_enabled() -> bool:
+    """False where ``PLANEMESH_NATIVE`` is ``0``, ``no``, ``off`` or ``false``."""
+    return os.environ.get("PLANEMESH_NATIVE", "1").strip().lower() not in ("0", "no", "off", "false")
+
+
+def _cache_dir() -> Path | None:
+    """The per-user cache directory, created private; None where it is not safe to load from."""
+    root = os.environ.get("PLANEMESH_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "planemesh"
+    )
+    path = Path(root)
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = path.stat()
+    except OSError:
+        return None
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return None
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return None
+    return path
+
+
+def _compiler() -> str | None:
+    for name in (os.environ.get("CC"), "cc", "gcc"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _build(source: Path, target: Path, cc: str) -> bool:
+    fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    try:
+        done = subprocess.run(
+            [cc, *_FLAGS, "-o", tmp, str(source), "-lm"], capture_output=True, text=True, timeout=120, check=False
+        )
+        if done.returncode != 0:
+            log.info("native kernels not built (%s): %s", cc, done.stderr.strip()[:500])
+            return False
+        os.replace(tmp, target)
+        return True
+    except (OSError, subprocess.SubprocessError) as exc:
+        log.info("native kernels not built: %s", exc)
+        return False
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _library(source: Path):
+    """The compiled ``source`` as a ctypes library, or None (see the module docstring)."""
+    key = (source, *(os.environ.get(k) for k in ("PLANEMESH_NATIVE", "PLANEMESH_CACHE", "XDG_CACHE_HOME", "CC")))
+    if key in _LOADED:
+        return _LOADED[key]
+    lib = None
+    cc = _compiler() if native_enabled() else None
+    if cc is not None:
+        digest = hashlib.sha256(source.read_bytes() + " ".join(_FLAGS).encode()).hexdigest()[:16]
+        folder = _cache_dir()
+        private = None
+        if folder is None:
+            private = tempfile.TemporaryDirectory(prefix="planemesh-")
+            folder = Path(private.name)
+        target = folder / f"{source.stem}-{digest}.so"
+        if target.exists() or _build(source, target, cc):
+            try:
+                lib = ctypes.CDLL(str(target))
+            except OSError as exc:
+                log.info("native kernels not loaded: %s", exc)
+        if private is not None:
+            private.cleanup()  # the loaded library stays mapped
+    _LOADED[key] = lib
+    return lib
+
+
+def _arg(dtype):
+    return np.ctypeslib.ndpointer(dtype=dtype, flags="C_CONTIGUOUS")
+
+
+def collapse_kernel():
+    """The greedy collapse of :mod:`planemesh.concise` (``concise_collapse`` of collapse.c), or None."""
+    lib = _library(_SOURCE)
+    if lib is None:
+        return None
+    fn = lib.concise_collapse
+    if fn.argtypes is None:
+        f64, i64, u8 = _arg(np.float64), _arg(np.int64), _arg(np.uint8)
+        fn.restype = ctypes.c_int64
+        fn.argtypes = [ctypes.c_int64, ctypes.c_int64, f64, f64, f64, i64, i64, u8, i64, i64, u8, u8, f64]
+        fn.argtypes += [ctypes.c_double] * 4
+    return fn

@@ -1,0 +1,621 @@
+/* Greedy half-edge collapses of the seam thinning (planemesh.concise), one at a time, cheapest first.
+ *
+ * The same rules as the vectorised rounds of concise.py (see its module docstring): a collapse u -> w is
+ * a candidate by topology and planes (u removable, a disk or half-disk, w on all of u's planes, the link
+ * condition, open borders only along themselves), and is allowed when it flips no face, makes no sliver
+ * worse than the fan had, no edge longer than u's cap, and keeps the bound on the distance to the input
+ * within the tolerance.  Here the cheapest allowed collapse of the whole region goes first (ties by the
+ * vertices' position rank), and only the vertices within two rings of it are evaluated again.
+ *
+ * Plain C99, no Python headers: loaded with ctypes by planemesh/native.py.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef int64_t i64;
+
+static const double PI = 3.14159265358979323846;
+
+typedef struct {
+    i64 n, nf;
+    const double *v, *origin, *cap;
+    const i64 *member, *rank;
+    const uint8_t *frozen;
+    i64 *faces, *source;
+    uint8_t *alive, *removable;
+    double *err;
+    double tol, cos_turn, min_cot, size, tiny, unit;
+    /* corners (3 f + j) around each vertex, as singly linked lists; dead faces are unlinked lazily */
+    i64 *head, *next;
+    /* scratch */
+    i64 *fan, *fan2, *nb, *nb2;
+    int *cnt, *cnt2;
+    double *n0, *l0, *a0; /* a0: cotangents of the smallest angles */
+    i64 cap_fan, cap_nb;
+    i64 *stamp, tick, *version;
+    /* per vertex: its queued collapse, whether it must be evaluated again first, whether it is in the
+     * fan of the last collapse (in_fan == tick) */
+    i64 *target, *in_fan;
+    i64 *mark[2], token[2];
+    int *slot[2];
+    double *cost;
+    uint8_t *dirty;
+    i64 *touched, n_touched, cap_touched;
+} Ctx;
+
+typedef struct {
+    double key;
+    i64 rank, u, ver;
+} Entry;
+
+typedef struct {
+    Entry *a;
+    i64 size, capacity;
+} Heap;
+
+static int less(const Entry *x, const Entry *y) {
+    if (x->key != y->key) return x->key < y->key;
+    return x->rank < y->rank;
+}
+
+static int heap_push(Heap *h, Entry e) {
+    if (h->size == h->capacity) {
+        i64 c = h->capacity ? 2 * h->capacity : 1024;
+        Entry *a = realloc(h->a, (size_t)c * sizeof(Entry));
+        if (!a) return -1;
+        h->a = a;
+        h->capacity = c;
+    }
+    i64 i = h->size++;
+    while (i > 0) {
+        i64 p = (i - 1) / 2;
+        if (!less(&e, &h->a[p])) break;
+        h->a[i] = h->a[p];
+        i = p;
+    }
+    h->a[i] = e;
+    return 0;
+}
+
+static Entry heap_pop(Heap *h) {
+    Entry top = h->a[0], last = h->a[--h->size];
+    i64 i = 0;
+    for (;;) {
+        i64 c = 2 * i + 1;
+        if (c >= h->size) break;
+        if (c + 1 < h->size && less(&h->a[c + 1], &h->a[c])) c++;
+        if (!less(&h->a[c], &last)) break;
+        h->a[i] = h->a[c];
+        i = c;
+    }
+    if (h->size) h->a[i] = last;
+    return top;
+}
+
+static int grow(Ctx *c, i64 need_fan, i64 need_nb) {
+    if (need_fan > c->cap_fan) {
+        i64 k = need_fan * 2;
+        i64 *a = realloc(c->fan, k * sizeof(i64)), *b;
+        if (!a) return -1;
+        c->fan = a;
+        b = realloc(c->fan2, k * sizeof(i64));
+        if (!b) return -1;
+        c->fan2 = b;
+        double *x = realloc(c->n0, 3 * k * sizeof(double)), *y, *z;
+        if (!x) return -1;
+        c->n0 = x;
+        y = realloc(c->l0, k * sizeof(double));
+        if (!y) return -1;
+        c->l0 = y;
+        z = realloc(c->a0, k * sizeof(double));
+        if (!z) return -1;
+        c->a0 = z;
+        c->cap_fan = k;
+    }
+    if (need_nb > c->cap_nb) {
+        i64 k = need_nb * 2;
+        i64 *a = realloc(c->nb, k * sizeof(i64)), *b;
+        if (!a) return -1;
+        c->nb = a;
+        b = realloc(c->nb2, k * sizeof(i64));
+        if (!b) return -1;
+        c->nb2 = b;
+        int *x = realloc(c->cnt, k * sizeof(int)), *y;
+        if (!x) return -1;
+        c->cnt = x;
+        y = realloc(c->cnt2, k * sizeof(int));
+        if (!y) return -1;
+        c->cnt2 = y;
+        c->cap_nb = k;
+    }
+    return 0;
+}
+
+/* the live faces around y into out (grown as needed: out is c->fan or c->fan2); dead corners unlinked */
+static i64 gather(Ctx *c, i64 y, int second) {
+    i64 m = 0;
+    i64 *link = &c->head[y];
+    while (*link >= 0) {
+        i64 k = *link, f = k / 3;
+        if (!c->alive[f] || c->faces[k] != y) {
+            *link = c->next[k];
+            continue;
+        }
+        if (m >= c->cap_fan && grow(c, m + 1, 0)) return -1;
+        (second ? c->fan2 : c->fan)[m++] = f;
+        link = &c->next[k];
+    }
+    return m;
+}
+
+/* the distinct neighbours of y over the faces fan[0..m) and the faces on each edge y-nb; side 0 or 1 keeps
+ * its own map from vertex to slot (mark[x] == the call's token: x is nb[slot[x]]) for lookups after */
+static i64 neighbours(Ctx *c, i64 y, const i64 *fan, i64 m, int side) {
+    i64 k = 0, token = ++c->token[side];
+    i64 *nb = side ? c->nb2 : c->nb, *mark = c->mark[side];
+    int *cnt = side ? c->cnt2 : c->cnt, *slot = c->slot[side];
+    for (i64 i = 0; i < m; i++) {
+        const i64 *t = c->faces + 3 * fan[i];
+        for (int j = 0; j < 3; j++) {
+            i64 x = t[j];
+            if (x == y) continue;
+            if (mark[x] != token) {
+                mark[x] = token;
+                slot[x] = (int)k;
+                nb[k] = x;
+                cnt[k++] = 0;
+            }
+            cnt[slot[x]]++;
+        }
+    }
+    return k;
+}
+
+static void cross3(const double *a, const double *b, const double *o, double *out) {
+    double ax = a[0] - o[0], ay = a[1] - o[1], az = a[2] - o[2];
+    double bx = b[0] - o[0], by = b[1] - o[1], bz = b[2] - o[2];
+    out[0] = ay * bz - az * by;
+    out[1] = az * bx - ax * bz;
+    out[2] = ax * by - ay * bx;
+}
+
+static double dot3(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
+/* the cotangent of the smallest corner angle of a triangle (+inf when degenerate): the angle is
+ * atan2(|n|, c) with c the largest corner dot (as trimetrics.corner_min_angles), falling as c / |n| grows */
+static double corner_max_cot(const double *p0, const double *p1, const double *p2, double len_n) {
+    double e0[3], e1[3], e2[3];
+    for (int j = 0; j < 3; j++) {
+        e0[j] = p1[j] - p0[j];
+        e1[j] = p2[j] - p1[j];
+        e2[j] = p0[j] - p2[j];
+    }
+    double cmax = -dot3(e0, e2), t = -dot3(e0, e1);
+    if (t > cmax) cmax = t;
+    t = -dot3(e1, e2);
+    if (t > cmax) cmax = t;
+    if (cmax < 0.0) cmax = 0.0;
+    return len_n > 0.0 ? cmax / len_n : INFINITY;
+}
+
+static double clip01(double t) {
+    if (t != t) return 0.0;
+    return t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+}
+
+static double dist_to(const double *p, const double *q) {
+    double d0 = p[0] - q[0], d1 = p[1] - q[1], d2 = p[2] - q[2];
+    return sqrt(d0 * d0 + d1 * d1 + d2 * d2);
+}
+
+/* Ericson's regions, as trimetrics.point_triangle_distance */
+static double point_triangle(const double *p, const double *a, const double *b, const double *c) {
+    double ab[3], ac[3], ap[3], bp[3], cp[3], q[3];
+    for (int j = 0; j < 3; j++) {
+        ab[j] = b[j] - a[j];
+        ac[j] = c[j] - a[j];
+        ap[j] = p[j] - a[j];
+        bp[j] = p[j] - b[j];
+        cp[j] = p[j] - c[j];
+    }
+    double d1 = dot3(ab, ap), d2 = dot3(ac, ap), d3 = dot3(ab, bp), d4 = dot3(ac, bp);
+    double d5 = dot3(ab, cp), d6 = dot3(ac, cp);
+    double va = d3 * d6 - d5 * d4, vb = d5 * d2 - d1 * d6, vc = d1 * d4 - d3 * d2;
+    double denom = va + vb + vc;
+    double t, best;
+    t = clip01(d1 / (d1 - d3));
+    for (int j = 0; j < 3; j++) q[j] = a[j] + ab[j] * t;
+    best = dist_to(p, q);
+    t = clip01(d2 / (d2 - d6));
+    for (int j = 0; j < 3; j++) q[j] = a[j] + ac[j] * t;
+    double d = dist_to(p, q);
+    if (d < best) best = d;
+    t = clip01((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    for (int j = 0; j < 3; j++) q[j] = b[j] + (c[j] - b[j]) * t;
+    d = dist_to(p, q);
+    if (d < best) best = d;
+    if (va >= 0 && vb >= 0 && vc >= 0 && denom > 0) {
+        for (int j = 0; j < 3; j++) q[j] = a[j] + ab[j] * (vb / denom) + ac[j] * (vc / denom);
+        d = dist_to(p, q);
+        if (d < best) best = d;
+    }
+    return best;
+}
+
+static double segment(const double *p, const double *a, const double *b) {
+    double ab[3], ap[3], r[3];
+    for (int j = 0; j < 3; j++) {
+        ab[j] = b[j] - a[j];
+        ap[j] = p[j] - a[j];
+    }
+    double t = clip01(dot3(ap, ab) / dot3(ab, ab));
+    for (int j = 0; j < 3; j++) r[j] = ap[j] - ab[j] * t;
+    return sqrt(dot3(r, r));
+}
+
+static int has_plane(const i64 *m, i64 p) { return m[0] == p || m[1] == p || m[2] == p; }
+
+/* every plane of member row a is in row b */
+static int subset(const i64 *a, const i64 *b) {
+    for (int j = 0; j < 3; j++)
+        if (a[j] >= 0 && !has_plane(b, a[j])) return 0;
+    return 1;
+}
+
+/* the face's three vertices are members of one plane */
+static int face_on_plane(Ctx *c, const i64 *t) {
+    const i64 *m0 = c->member + 3 * t[0];
+    for (int j = 0; j < 3; j++) {
+        i64 p = m0[j];
+        if (p >= 0 && has_plane(c->member + 3 * t[1], p) && has_plane(c->member + 3 * t[2], p)) return 1;
+    }
+    return 0;
+}
+
+/* the distance bound of u -> w (x: u's other border neighbour, -1 inside), or INFINITY where not allowed;
+ * fan: u's m faces with their old normals, lengths and smallest angles in c->n0, c->l0, c->a0 */
+static double geometry(Ctx *c, i64 u, i64 w, i64 x, i64 m, double absorbed) {
+    const double *v = c->v, *pw = v + 3 * w, *pu0 = c->origin + 3 * u;
+    double old_cot = c->min_cot, new_cot = 0.0, near = INFINITY;
+    for (i64 i = 0; i < m; i++)
+        if (c->a0[i] > old_cot) old_cot = c->a0[i];
+    /* the checks first: no flipped or degenerate face, no worse sliver (the cap is checked before) */
+    for (i64 i = 0; i < m; i++) {
+        const i64 *t = c->faces + 3 * c->fan[i];
+        if (t[0] == w || t[1] == w || t[2] == w) continue;
+        const double *p[3];
+        for (int j = 0; j < 3; j++) p[j] = v + 3 * (t[j] == u ? w : t[j]);
+        double n1[3];
+        cross3(p[1], p[2], p[0], n1);
+        double l1 = sqrt(dot3(n1, n1)), l0 = c->l0[i];
+        double lim = l0 * l1 > c->tiny ? l0 * l1 : c->tiny;
+        int turned = dot3(c->n0 + 3 * i, n1) < c->cos_turn * lim;
+        if (l1 <= c->tiny || (turned && l0 > c->tiny)) return INFINITY;
+        double k = corner_max_cot(p[0], p[1], p[2], l1);
+        if (k > new_cot) new_cot = k;
+    }
+    if (new_cot > old_cot) return INFINITY;
+    /* the removed vertex's input position against its new fan */
+    for (i64 i = 0; i < m; i++) {
+        const i64 *t = c->faces + 3 * c->fan[i];
+        if (t[0] == w || t[1] == w || t[2] == w) continue;
+        const double *p[3];
+        for (int j = 0; j < 3; j++) p[j] = v + 3 * (t[j] == u ? w : t[j]);
+        double dist = point_triangle(pu0, p[0], p[1], p[2]);
+        if (dist < near) near = dist;
+    }
+    if (near + absorbed <= c->tol) {
+        /* the new faces' centroids against the old fan (the bound both ways) */
+        double limit = c->tol - absorbed;
+        for (i64 i = 0; i < m; i++) {
+            const i64 *t = c->faces + 3 * c->fan[i];
+            if (t[0] == w || t[1] == w || t[2] == w) continue;
+            const double *n0 = c->n0 + 3 * i, *q0 = v + 3 * t[0];
+            double off[3] = {pw[0] - q0[0], pw[1] - q0[1], pw[2] - q0[2]};
+            if (!(fabs(dot3(off, n0)) > 1e-12 * c->size * sqrt(dot3(n0, n0)))) continue;
+            double s[3];
+            for (int j = 0; j < 3; j++) {
+                double a0 = v[3 * (t[0] == u ? w : t[0]) + j], a1 = v[3 * (t[1] == u ? w : t[1]) + j];
+                double a2 = v[3 * (t[2] == u ? w : t[2]) + j];
+                s[j] = (a0 + a1 + a2) / 3.0;
+            }
+            double d = point_triangle(s, v + 3 * t[0], v + 3 * t[1], v + 3 * t[2]);
+            if (d > limit) {
+                for (i64 g = 0; g < m; g++) {
+                    const i64 *o = c->faces + 3 * c->fan[g];
+                    double e = point_triangle(s, v + 3 * o[0], v + 3 * o[1], v + 3 * o[2]);
+                    if (g == 0 || e < d) d = e;
+                }
+            }
+            if (d > near) near = d;
+        }
+    }
+    if (x >= 0) {
+        double e = segment(pu0, pw, v + 3 * x);
+        if (e > near) near = e;
+    }
+    return near;
+}
+
+/* u's cheapest allowed collapse: its cost (INFINITY: none; NAN: out of memory) and target in *best_w */
+static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
+    *best_w = -1;
+    if (!c->removable[u] || c->frozen[u]) return INFINITY;
+    i64 m = gather(c, u, 0);
+    if (m <= 0) return INFINITY;
+    if (grow(c, m, 2 * m + 2)) return NAN;
+    i64 k = neighbours(c, u, c->fan, m, 0);
+    int open = 0, bad = 0;
+    i64 x_sum = 0;
+    for (i64 i = 0; i < k; i++) {
+        if (c->cnt[i] == 1) {
+            open++;
+            x_sum += c->nb[i];
+        }
+        if (c->cnt[i] > 2) bad = 1;
+    }
+    if (bad || !((open == 0 && m == k) || (open == 2 && m == k - 1))) return INFINITY;
+    int border = open > 0;
+    if (!border && m == 3) return INFINITY;
+    double fan_err = 0.0;
+    int flat = c->member[3 * u] >= 0;
+    for (i64 i = 0; i < m; i++) {
+        const i64 *t = c->faces + 3 * c->fan[i];
+        const double *p0 = c->v + 3 * t[0], *p1 = c->v + 3 * t[1], *p2 = c->v + 3 * t[2];
+        double *n0 = c->n0 + 3 * i;
+        cross3(p1, p2, p0, n0);
+        c->l0[i] = sqrt(dot3(n0, n0));
+        c->a0[i] = corner_max_cot(p0, p1, p2, c->l0[i]);
+        for (int j = 0; j < 3; j++)
+            if (c->err[t[j]] > fan_err) fan_err = c->err[t[j]];
+        if (flat && !face_on_plane(c, t)) flat = 0;
+    }
+    double best = INFINITY, best_len = 0.0, best_cost = INFINITY;
+    i64 best_rank = 0;
+    for (i64 i = 0; i < k; i++) {
+        i64 w = c->nb[i];
+        if (c->frozen[w] || (restrict_to > 0 && c->in_fan[w] != c->tick)) continue;
+        if (border && c->cnt[i] != 1) continue;
+        if (!subset(c->member + 3 * u, c->member + 3 * w)) continue;
+        /* the new edges at w go to u's other neighbours (each lies on a face that stays): none over the cap */
+        const double *pw = c->v + 3 * w;
+        double longest2 = 0.0;
+        for (i64 j = 0; j < k; j++) {
+            if (j == i) continue;
+            const double *px = c->v + 3 * c->nb[j];
+            double d[3] = {px[0] - pw[0], px[1] - pw[1], px[2] - pw[2]};
+            double d2 = dot3(d, d);
+            if (d2 > longest2) longest2 = d2;
+        }
+        if (sqrt(longest2) > c->cap[u]) continue;
+        i64 mw = gather(c, w, 1);
+        if (mw < 0) return NAN;
+        if (grow(c, 0, 2 * mw + 2)) return NAN;
+        i64 kw = neighbours(c, w, c->fan2, mw, 1);
+        int w_bad = 0, w_open = 0;
+        for (i64 q = 0; q < kw; q++) {
+            if (c->cnt2[q] > 2) w_bad = 1;
+            if (c->cnt2[q] == 1) w_open = 1;
+        }
+        if (w_bad) continue;
+        if (!border && w_open && c->cnt[i] != 2) continue;
+        /* link condition: u and w share exactly the neighbours opposite their common edge */
+        int common = 0;
+        for (i64 j = 0; j < k; j++)
+            if (j != i && c->mark[1][c->nb[j]] == c->token[1]) common++;
+        if (common != c->cnt[i]) continue;
+        i64 x = border ? x_sum - w : -1;
+        double absorbed = (flat && x < 0) ? 0.0 : fan_err;
+        if (!(absorbed <= c->tol)) continue;
+        double near = geometry(c, u, w, x, m, absorbed);
+        double cost = absorbed + near;
+        if (!(cost <= c->tol)) continue;
+        /* cheapest; ties: the shorter edge, then the target's rank (both rounded: rotation-stable) */
+        double q = nearbyint(cost / c->unit);
+        double len = nearbyint(dist_to(c->v + 3 * u, pw) / c->unit);
+        if (q < best || (q == best && (len < best_len || (len == best_len && c->rank[w] < best_rank)))) {
+            best = q;
+            best_cost = cost;
+            best_len = len;
+            best_rank = c->rank[w];
+            *best_w = w;
+        }
+    }
+    return best_cost;
+}
+
+/* add y to the touched vertices of this collapse, once */
+static int touch(Ctx *c, i64 y) {
+    if (c->stamp[y] == c->tick) return 0;
+    c->stamp[y] = c->tick;
+    if (c->n_touched >= c->cap_touched) {
+        i64 k = c->cap_touched ? 2 * c->cap_touched : 256;
+        i64 *a = realloc(c->touched, (size_t)k * sizeof(i64));
+        if (!a) return -1;
+        c->touched = a;
+        c->cap_touched = k;
+    }
+    c->touched[c->n_touched++] = y;
+    return 0;
+}
+
+/* evaluate u and queue its cheapest collapse; with restrict_to > 0 only its candidates into the first
+ * restrict_to touched vertices, kept where they are cheaper than the one u has */
+static int push(Ctx *c, Heap *h, i64 u, i64 restrict_to) {
+    i64 w;
+    double q = evaluate(c, u, &w, restrict_to);
+    if (q != q) return -1;
+    if (restrict_to > 0) {
+        if (w < 0 || (c->target[u] >= 0 && !(q < c->cost[u]))) return 0;
+    } else {
+        c->dirty[u] = 0;
+    }
+    c->version[u]++;
+    c->target[u] = w;
+    c->cost[u] = q;
+    if (w < 0) return 0;
+    Entry e = {nearbyint(q / c->unit), c->rank[u], u, c->version[u]};
+    return heap_push(h, e);
+}
+
+/* Returns the number of collapses made, -1 when out of memory.  Arrays are changed in place: faces (nf, 3),
+ * alive (nf), source (nf, -1 for changed faces), removable (n), err (n). */
+i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const double *cap, const i64 *member,
+                     const i64 *rank, const uint8_t *frozen, i64 *faces, i64 *source, uint8_t *alive,
+                     uint8_t *removable, double *err, double tol, double max_turn_deg, double min_angle_deg,
+                     double size) {
+    Ctx c;
+    memset(&c, 0, sizeof c);
+    c.n = n;
+    c.nf = nf;
+    c.v = v;
+    c.origin = origin;
+    c.cap = cap;
+    c.member = member;
+    c.rank = rank;
+    c.frozen = frozen;
+    c.faces = faces;
+    c.source = source;
+    c.alive = alive;
+    c.removable = removable;
+    c.err = err;
+    c.tol = tol;
+    c.cos_turn = cos(max_turn_deg * PI / 180.0);
+    c.min_cot = 1.0 / tan(min_angle_deg * PI / 180.0);
+    c.size = size;
+    c.tiny = 1e-14 * size * size;
+    c.unit = 1e-9 * size;
+    i64 made = -1;
+    Heap h = {0, 0, 0};
+    size_t nn = (size_t)(n > 0 ? n : 1);
+    c.cost = malloc(nn * sizeof(double));
+    c.target = malloc(nn * sizeof(i64));
+    c.head = malloc(nn * sizeof(i64));
+    c.next = malloc((size_t)(nf > 0 ? 3 * nf : 1) * sizeof(i64));
+    c.stamp = calloc(nn, sizeof(i64));
+    c.in_fan = calloc(nn, sizeof(i64));
+    c.version = calloc(nn, sizeof(i64));
+    c.dirty = calloc(nn, 1);
+    for (int j = 0; j < 2; j++) {
+        c.mark[j] = calloc(nn, sizeof(i64));
+        c.slot[j] = malloc(nn * sizeof(int));
+        if (!c.mark[j] || !c.slot[j]) goto done;
+    }
+    if (!c.cost || !c.target || !c.head || !c.next || !c.stamp || !c.in_fan || !c.version || !c.dirty ||
+        grow(&c, 64, 64))
+        goto done;
+    for (i64 i = 0; i < n; i++) c.head[i] = -1;
+    for (i64 k = 3 * nf - 1; k >= 0; k--) {
+        if (!alive[k / 3]) continue;
+        i64 y = faces[k];
+        c.next[k] = c.head[y];
+        c.head[y] = k;
+    }
+    for (i64 u = 0; u < n; u++) {
+        c.cost[u] = INFINITY;
+        c.target[u] = -1;
+    }
+    for (i64 u = 0; u < n; u++)
+        if (removable[u] && !frozen[u] && push(&c, &h, u, 0)) goto oom;
+    made = 0;
+    while (h.size) {
+        Entry e = heap_pop(&h);
+        i64 u = e.u;
+        if (e.ver != c.version[u] || !removable[u] || c.target[u] < 0) continue;
+        if (c.dirty[u]) { /* its neighbourhood changed since: evaluate it again before taking it */
+            if (push(&c, &h, u, 0)) goto oom;
+            continue;
+        }
+        i64 w = c.target[u], nc, nt;
+        double cu = c.cost[u];
+        i64 m = gather(&c, u, 0);
+        if (m < 0) goto oom;
+        /* the vertices of u's fan (their faces change) absorb the collapse's error */
+        c.tick++;
+        c.n_touched = 0;
+        for (i64 i = 0; i < m; i++) {
+            const i64 *t = faces + 3 * c.fan[i];
+            for (int j = 0; j < 3; j++) {
+                if (err[t[j]] < cu) err[t[j]] = cu;
+                if (touch(&c, t[j])) goto oom;
+            }
+        }
+        nc = c.n_touched;
+        for (i64 i = 0; i < nc; i++) c.in_fan[c.touched[i]] = c.tick;
+        for (i64 i = 0; i < m; i++) {
+            i64 f = c.fan[i], *t = faces + 3 * f;
+            source[f] = -1;
+            if (t[0] == w || t[1] == w || t[2] == w) {
+                alive[f] = 0;
+                continue;
+            }
+            for (int j = 0; j < 3; j++)
+                if (t[j] == u) t[j] = w;
+        }
+        /* u's corners go to w's list (the dead ones are dropped when next walked) */
+        if (c.head[u] >= 0) {
+            i64 k = c.head[u];
+            while (c.next[k] >= 0) k = c.next[k];
+            c.next[k] = c.head[w];
+            c.head[w] = c.head[u];
+            c.head[u] = -1;
+        }
+        removable[u] = 0;
+        c.version[u]++;
+        made++;
+        /* the ring around them: their candidates into the fan's vertices may change */
+        for (i64 i = 0; i < nc; i++) {
+            i64 y = c.touched[i];
+            if (y == u) continue;
+            i64 my = gather(&c, y, 1);
+            if (my < 0) goto oom;
+            for (i64 g = 0; g < my; g++)
+                for (int j = 0; j < 3; j++)
+                    if (touch(&c, faces[3 * c.fan2[g] + j])) goto oom;
+        }
+        nt = c.n_touched;
+        for (i64 i = 0; i < nt; i++) {
+            i64 y = c.touched[i];
+            if (y == u || !removable[y] || frozen[y]) continue;
+            if (i < nc) {
+                if (push(&c, &h, y, 0)) goto oom;
+                continue;
+            }
+            /* outside the fan: the geometry of y's other candidates is as it was, only the error they
+             * absorbed may have grown (their cost can only rise), so only the candidates into the fan are
+             * evaluated now; a vertex with a candidate before is evaluated in full when it comes up */
+            if (c.target[y] >= 0) c.dirty[y] = 1;
+            if (push(&c, &h, y, nc)) goto oom;
+        }
+    }
+    goto done;
+oom:
+    made = -1;
+done:
+    free(h.a);
+    free(c.cost);
+    free(c.target);
+    free(c.head);
+    free(c.next);
+    free(c.stamp);
+    free(c.in_fan);
+    free(c.version);
+    free(c.dirty);
+    for (int j = 0; j < 2; j++) {
+        free(c.mark[j]);
+        free(c.slot[j]);
+    }
+    free(c.touched);
+    free(c.fan);
+    free(c.fan2);
+    free(c.nb);
+    free(c.nb2);
+    free(c.cnt);
+    free(c.cnt2);
+    free(c.n0);
+    free(c.l0);
+    free(c.a0);
+    return made;
+}

@@ -152,7 +152,7 @@ def grid_in_rectangle(rect: np.ndarray, spacing: float) -> np.ndarray:
 _SMALL_SEGMENTS = 48  # up to this many segments, all pairs are tested at once instead of through a tree
 # graded cells stop at this many δ: a boundary's voxel-sized steps get points about their size away,
 # not a cascade of cells down to half a voxel (more vertices for no better angles past ~10 degrees)
-_MIN_CELL = 2.0
+MIN_CELL = 2.0
 
 
 def _intersecting_pairs(xy: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -366,7 +366,7 @@ def _fill_loops(xy, sizes, bids, voxel_size, *, spacing, spacing_factor, grid_ce
     if spacing is None:
         spacing = auto_grid_spacing(area2d, voxel_size, spacing_factor=spacing_factor, grid_cells=grid_cells)
     filled = triangulate_polygon(
-        xy, seg, poly, spacing=spacing, margin=margin, grading=grading, min_cell=_MIN_CELL * voxel_size
+        xy, seg, poly, spacing=spacing, margin=margin, grading=grading, min_cell=MIN_CELL * voxel_size
     )
     if isinstance(filled, PatchProblem):
         return PatchProblem(filled.reason, bids[filled.bad_vertex_ids])

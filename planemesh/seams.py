@@ -22,7 +22,7 @@ from .regions import (
     split_by_label,
     split_patches,
 )
-from .retriangulate import retriangulate_patch
+from .retriangulate import MIN_CELL, retriangulate_patch
 from .stitch import StitchedMesh, stitch_patches
 from .topology import build_topology
 
@@ -63,14 +63,29 @@ def merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delt
 
 
 def _retriangulate(
-    v, topo, face_ids, labels, planes: PlaneSet, delta: float, spacing, *, skip_flat=False, workers=1, **kw
+    v,
+    topo,
+    face_ids,
+    labels,
+    planes: PlaneSet,
+    delta: float,
+    spacing,
+    *,
+    skip_flat=False,
+    keep_small=0.0,
+    workers=1,
+    **kw,
 ):
     """Re-triangulate each component of ``face_ids`` (labelled with their plane) from its boundary
     loops, with ``spacing(k)`` grid points (:func:`retriangulate_patch`, ``kw`` passed on; see
     :func:`_component`), in ``workers`` forked processes where there are several components; the
     results come in the components' order whatever the number of workers.  ``skip_flat``: parts
-    without interior vertices are left as they are."""
+    without interior vertices are left as they are; ``keep_small``: so are components without one
+    whose edges are all shorter than this (:func:`_small_and_flat`)."""
     comps = split_by_label(topo, face_ids, labels)
+    if keep_small > 0 and comps:
+        small = _small_and_flat(v, topo, comps, keep_small)
+        comps = [c for c, s in zip(comps, small) if not s]
     jobs = [(k, comp, float(spacing(k))) for k, comp in comps]
     shared = (v, topo, planes, delta, skip_flat, kw)
     if workers > 1 and len(jobs) > 1 and fork_available():
@@ -78,6 +93,31 @@ def _retriangulate(
     else:
         found = [_component(*shared, job) for job in jobs]
     return [r for part in found for r in part]
+
+
+def _small_and_flat(v, topo, comps, longest: float) -> np.ndarray:
+    """(C,) components of ``comps`` without an interior vertex whose edges are all shorter than ``longest``
+    (the graded cells' smallest size): every point inside lies within ``longest / sqrt(3)`` of a corner,
+    so a point placed there could only be a lone cell's centre, splitting good triangles into more of
+    them.  Such a component keeps its faces, and the Delaunay flips after the re-grading give it the
+    triangulation its boundary would get; on a room these are thousands of strips along the creases,
+    most of the re-grading's time."""
+    sizes = np.array([len(c) for _, c in comps])
+    owner = np.repeat(np.arange(len(comps)), sizes)
+    fids = np.concatenate([c for _, c in comps])
+    n_e = np.int64(len(topo.edges))
+    fe = topo.face_edges[fids]
+    key, count = np.unique((owner[:, None] * n_e + fe).ravel(), return_counts=True)
+    e = key % n_e
+    ends = topo.edges[e[count == 1]]
+    n_v = np.int64(topo.n_vertices)
+    on_border = np.unique((key[count == 1] // n_e)[:, None] * n_v + ends)
+    used = np.unique(owner[:, None] * n_v + topo.faces[fids])
+    interior = np.bincount(used[~np.isin(used, on_border)] // n_v, minlength=len(comps)) > 0
+    d = v[topo.edges[e, 0]] - v[topo.edges[e, 1]]
+    long = np.zeros(len(comps))
+    np.maximum.at(long, key // n_e, np.sqrt(np.einsum("ij,ij->i", d, d)))
+    return ~interior & (long < longest)
 
 
 def _component_job(job):
@@ -156,7 +196,17 @@ def regrade_planes(
     topo = build_topology(len(v), f)
     on = np.flatnonzero(lab >= 0)
     results = _retriangulate(
-        v, topo, on, lab[on], planes, delta, lambda k: float(spacing[k]), workers=workers, margin=margin, grading=rate
+        v,
+        topo,
+        on,
+        lab[on],
+        planes,
+        delta,
+        lambda k: float(spacing[k]),
+        keep_small=MIN_CELL * delta,
+        workers=workers,
+        margin=margin,
+        grading=rate,
     )
     out = _restitch(stitched, attr, results)
     return out if out else (stitched, attr)

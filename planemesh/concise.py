@@ -11,8 +11,8 @@ on the stitched mesh, after the seams of one plane are merged:
    stays).  A collapse is taken when it flips no face (normals turn less than ``max_turn_deg``),
    makes no sliver worse than the fan had (``min_angle_deg``), keeps the link condition (no
    non-manifold edge, no pinch), moves an open border only along itself, makes no edge longer
-   than the grid spacing of the planes around it, and keeps a bound on the distance to the input
-   both ways (the removed vertex's distance to the new fan, the new faces' centroids' distance to
+   than the grid spacing of the planes around it, and keeps a bound on the distance to the refined
+   surface (before the thinning) both ways (the removed vertex's distance to the new fan, the new faces' centroids' distance to
    the old fan, and a border's new edge's distance to the removed vertex, plus what the fan had
    already absorbed) within ``tolerance``; a collapse that moves no surface (every face around the
    vertex on one of its planes) is not charged what its fan absorbed.  Ties of cost go by the
@@ -126,8 +126,8 @@ class _Region:
     frozen: np.ndarray  # (N,) bool: touches faces outside the region
     member: np.ndarray  # (N, 3)
     cap: np.ndarray  # (N,) longest edge a collapse of the vertex may make
-    err: np.ndarray  # (N,) bound on the distance to the input absorbed around the vertex
-    origin: np.ndarray  # (N, 3) where each vertex was in the input (removed ones are measured from there)
+    err: np.ndarray  # (N,) bound on the distance to the refined surface absorbed around the vertex
+    origin: np.ndarray  # (N, 3) where each vertex was before the thinning (removed ones are measured from there)
     rank: np.ndarray  # (N,) order of the vertices by position (ties between collapses go by it, not by id)
     dirty: np.ndarray = None  # (N,) bool: vertices whose candidates must be evaluated again
     best_w: np.ndarray = None  # (N,) each vertex's cheapest collapse target ...
@@ -203,7 +203,7 @@ def _candidates(v, reg: _Region, topo):
 
 def _evaluate(v, faces, reg: _Region, u, w, x, opts: ConciseOptions, ring, scale: float):
     """Cost of each candidate collapse (inf where it is not allowed): the error its fan absorbed
-    already plus its distance to the input (:func:`_geometry`).  ``ring``:
+    already plus its distance to the refined surface (:func:`_geometry`).  ``ring``:
     :func:`~planemesh.topology.vertex_faces` of ``faces``; ``scale``: the size of their vertices.  The
     geometric part of a collapse is kept in ``reg`` and computed again only once the faces around its
     vertex change: the absorbed error of its fan can grow meanwhile (a neighbour's collapse), its
@@ -257,7 +257,7 @@ def _flat(faces, member, n: int) -> np.ndarray:
 
 
 def _geometry(v, faces, old, reg: _Region, uwx, absorbed, opts: ConciseOptions, ring, scale: float):
-    """The distance of each collapse's removed vertex (its input position) to its new fan, or inf
+    """The distance of each collapse's removed vertex (where it was before the thinning) to its new fan, or inf
     where the collapse flips or degenerates a face, makes a sliver worse than the fan had (or than
     ``min_angle_deg``), an edge longer than the cap, or would pass the tolerance with ``absorbed``.
     ``old``: the normals, their lengths and the smallest angles of ``faces``; ``uwx``: the collapses
@@ -301,7 +301,7 @@ def _geometry(v, faces, old, reg: _Region, uwx, absorbed, opts: ConciseOptions, 
     new_min = corner_min_angles(corners[0][rows], corners[1][rows], corners[2][rows], n1[rows])
     new_min = group_reduce(np.minimum, new_min, owner[rows], m, 180.0)
     bad |= new_min < np.minimum(opts.min_angle_deg, old_min)
-    # the distance of the removed vertex's input position to its new fan, for what is left
+    # the distance of the removed vertex's place before the thinning to its new fan, for what is left
     rows = rows[~bad[owner[rows]]]
     dist = point_triangle_distance(reg.origin[u[owner[rows]]], corners[0][rows], corners[1][rows], corners[2][rows])
     near = group_reduce(np.minimum, dist, owner[rows], m, np.inf)
@@ -413,9 +413,11 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     return int(u.size)
 
 
-def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOptions, input_vertices=None):
+def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOptions):
     """Thin the seams of a stitched refinement (see the module docstring).  A removed vertex is
-    measured from its place in ``input_vertices`` (default: where it is now).
+    measured from where the refinement put it, not from its input position: the thinning's bound comes
+    on top of the refinement's own distance to the input (a plane vertex projected from a noisy input
+    would otherwise be stuck wherever its projection passed the tolerance, with needles around it).
 
     Returns ``(stitched, attribute_source, vertices removed, vertices moved onto creases)``.
     """
@@ -443,7 +445,7 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
     in_region = grow_rings(topo.adjacency, zone, 2)[f].any(axis=1)
     frozen = np.zeros(len(v), dtype=bool)
     frozen[f[~in_region].ravel()] = True
-    origin = v.copy() if input_vertices is None else _origin(v, stitched.vertex_source, input_vertices)
+    origin = v.copy()  # the crease snap moves vertices: the collapses after it are measured from before
     reg = _Region(
         faces=f[in_region].copy(),
         source=stitched.face_source[in_region].copy(),
@@ -502,13 +504,6 @@ def _position_rank(p) -> np.ndarray:
     rank = np.empty(len(p), dtype=np.int64)
     rank[order] = np.arange(len(p))
     return rank
-
-
-def _origin(v, source, input_vertices):
-    out = v.copy()
-    has = source >= 0
-    out[has] = input_vertices[source[has]]
-    return out
 
 
 def _labels(vp, member):

@@ -135,11 +135,12 @@ class RefineConfig:
         (:mod:`planemesh.concise`): vertices of plane borders, creases and the band of unassigned
         vertices next to a plane are removed by collapses into a neighbour (nothing moves, planar
         vertices stay on their planes, a crease vertex only slides along its line), each within
-        ``seam_tolerance_factor * δ`` of the input, and the rows of two planes that meet go onto
+        ``seam_tolerance_factor * δ`` of the refined surface, and the rows of two planes that meet go onto
         their intersection line.  False: every border vertex stays (``--keep-borders``; ``--keep-seams``
         keeps the seams within one plane too).
     seam_tolerance_factor : float
-        Bound on the distance to the input of what the seam thinning changes, in δ.
+        Bound on how far the seam thinning moves the refined surface, in δ (measured from where the
+        refinement put each vertex: on top of the refinement's own distance to the input).
     snap_leftovers : bool
         Assigned vertices that no refined patch took (patches skipped, faces shed by
         repairs) are moved onto their plane in place where that flips or collapses

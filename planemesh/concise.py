@@ -71,6 +71,7 @@ class ConciseOptions:
     min_angle_deg: float = 8.0
     max_rounds: int = 60
     snap_creases: bool = True
+    max_fan: int = 512  # a vertex with more faces neither goes nor takes a collapse (a hostile hub)
 
 
 def _reach(vertices, topology, vertex_plane, n_planes: int, rings: int):
@@ -159,9 +160,10 @@ class _Region:
         self.stale[faces[moved[faces].any(axis=1)].ravel()] = True
 
 
-def _candidates(v, reg: _Region, topo):
+def _candidates(v, reg: _Region, topo, max_fan: int):
     """Directed edges (u, w) a collapse u -> w may take, by topology and planes alone, and for a
-    border vertex u its other neighbour along the border (-1 for an inner one)."""
+    border vertex u its other neighbour along the border (-1 for an inner one).  A vertex of more than
+    ``max_fan`` faces is neither."""
     n = len(v)
     e, cnt = topo.edges, topo.edge_face_count
     n_nb = np.diff(topo.adjacency.indptr)
@@ -169,6 +171,7 @@ def _candidates(v, reg: _Region, topo):
     bad = np.zeros(n, dtype=bool)
     bad[e[cnt > 2].ravel()] = True
     deg = topo.vertex_face_count
+    bad |= deg > max_fan
     # one disk or one half-disk around the vertex
     manifold = ~bad & ((open_count == 0) & (deg == n_nb) | (open_count == 2) & (deg == n_nb - 1))
     ok_u = reg.removable & reg.dirty & manifold & ~reg.frozen & (deg > 0)
@@ -346,6 +349,17 @@ def _independent(adj, u, cost, tolerance: float, rank):
     return chosen
 
 
+def _without_hubs(topo, max_fan: int):
+    """The adjacency without the vertices of more than ``max_fan`` faces: they take no collapse, so two
+    collapses whose fans meet only there are independent (a hub's rim thins in rounds, not one by one)."""
+    hub = topo.vertex_face_count > max_fan
+    if not hub.any():
+        return topo.adjacency
+    adj = topo.adjacency.tocoo()
+    keep = ~hub[adj.row] & ~hub[adj.col]
+    return sp.csr_matrix((adj.data[keep], (adj.row[keep], adj.col[keep])), shape=adj.shape)
+
+
 def _extent(v, faces) -> float:
     """The largest side of the bounding box of the vertices of ``faces`` (1 without faces)."""
     if not faces.size:
@@ -366,7 +380,7 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     live = live[faces_near(reg.faces[live], reg.dirty | np.isfinite(reg.best_cost), rings=2)]
     faces = reg.faces[live]
     topo = build_topology(n, faces)
-    u, w, x = _candidates(v, reg, topo)
+    u, w, x = _candidates(v, reg, topo, opts.max_fan)
     reg.best_cost[reg.dirty] = np.inf
     ring = vertex_faces(n, faces)
     if u.size:
@@ -387,7 +401,7 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     if u.size == 0:
         return 0
     w, cost = reg.best_w[u], reg.best_cost[u]
-    sel = _independent(topo.adjacency, u, cost, opts.tolerance, reg.rank)
+    sel = _independent(_without_hubs(topo, opts.max_fan), u, cost, opts.tolerance, reg.rank)
     u, w, cost = u[sel], w[sel], cost[sel]
     target = np.full(n, -1, dtype=np.int64)
     target[u] = w
@@ -522,7 +536,7 @@ def _rounds(v, reg: _Region, opts: ConciseOptions) -> int:
         as_u8 = [np.ascontiguousarray(a).view(np.uint8) for a in (reg.frozen, reg.alive, reg.removable)]
         made = kernel(len(v), len(reg.faces), v, reg.origin, reg.cap, reg.member, reg.rank, as_u8[0], reg.faces,
                       reg.source, as_u8[1], as_u8[2], reg.err, opts.tolerance, opts.max_turn_deg,
-                      opts.min_angle_deg, reg.size)  # fmt: skip
+                      opts.min_angle_deg, reg.size, opts.max_fan)  # fmt: skip
         if made < 0:
             raise MemoryError("concise seams: out of memory in the collapse kernel")
         return int(made)

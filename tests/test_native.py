@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 from checks import check_refinement
 
-from planemesh import RefineConfig, refine
+from planemesh import Plane, PlaneSet, RefineConfig, StitchedMesh, refine
+from planemesh.concise import ConciseOptions, concise_seams
+from planemesh.drift import PlaneSurfaces
 from planemesh.native import collapse_kernel
 from planemesh.synth import room_scene, scene_planes
-from planemesh.testing import hausdorff_distance
+from planemesh.testing import hausdorff_distance, orientation_conflicts
 
 HAS_CC = any(shutil.which(c) for c in (os.environ.get("CC") or "cc", "cc", "gcc"))
 
@@ -91,3 +93,28 @@ def test_a_failed_build_falls_back_to_numpy(tmp_path, monkeypatch, small_scene):
     res = refine((small_scene.vertices, small_scene.faces), scene_planes(small_scene), config=RefineConfig())
     check_refinement(small_scene.vertices, small_scene.faces, scene_planes(small_scene), res)
     assert res.seam_vertices_removed > 0
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_a_hub_of_thousands_of_faces_stays_and_its_rim_thins(native, monkeypatch):
+    # a disk fanned from one hub just above the floor (3,000 faces) whose rim lies on the floor: the rim
+    # is an open border on the plane and thins along itself; the hub is neither removed nor walked
+    monkeypatch.setenv("PLANEMESH_NATIVE", "1" if native else "0")
+    n_rim = 3000
+    t = np.linspace(0, 2 * np.pi, n_rim, endpoint=False)
+    v = np.r_[[[0.0, 0.0, 0.004]], np.c_[0.1 * np.cos(t), 0.1 * np.sin(t), np.zeros(n_rim)]]
+    rim = 1 + np.arange(n_rim)
+    f = np.c_[np.zeros(n_rim, dtype=np.int64), rim, np.roll(rim, -1)]
+    vp = np.r_[-1, np.zeros(n_rim, dtype=np.int64)]
+    stitched = StitchedMesh(v, f, np.arange(n_rim), np.arange(n_rim + 1), vp)
+    eq = np.array([[0.0, 0.0, 1.0, 0.0]])
+    opts = ConciseOptions(tolerance=0.01, spacing=np.array([0.1]), band=np.array([0.015]))
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)])
+    out, attr, removed, _ = concise_seams(
+        stitched, np.arange(n_rim + 1), planes, PlaneSurfaces(eq, np.array([0.015]), [None]), opts
+    )
+    assert 0 in out.vertex_source  # the hub
+    assert removed > 0.8 * n_rim and len(out.faces) == len(out.vertices) - 1
+    e = np.linalg.norm(out.vertices[out.faces[:, 1]] - out.vertices[out.faces[:, 2]], axis=1)
+    assert e.max() <= 1.5 * 0.1 + 1e-12  # the rim's new edges within the cap
+    assert orientation_conflicts(len(out.vertices), out.faces) == 0

@@ -124,5 +124,5 @@ def collapse_kernel():
         f64, i64, u8 = _arg(np.float64), _arg(np.int64), _arg(np.uint8)
         fn.restype = ctypes.c_int64
         fn.argtypes = [ctypes.c_int64, ctypes.c_int64, f64, f64, f64, i64, i64, u8, i64, i64, u8, u8, f64]
-        fn.argtypes += [ctypes.c_double] * 4
+        fn.argtypes += [ctypes.c_double] * 4 + [ctypes.c_int64]
     return fn

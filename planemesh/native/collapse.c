@@ -16,6 +16,7 @@
 
 typedef int64_t i64;
 
+
 static const double PI = 3.14159265358979323846;
 
 typedef struct {
@@ -35,6 +36,10 @@ typedef struct {
     double *n0, *l0, *a0; /* a0: cotangents of the smallest angles */
     i64 cap_fan, cap_nb;
     i64 *stamp, tick, *version;
+    i64 *deg; /* live faces around each vertex (its list also holds dead corners until walked) */
+    /* a vertex with more faces is neither removed nor a target, and its ring is not walked after a collapse
+     * next to it: a hub of a million faces must not make every collapse around it cost a million */
+    i64 max_fan;
     /* per vertex: its queued collapse, whether it must be evaluated again first, whether it is in the
      * fan of the last collapse (in_fan == tick) */
     i64 *target, *in_fan;
@@ -343,6 +348,7 @@ static double geometry(Ctx *c, i64 u, i64 w, i64 x, i64 m, double absorbed) {
 static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
     *best_w = -1;
     if (!c->removable[u] || c->frozen[u]) return INFINITY;
+    if (c->deg[u] > c->max_fan) return INFINITY;
     i64 m = gather(c, u, 0);
     if (m <= 0) return INFINITY;
     if (grow(c, m, 2 * m + 2)) return NAN;
@@ -390,6 +396,7 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
             if (d2 > longest2) longest2 = d2;
         }
         if (sqrt(longest2) > c->cap[u]) continue;
+        if (c->deg[w] > c->max_fan) continue;
         i64 mw = gather(c, w, 1);
         if (mw < 0) return NAN;
         if (grow(c, 0, 2 * mw + 2)) return NAN;
@@ -465,7 +472,7 @@ static int push(Ctx *c, Heap *h, i64 u, i64 restrict_to) {
 i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const double *cap, const i64 *member,
                      const i64 *rank, const uint8_t *frozen, i64 *faces, i64 *source, uint8_t *alive,
                      uint8_t *removable, double *err, double tol, double max_turn_deg, double min_angle_deg,
-                     double size) {
+                     double size, i64 max_fan) {
     Ctx c;
     memset(&c, 0, sizeof c);
     c.n = n;
@@ -485,6 +492,7 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.cos_turn = cos(max_turn_deg * PI / 180.0);
     c.min_cot = 1.0 / tan(min_angle_deg * PI / 180.0);
     c.size = size;
+    c.max_fan = max_fan;
     c.tiny = 1e-14 * size * size;
     c.unit = 1e-9 * size;
     i64 made = -1;
@@ -497,19 +505,21 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.stamp = calloc(nn, sizeof(i64));
     c.in_fan = calloc(nn, sizeof(i64));
     c.version = calloc(nn, sizeof(i64));
+    c.deg = calloc(nn, sizeof(i64));
     c.dirty = calloc(nn, 1);
     for (int j = 0; j < 2; j++) {
         c.mark[j] = calloc(nn, sizeof(i64));
         c.slot[j] = malloc(nn * sizeof(int));
         if (!c.mark[j] || !c.slot[j]) goto done;
     }
-    if (!c.cost || !c.target || !c.head || !c.next || !c.stamp || !c.in_fan || !c.version || !c.dirty ||
+    if (!c.cost || !c.target || !c.head || !c.next || !c.stamp || !c.in_fan || !c.version || !c.deg || !c.dirty ||
         grow(&c, 64, 64))
         goto done;
     for (i64 i = 0; i < n; i++) c.head[i] = -1;
     for (i64 k = 3 * nf - 1; k >= 0; k--) {
         if (!alive[k / 3]) continue;
         i64 y = faces[k];
+        c.deg[y]++;
         c.next[k] = c.head[y];
         c.head[y] = k;
     }
@@ -549,10 +559,12 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
             source[f] = -1;
             if (t[0] == w || t[1] == w || t[2] == w) {
                 alive[f] = 0;
+                for (int j = 0; j < 3; j++) c.deg[t[j]]--;
                 continue;
             }
             for (int j = 0; j < 3; j++)
                 if (t[j] == u) t[j] = w;
+            c.deg[w]++;
         }
         /* u's corners go to w's list (the dead ones are dropped when next walked) */
         if (c.head[u] >= 0) {
@@ -563,12 +575,13 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
             c.head[u] = -1;
         }
         removable[u] = 0;
+        c.deg[u] = 0;
         c.version[u]++;
         made++;
         /* the ring around them: their candidates into the fan's vertices may change */
         for (i64 i = 0; i < nc; i++) {
             i64 y = c.touched[i];
-            if (y == u) continue;
+            if (y == u || c.deg[y] > c.max_fan) continue; /* a hub's neighbours keep their fans (see max_fan) */
             i64 my = gather(&c, y, 1);
             if (my < 0) goto oom;
             for (i64 g = 0; g < my; g++)
@@ -602,6 +615,7 @@ done:
     free(c.stamp);
     free(c.in_fan);
     free(c.version);
+    free(c.deg);
     free(c.dirty);
     for (int j = 0; j < 2; j++) {
         free(c.mark[j]);

@@ -12,7 +12,7 @@ import multiprocessing
 import os
 import signal
 
-__all__ = ["fork_available", "open_pool", "state", "fork_map", "cores", "capped_workers"]
+__all__ = ["fork_available", "open_pool", "state", "fork_map", "cost_batches", "cores", "capped_workers"]
 
 _STATE = None  # what a forked worker inherits
 
@@ -62,16 +62,42 @@ def open_pool(workers: int, shared):
             signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
+def cost_batches(order: list[int], costs: list, per_batch: float, items_per_batch: int = 64) -> list[list[int]]:
+    """Consecutive runs of ``order`` (costliest first) of about ``per_batch`` cost or ``items_per_batch``
+    items each: costly items go alone, cheap ones travel together, so the per-message cost of the pool
+    does not dwarf a small item's work."""
+    out, cur, total = [], [], 0.0
+    for i in order:
+        cur.append(i)
+        total += costs[i]
+        if total >= per_batch or len(cur) >= items_per_batch:
+            out.append(cur)
+            cur, total = [], 0.0
+    if cur:
+        out.append(cur)
+    return out
+
+
+def _run_batch(job):
+    fn, items = job
+    return [fn(item) for item in items]
+
+
 def fork_map(fn, items: list, workers: int, shared, cost: list | None = None) -> list:
     """``[fn(item) for item in items]`` in ``workers`` forked processes that read ``shared`` through
-    :func:`state`; the costliest items go first (``cost``, when given), the results come in item order.
-    ``fn`` must be a module-level function."""
-    order = sorted(range(len(items)), key=lambda i: -cost[i]) if cost is not None else list(range(len(items)))
-    pool = open_pool(min(workers, max(len(items), 1)), shared)
+    :func:`state`; the costliest items go first (``cost``, when given), the cheap ones in batches of about
+    a sixteenth of a worker's share (:func:`cost_batches`), the results come in item order.  ``fn`` must be
+    a module-level function."""
+    cost = list(cost) if cost is not None else [1.0] * len(items)
+    order = sorted(range(len(items)), key=lambda i: -cost[i])
+    batches = cost_batches(order, cost, sum(cost) / (16 * max(workers, 1)))
+    pool = open_pool(min(workers, max(len(batches), 1)), shared)
     try:
         out = [None] * len(items)
-        for i, res in zip(order, pool.imap(fn, [items[i] for i in order], chunksize=1)):
-            out[i] = res
+        jobs = [(fn, [items[i] for i in b]) for b in batches]
+        for idx, res in zip(batches, pool.imap(_run_batch, jobs, chunksize=1)):
+            for i, r in zip(idx, res):
+                out[i] = r
         pool.close()
         return out
     finally:

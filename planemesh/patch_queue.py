@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import PatchError
-from .forkpool import capped_workers, cores, fork_available, open_pool, state
+from .forkpool import capped_workers, cores, cost_batches, fork_available, open_pool, state
 from .regions import (
     PatchProblem,
     PatchTopology,
@@ -121,22 +121,6 @@ def _work(batch):
     return [runner.step(job) for job in batch]
 
 
-def _batches(order: list[int], sizes: list[int], faces_per_batch: int = 20_000, items_per_batch: int = 64):
-    """Consecutive runs of ``order`` (largest first) with about ``faces_per_batch`` faces or
-    ``items_per_batch`` items each: big patches go alone, small ones travel together, so the
-    per-message cost of the pool does not dwarf a small patch's work."""
-    out, cur, total = [], [], 0
-    for i in order:
-        cur.append(i)
-        total += sizes[i]
-        if total >= faces_per_batch or len(cur) >= items_per_batch:
-            out.append(cur)
-            cur, total = [], 0
-    if cur:
-        out.append(cur)
-    return out
-
-
 def default_workers(n_faces: int) -> int:
     """Processes for the patch queue: one per core (at most 8) on meshes of 1M faces or more, where
     fork exists (below that, forking costs more than it saves; measured in BENCHMARKS.md)."""
@@ -192,7 +176,7 @@ class PatchRunner:
             self._pool = open_pool(self.workers, self)
         # largest first, so one big patch does not finish alone at the end of a round
         order = sorted(range(len(jobs)), key=lambda i: -jobs[i].face_ids.size)
-        batches = _batches(order, [int(job.face_ids.size) for job in jobs])
+        batches = cost_batches(order, [int(job.face_ids.size) for job in jobs], 20_000)
         out = [None] * len(jobs)
         for idx, res in zip(batches, self._pool.imap(_work, [[jobs[i] for i in b] for b in batches], chunksize=1)):
             for i, r in zip(idx, res):

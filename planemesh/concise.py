@@ -427,11 +427,15 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     return int(u.size)
 
 
-def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOptions):
+def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOptions, input_vertices=None):
     """Thin the seams of a stitched refinement (see the module docstring).  A removed vertex is
-    measured from where the refinement put it, not from its input position: the thinning's bound comes
-    on top of the refinement's own distance to the input (a plane vertex projected from a noisy input
-    would otherwise be stuck wherever its projection passed the tolerance, with needles around it).
+    measured from where the refinement put it: the thinning's bound comes on top of the refinement's
+    own distance to the input (a plane vertex projected from a noisy input would otherwise be stuck
+    wherever its projection passed the tolerance, with needles around it).  Only within one ring of an
+    open border is a vertex measured from its place in ``input_vertices`` (where given): a scan's
+    ragged, noisy edge keeps its shape instead of being straightened into long thin ears between
+    the border's remaining vertices (the Kinect table: 5th percentile of the planes' smallest angles
+    9.2° -> 13.7°).
 
     Returns ``(stitched, attribute_source, vertices removed, vertices moved onto creases)``.
     """
@@ -460,6 +464,11 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
     frozen = np.zeros(len(v), dtype=bool)
     frozen[f[~in_region].ravel()] = True
     origin = v.copy()  # the crease snap moves vertices: the collapses after it are measured from before
+    if input_vertices is not None:
+        edge = np.zeros(len(v), dtype=bool)
+        edge[topo.edges[topo.edge_face_count == 1].ravel()] = True
+        edge = grow_rings(topo.adjacency, edge, 1) & (stitched.vertex_source >= 0)
+        origin[edge] = input_vertices[stitched.vertex_source[edge]]
     reg = _Region(
         faces=f[in_region].copy(),
         source=stitched.face_source[in_region].copy(),

@@ -166,16 +166,18 @@ def refine(
     if config.merge_seams:
         stitched, attr, n_seam = merge_seams(stitched, attr, planes, delta)
     if config.concise_seams:
-        stitched, attr, n_concise = _thin(stitched, attr, planes, assignment, results, delta, config, workers)
+        stitched, attr, n_concise = _thin(stitched, attr, planes, assignment, results, delta, vertices, config, workers)
         n_seam += n_concise
     return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0)
 
 
-def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, delta, config, workers):
+def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, delta, vertices, config, workers):
     """The seam thinning, the planes graded again from their thinned borders, the Delaunay flips:
     ``(stitched, attribute source, vertices removed)``."""
     opts = _concise_options(config, assignment, results, delta)
-    stitched, attr, n_concise, _ = concise_seams(stitched, attr, planes, assignment.surfaces, opts)
+    stitched, attr, n_concise, _ = concise_seams(
+        stitched, attr, planes, assignment.surfaces, opts, input_vertices=vertices
+    )
     if config.grid_grading > 0:
         stitched, attr = regrade_planes(
             stitched,

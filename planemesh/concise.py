@@ -12,7 +12,7 @@ on the stitched mesh, after the seams of one plane are merged:
    makes no sliver worse than the fan had (``min_angle_deg``), keeps the link condition (no
    non-manifold edge, no pinch), moves an open border only along itself, makes no edge longer
    than the grid spacing of the planes around it, and keeps a bound on the distance to the refined
-   surface (before the thinning) both ways (the removed vertex's distance to the new fan, the new faces' centroids' distance to
+   surface (before the thinning; within a ring of an open border, to the input) both ways (the removed vertex's distance to the new fan, the new faces' centroids' distance to
    the old fan, and a border's new edge's distance to the removed vertex, plus what the fan had
    already absorbed) within ``tolerance``; a collapse that moves no surface (every face around the
    vertex on one of its planes) is not charged what its fan absorbed.  Ties of cost go by the

@@ -12,14 +12,16 @@ on the stitched mesh, after the seams of one plane are merged:
    makes no sliver worse than the fan had (``min_angle_deg``), keeps the link condition (no
    non-manifold edge, no pinch), moves an open border only along itself, makes no edge longer
    than the grid spacing of the planes around it, and keeps a bound on the distance to the refined
-   surface (before the thinning; within a ring of an open border, to the input) both ways (the removed vertex's distance to the new fan, the new faces' centroids' distance to
-   the old fan, and a border's new edge's distance to the removed vertex, plus what the fan had
-   already absorbed) within ``tolerance``; a collapse that moves no surface (every face around the
-   vertex on one of its planes) is not charged what its fan absorbed.  Ties of cost go by the
-   vertices' distance to the centroid, so any numbering of the vertices gives the same result.  Collapses run one
-   at a time, cheapest first, in the C kernel of :mod:`planemesh.native` (only the vertices within two rings of
-   a collapse are evaluated again); without a C compiler, in vectorised rounds of independent vertices (no two
-   within two rings of each other), cheapest first, under the same rules.
+   surface (before the thinning; within a ring of an open border, to the input) both ways (the
+   removed vertex's distance to the new fan, the new faces' centroids' distance to the old fan, and
+   a border's new edge's distance to the removed vertex, plus what the fan had already absorbed)
+   within ``tolerance``; a collapse that moves no surface (every face around the vertex on one of
+   its planes) is not charged what its fan absorbed.  Ties of cost go by the vertices' distance to
+   the centroid, so any numbering of the vertices gives the same result.  Collapses run one at a
+   time, cheapest first, in the C kernel of :mod:`planemesh.native` (only the vertices within two
+   rings of a collapse are evaluated again); without a C compiler, in vectorised rounds of
+   independent vertices (no two within two rings of each other), cheapest first, under the same
+   rules.  A vertex of more than ``max_fan`` faces (a hub) neither goes nor takes a collapse.
 2. **Crisp creases**: a vertex on plane A next to vertices of plane B (angle at least 20°) moves
    onto the line A∩B (or the corner of three planes) where it lies within B's tolerance and no
    face flips: the faces between the two rows then lie on B exactly, and the crease is the

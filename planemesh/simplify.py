@@ -78,12 +78,15 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
         return result
     # in halving stages, each kept only when it adds no non-manifold edge, pinch or topology change; a stage
     # that does is run again with the surroundings of the defects pinned (their faces locked from then on;
-    # 2, 4, 8, 16 rings on the tries after each other), and at last with the open borders kept
+    # 2, 4, 8, 16 rings on the tries after each other), and at last with the open borders kept.  The refined
+    # mesh's own non-manifold edges and pinched vertices are pinned with two rings from the start: MeshLab's
+    # collapses there broke the guard on every try, and the rings grown around them locked most of the rest
+    # (small_0 at 0.15: 13,035 -> 11,311 vertices)
     t0 = time.perf_counter()
     n_stages = max(1, math.ceil(math.log(ratio) / math.log(0.5)))
     before = topology_summary(len(result.vertices), result.faces)
     cur = result
-    pinned = np.zeros(len(cur.vertices), dtype=bool)
+    pinned = _around(cur, np.flatnonzero(_defects(cur.faces, len(cur.vertices))), rings=2)
     for stage in range(1, n_stages + 1):
         goal = max(int(round(n_sel * ratio ** (stage / n_stages))), 1)
         for attempt in range(_ATTEMPTS + 1):

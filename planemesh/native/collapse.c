@@ -19,12 +19,19 @@ typedef int64_t i64;
 
 static const double PI = 3.14159265358979323846;
 
+/* p = realloc(p, count elements); returns -1 from the calling function when out of memory */
+#define RESIZE(p, count)                                            \
+    do {                                                            \
+        void *resized_ = realloc((p), (size_t)(count) * sizeof *(p)); \
+        if (!resized_) return -1;                                   \
+        (p) = resized_;                                             \
+    } while (0)
+
 typedef struct {
-    i64 n, nf;
     const double *v, *origin, *cap;
     const i64 *member, *rank;
     const uint8_t *frozen;
-    i64 *faces, *source;
+    i64 *faces;
     uint8_t *alive, *removable;
     double *err;
     double tol, cos_turn, min_cot, size, tiny, unit;
@@ -67,11 +74,8 @@ static int less(const Entry *x, const Entry *y) {
 
 static int heap_push(Heap *h, Entry e) {
     if (h->size == h->capacity) {
-        i64 c = h->capacity ? 2 * h->capacity : 1024;
-        Entry *a = realloc(h->a, (size_t)c * sizeof(Entry));
-        if (!a) return -1;
-        h->a = a;
-        h->capacity = c;
+        h->capacity = h->capacity ? 2 * h->capacity : 1024;
+        RESIZE(h->a, h->capacity);
     }
     i64 i = h->size++;
     while (i > 0) {
@@ -102,37 +106,19 @@ static Entry heap_pop(Heap *h) {
 static int grow(Ctx *c, i64 need_fan, i64 need_nb) {
     if (need_fan > c->cap_fan) {
         i64 k = need_fan * 2;
-        i64 *a = realloc(c->fan, k * sizeof(i64)), *b;
-        if (!a) return -1;
-        c->fan = a;
-        b = realloc(c->fan2, k * sizeof(i64));
-        if (!b) return -1;
-        c->fan2 = b;
-        double *x = realloc(c->n0, 3 * k * sizeof(double)), *y, *z;
-        if (!x) return -1;
-        c->n0 = x;
-        y = realloc(c->l0, k * sizeof(double));
-        if (!y) return -1;
-        c->l0 = y;
-        z = realloc(c->a0, k * sizeof(double));
-        if (!z) return -1;
-        c->a0 = z;
+        RESIZE(c->fan, k);
+        RESIZE(c->fan2, k);
+        RESIZE(c->n0, 3 * k);
+        RESIZE(c->l0, k);
+        RESIZE(c->a0, k);
         c->cap_fan = k;
     }
     if (need_nb > c->cap_nb) {
         i64 k = need_nb * 2;
-        i64 *a = realloc(c->nb, k * sizeof(i64)), *b;
-        if (!a) return -1;
-        c->nb = a;
-        b = realloc(c->nb2, k * sizeof(i64));
-        if (!b) return -1;
-        c->nb2 = b;
-        int *x = realloc(c->cnt, k * sizeof(int)), *y;
-        if (!x) return -1;
-        c->cnt = x;
-        y = realloc(c->cnt2, k * sizeof(int));
-        if (!y) return -1;
-        c->cnt2 = y;
+        RESIZE(c->nb, k);
+        RESIZE(c->nb2, k);
+        RESIZE(c->cnt, k);
+        RESIZE(c->cnt2, k);
         c->cap_nb = k;
     }
     return 0;
@@ -438,11 +424,8 @@ static int touch(Ctx *c, i64 y) {
     if (c->stamp[y] == c->tick) return 0;
     c->stamp[y] = c->tick;
     if (c->n_touched >= c->cap_touched) {
-        i64 k = c->cap_touched ? 2 * c->cap_touched : 256;
-        i64 *a = realloc(c->touched, (size_t)k * sizeof(i64));
-        if (!a) return -1;
-        c->touched = a;
-        c->cap_touched = k;
+        c->cap_touched = c->cap_touched ? 2 * c->cap_touched : 256;
+        RESIZE(c->touched, c->cap_touched);
     }
     c->touched[c->n_touched++] = y;
     return 0;
@@ -475,8 +458,6 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
                      double size, i64 max_fan) {
     Ctx c;
     memset(&c, 0, sizeof c);
-    c.n = n;
-    c.nf = nf;
     c.v = v;
     c.origin = origin;
     c.cap = cap;
@@ -484,7 +465,6 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.rank = rank;
     c.frozen = frozen;
     c.faces = faces;
-    c.source = source;
     c.alive = alive;
     c.removable = removable;
     c.err = err;

@@ -1,10 +1,10 @@
-"""Keep large numpy temporaries on the heap while a big job runs (glibc only).
+"""Process settings while a big numpy job runs: large temporaries on the heap (glibc only), one BLAS thread.
 
 glibc serves allocations above its mmap threshold (at most 32 MB) with fresh ``mmap`` pages and
 gives them back on ``free``.  On a million-vertex mesh most per-face and per-edge temporaries are
 larger than that, so every one of them is page-faulted in (and zeroed by the kernel) again: on
 the 1.8M-vertex scaling scene that was about 15% of refine's time, and it is what made the cost
-per vertex rise with the mesh size.  Inside :func:`heap_allocation` large blocks come from the
+per vertex rise with the mesh size.  Inside :func:`big_job` large blocks come from the
 heap instead and are reused; on leaving, the settings glibc's own adaptive rule reaches once a
 large block has been freed are set (mmap threshold 32 MB, trim threshold twice that) and the
 freed heap is handed back to the system with ``malloc_trim``.
@@ -16,6 +16,12 @@ scene from 10.2 s to 12.1 s (the 226k scene unchanged).  Since the heap is reuse
 little here, so numpy's hint is switched off inside the context and put back after.
 
 Elsewhere (another libc, macOS, Windows) the allocator part does nothing.
+
+BLAS runs on one thread inside the context (threadpoolctl, where it is installed).  The jobs' matrix
+products are (N, 3) by (3,) or (3, 3): too small for threads to pay, but OpenBLAS's idle threads spin
+after each call, on the cores the forked workers need: on the 2-core benchmark VM refine on hard_0 with
+2 workers went from 14.71 s to 13.86 s (median of 5 alternating runs, 5 of 5 faster; 1 worker 15.61 ->
+15.35 s).  Forked workers inherit the setting.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import contextlib
 import ctypes
 import threading
 
-__all__ = ["heap_allocation"]
+__all__ = ["big_job"]
 
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
@@ -36,6 +42,7 @@ _lock = threading.Lock()
 _depth = 0
 _libc = None
 _hugepage_before = None
+_blas_limit = None
 
 
 def _set_numpy_hugepage(enabled: bool):
@@ -65,14 +72,25 @@ def _glibc():
     return _libc or None
 
 
+def _one_blas_thread():
+    """threadpoolctl's limit of the loaded BLAS libraries to one thread (to be restored), or None."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return None
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 @contextlib.contextmanager
-def heap_allocation():
-    """Context in which large allocations are served from the (reused) heap; nests."""
-    global _depth, _hugepage_before
+def big_job():
+    """Context in which large allocations are served from the (reused) heap and BLAS runs on one
+    thread; nests."""
+    global _depth, _hugepage_before, _blas_limit
     lib = _glibc()
     with _lock:
         if _depth == 0:
             _hugepage_before = _set_numpy_hugepage(False)
+            _blas_limit = _one_blas_thread()
             if lib is not None:
                 lib.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
                 lib.mallopt(_M_MMAP_MAX, 0)
@@ -83,6 +101,9 @@ def heap_allocation():
         with _lock:
             _depth -= 1
             if _depth == 0:
+                if _blas_limit is not None:
+                    _blas_limit.restore_original_limits()
+                    _blas_limit = None
                 if _hugepage_before is not None:
                     _set_numpy_hugepage(_hugepage_before)
                 if lib is not None:

@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ._alloc import heap_allocation
+from ._alloc import big_job
 from .config import RunOptions
 from .errors import ConfigError
 from .fitting import fit_plane_lstsq, robust_sigma
@@ -272,7 +272,7 @@ def _robust_refit(vertices, faces_region, plane, tau):
     return p, float(np.sqrt(np.mean(d**2)))
 
 
-@heap_allocation()
+@big_job()
 def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions | None = None) -> DetectResult:
     """Detect planes on a triangle mesh.
 

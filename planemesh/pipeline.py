@@ -26,7 +26,7 @@ from collections import deque
 
 import numpy as np
 
-from ._alloc import heap_allocation
+from ._alloc import big_job
 from .assign import Assignment, assign_vertices_to_planes
 from .concise import ConciseOptions, concise_seams
 from .config import RefineConfig, RunOptions
@@ -76,7 +76,7 @@ def _welded_faces(vertices, faces, config: RefineConfig):
     return canonical[faces]
 
 
-@heap_allocation()
+@big_job()
 def refine(
     mesh, planes: PlaneSet, *, config: RefineConfig | None = None, run: RunOptions | None = None
 ) -> RefineResult:

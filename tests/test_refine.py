@@ -392,10 +392,16 @@ def test_boundary_vertex_whose_move_would_flip_a_face_is_pinned():
     assert np.all(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0)
 
 
-def test_heap_allocation_nests_and_refine_runs_inside_it():
-    """The allocator setting is scoped: nested uses count down to zero, and refine (which enters it
-    itself) gives the same result inside an outer one."""
+def test_big_job_nests_and_refine_runs_inside_it():
+    """The allocator and BLAS settings are scoped: nested uses count down to zero, BLAS runs on one
+    thread inside and on as many as before after, and refine (which enters it itself) gives the same
+    result inside an outer one."""
+    from threadpoolctl import threadpool_info
+
     from planemesh import _alloc
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
     v, f = grid_plane(30, 30, spacing=0.05)
     v = v + np.random.default_rng(0).normal(0, 0.002, v.shape) * [0, 0, 1]
@@ -407,14 +413,15 @@ def test_heap_allocation_nests_and_refine_runs_inside_it():
         _alloc._set_numpy_hugepage(state)
         return state
 
-    before = hugepage_hint()
-    with _alloc.heap_allocation():
+    before, threads_before = hugepage_hint(), blas_threads()
+    with _alloc.big_job():
         assert hugepage_hint() is False
-        with _alloc.heap_allocation():
+        assert all(n == 1 for n in blas_threads())
+        with _alloc.big_job():
             big = np.ones(8_000_000)  # above glibc's largest mmap threshold
             inside = refine((v, f), planes)
         assert _alloc._depth == 1 and big.sum() == 8_000_000
-    assert _alloc._depth == 0 and hugepage_hint() == before
+    assert _alloc._depth == 0 and hugepage_hint() == before and blas_threads() == threads_before
     np.testing.assert_array_equal(plain.faces, inside.faces)
     np.testing.assert_array_equal(plain.vertices, inside.vertices)
 

@@ -15,6 +15,7 @@ from .guards import EdgeGuard, PatchTracker
 from .planes import PlaneSet
 from .regions import (
     PatchProblem,
+    drop_minor_fans,
     exact_face_labels,
     patch_topology,
     planar_face_labels,
@@ -27,6 +28,8 @@ from .stitch import StitchedMesh, stitch_patches
 from .topology import build_topology
 
 __all__ = ["merge_seams", "regrade_planes", "attribute_source"]
+
+REGRADE_TRIES = 6  # retries of a component's remainder after a defect (as RefineConfig.repair_iterations)
 
 
 def merge_seams(stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float):
@@ -126,8 +129,9 @@ def _component_job(job):
 
 def _component(v, topo, planes: PlaneSet, delta: float, skip_flat: bool, kw, job) -> list:
     """The re-triangulated parts of one component ``job = (plane, faces, spacing)``: where fans touch
-    at one vertex (a pinch) or the projection folds, that vertex's faces stay and the rest is retried
-    (3 times)."""
+    at one vertex (a pinch), the smaller fans there keep their faces; where the projection folds or
+    another defect is named, the faces around those vertices do; the rest is retried
+    (``REGRADE_TRIES`` times)."""
     k, comp, spacing = job
     results = []
     todo = [(comp, 0)]
@@ -142,8 +146,13 @@ def _component(v, topo, planes: PlaneSet, delta: float, skip_flat: bool, kw, job
             if not isinstance(out, PatchProblem):
                 results.append((patch, out))
                 continue
-        if out.bad_vertex_ids.size and tries < 3:
-            rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
+        if out.bad_vertex_ids.size and tries < REGRADE_TRIES:
+            if out.reason.startswith("pinched"):
+                # the seam thinning pinches big planes at dozens of vertices; a ring of faces around
+                # each would open new pinches, and after a few tries the whole plane kept its fans
+                rest = drop_minor_fans(topo, comp, out.bad_vertex_ids)
+            else:
+                rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
             todo.extend((c, tries + 1) for c in split_patches(topo, rest))
     return results
 

@@ -9,8 +9,10 @@ shapely = pytest.importorskip("shapely")
 from planemesh import RefineConfig, refine  # noqa: E402
 from planemesh.concise import min_angles  # noqa: E402
 from planemesh.grading import graded_points  # noqa: E402
+from planemesh.regions import patch_topology  # noqa: E402
 from planemesh.retriangulate import triangulate_polygon  # noqa: E402
 from planemesh.synth import scene_planes  # noqa: E402
+from planemesh.topology import build_topology  # noqa: E402
 
 
 def _dense_polygon(n_side=120, notch=True, jitter=0.3):
@@ -80,3 +82,38 @@ def test_refine_with_grading_keeps_the_invariants_and_no_slivers(room, thin):
     assert q["min_angle_p5_deg"] > q0["min_angle_p5_deg"]
     # the price: some more vertices, still far fewer than the input's
     assert res.n_vertices < 1.6 * base.n_vertices and res.n_vertices < 0.35 * len(room.vertices)
+
+
+def test_regrade_of_a_pinched_plane_leaves_no_slivers():
+    """The re-grading after the seam thinning, on a plane with the fans of slivers of a plain grid next
+    to a dense border and a hole that pinches it at border vertices (as the thinning leaves dozens on a
+    big plane): the plane is re-graded (no slivers left), its border vertices stay, the area it
+    covers does not change and no face flips."""
+    from planemesh import Plane, PlaneSet
+    from planemesh.seams import regrade_planes
+    from planemesh.stitch import StitchedMesh
+
+    xy, seg, poly = _dense_polygon(n_side=80, notch=False, jitter=0.0)
+    grid, tris = triangulate_polygon(xy, seg, poly, spacing=0.25)  # plain grid: fans of slivers at the border
+    pts = np.vstack([xy, grid])
+    count = np.bincount(tris.ravel(), minlength=len(pts))[: len(xy)]
+    p = int(np.flatnonzero(count == count.max())[0])  # a border vertex with the most faces
+    fan = np.flatnonzero((tris == p).any(axis=1))
+    c = pts[tris[fan]].mean(axis=1) - pts[p]
+    fan = fan[np.argsort(np.arctan2(c[:, 1], c[:, 0]))]  # around p
+    assert len(fan) >= 3
+    tris = np.delete(tris, fan[1], axis=0)  # a hole touching the border: p's fan splits in two
+    v = np.c_[pts, np.zeros(len(pts))]
+    topo = build_topology(len(v), tris)
+    assert patch_topology(topo, 0, np.arange(len(tris))).reason.startswith("pinched")
+    st = StitchedMesh(v, tris, np.full(len(tris), -1), np.arange(len(v)), np.zeros(len(v), dtype=np.int64))
+    planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)])
+    out, _ = regrade_planes(st, np.arange(len(v)), planes, 1.0 / 80, np.array([0.25]), margin=0.5, rate=1.5)
+    assert np.percentile(min_angles(v, tris), 5) < 10.0
+    assert np.percentile(min_angles(out.vertices, out.faces), 5) >= 20.0
+    assert np.isin(np.arange(len(xy)), out.vertex_source).all()
+    q = out.vertices[out.faces]
+    cross = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])[:, 2]
+    r = v[tris]
+    area_in = 0.5 * np.cross(r[:, 1] - r[:, 0], r[:, 2] - r[:, 0])[:, 2].sum()
+    assert np.all(cross > 0) and 0.5 * cross.sum() == pytest.approx(area_in, rel=1e-9)

@@ -39,8 +39,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .config import RefineConfig
@@ -50,7 +48,14 @@ from .forkpool import fork_available, fork_map, state
 from .islands import absorb_islands
 from .planes import PlaneSet
 from .slabs import SlabIndex
-from .topology import MeshTopology, consistently_oriented, gather_rows, subgraph_components, vertex_normals
+from .topology import (
+    MeshTopology,
+    consistently_oriented,
+    edge_components,
+    gather_rows,
+    subgraph_components,
+    vertex_normals,
+)
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
@@ -241,9 +246,8 @@ def _smooth_components(topology: MeshTopology, ids: np.ndarray, values: np.ndarr
     keep = lk >= 0
     src, lk = src[keep], lk[keep]
     keep = np.abs(values[src] - values[lk]) <= step
-    g = sp.coo_matrix((np.ones(int(keep.sum()), dtype=bool), (src[keep], lk[keep])), shape=(ids.size, ids.size))
-    n_comp, labels = connected_components(g, directed=False)
-    return ids, labels.astype(np.int64), int(n_comp)
+    n_comp, labels = edge_components(ids.size, src[keep], lk[keep])
+    return ids, labels, n_comp
 
 
 def _component_medians(comp: np.ndarray, values: np.ndarray, n_comp: int) -> np.ndarray:
@@ -564,8 +568,7 @@ def _twin_groups(vertices, surfaces: PlaneSurfaces, seeds, angle_deg: float, sam
     if not same.any():
         return group
     a, b = seeded[ii][same], seeded[jj][same]
-    g = sp.coo_matrix((np.ones(a.size, dtype=bool), (a, b)), shape=(k, k))
-    return connected_components(g, directed=False)[1].astype(np.int64)
+    return edge_components(k, a, b)[1]
 
 
 def _open_regions(topology, label):

@@ -42,6 +42,7 @@ from .planes import Plane, PlaneSet, spread_basis
 from .progress import progress_bar
 from .topology import (
     build_topology,
+    edge_components,
     exact_duplicate_map,
     face_adjacency_pairs,
     face_normals,
@@ -549,8 +550,6 @@ def _hole_vertices(vertices, topo, face_ids):
     Boundary edges (used by one region face) are grouped into connected chains; the
     chain with the largest extent is the outer boundary, the others are holes.
     """
-    from scipy.sparse.csgraph import connected_components
-
     fe = topo.face_edges[face_ids].ravel()
     uniq, count = np.unique(fe, return_counts=True)
     bedges = topo.edges[uniq[count == 1]]
@@ -558,8 +557,7 @@ def _hole_vertices(vertices, topo, face_ids):
         return np.zeros(0, dtype=np.int64)
     ids, local = np.unique(bedges, return_inverse=True)
     local = local.reshape(-1, 2)
-    g = sp.coo_matrix((np.ones(len(local), bool), (local[:, 0], local[:, 1])), shape=(ids.size, ids.size))
-    n_comp, comp = connected_components(g, directed=False)
+    n_comp, comp = edge_components(ids.size, local[:, 0], local[:, 1])
     if n_comp < 2:
         return np.zeros(0, dtype=np.int64)
     p = vertices[ids]

@@ -24,10 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
-from .topology import MeshTopology, face_adjacency_pairs, orientation_conflict_mask
+from .topology import MeshTopology, edge_components, face_adjacency_pairs, orientation_conflict_mask
 
 __all__ = [
     "PatchTopology",
@@ -129,8 +127,7 @@ def split_patches(topology: MeshTopology, face_ids: np.ndarray) -> list[np.ndarr
     if face_ids.size == 0:
         return []
     a, b = face_adjacency_pairs(topology.face_edges[face_ids])
-    g = sp.coo_matrix((np.ones(a.size, dtype=bool), (a, b)), shape=(face_ids.size, face_ids.size))
-    n_comp, comp = connected_components(g, directed=False)
+    n_comp, comp = edge_components(face_ids.size, a, b)
     order = np.argsort(comp, kind="stable")
     bounds = np.flatnonzero(np.diff(comp[order])) + 1
     groups = np.split(face_ids[order], bounds)
@@ -159,8 +156,7 @@ def split_by_label(topology: MeshTopology, face_ids: np.ndarray, labels: np.ndar
         return []
     a, b = face_adjacency_pairs(topology.face_edges[ids])
     same = lab[a] == lab[b]
-    g = sp.coo_matrix((np.ones(int(same.sum()), dtype=bool), (a[same], b[same])), shape=(ids.size, ids.size))
-    _, comp = connected_components(g, directed=False)
+    _, comp = edge_components(ids.size, a[same], b[same])
     size = np.bincount(comp)
     label_of = np.zeros(size.size, dtype=np.int64)
     label_of[comp] = lab
@@ -213,8 +209,7 @@ def chain_cycles(starts: np.ndarray, ends: np.ndarray) -> list[np.ndarray] | Non
     if not np.all(starts[order][pos] == ends):
         return None
     nxt = order[pos]
-    g = sp.coo_matrix((np.ones(m, dtype=bool), (np.arange(m), nxt)), shape=(m, m))
-    n_comp, comp = connected_components(g, directed=False)
+    n_comp, comp = edge_components(m, np.arange(m), nxt)
     root = np.full(n_comp, m, dtype=np.int64)
     np.minimum.at(root, comp, np.arange(m))
     # break each cycle before its root, then rank by pointer jumping
@@ -419,8 +414,7 @@ def drop_minor_fans(topology: MeshTopology, face_ids: np.ndarray, vertex_ids: np
     order = np.argsort(ek, kind="stable")
     same = ek[order][1:] == ek[order][:-1]
     a, b = node[order][:-1][same], node[order][1:][same]
-    g = sp.coo_matrix((np.ones(a.size, dtype=bool), (a, b)), shape=(n, n))
-    _, fan = connected_components(g, directed=False)
+    _, fan = edge_components(n, a, b)
     size = np.bincount(fan)
     # per vertex, the largest fan stays
     best = np.full(vertex_ids.size, -1, dtype=np.int64)

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 from scipy import ndimage
-from scipy.sparse.csgraph import connected_components
+
+from .topology import edge_components
 
 __all__ = ["SlabIndex"]
 
@@ -77,8 +77,7 @@ class SlabIndex:
             la, lb = local[self.links[:, 0]], local[self.links[:, 1]]
             both = (la >= 0) & (lb >= 0) & (la != lb)
             if both.any():
-                g = sp.coo_matrix((np.ones(int(both.sum()), dtype=bool), (la[both], lb[both])), shape=(n, n))
-                comp = connected_components(g, directed=False)[1][comp]
+                comp = edge_components(n, la[both], lb[both])[1][comp]
         held = np.zeros(n, dtype=bool)
         mine = np.zeros(len(self.centres), dtype=bool)
         mine[self.cell_of[near]] = True

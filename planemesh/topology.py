@@ -11,6 +11,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from .native import components_kernel
+
 __all__ = [
     "MeshTopology",
     "build_topology",
@@ -29,6 +31,7 @@ __all__ = [
     "gather_rows",
     "consistently_oriented",
     "face_adjacency_pairs",
+    "edge_components",
     "compact_vertices",
     "orientation_conflict_mask",
     "half_edges",
@@ -193,6 +196,29 @@ def gather_rows(csr: sp.csr_matrix, rows: np.ndarray) -> tuple[np.ndarray, np.nd
     return csr.indices[pos], owner
 
 
+def edge_components(n: int, a, b) -> tuple[int, np.ndarray]:
+    """Connected components of the undirected graph on ``n`` nodes with the edges ``(a[i], b[i])``:
+    ``(count, (n,) int64 labels)``, components numbered by their smallest node (as scipy's
+    ``connected_components``, which runs where the compiled union-find of :mod:`planemesh.native` does
+    not: building its sparse matrix cost more than the search)."""
+    n = int(n)
+    a = np.ascontiguousarray(a, dtype=np.int64).ravel()
+    b = np.ascontiguousarray(b, dtype=np.int64).ravel()
+    if a.size != b.size:
+        raise ValueError(f"edge_components: {a.size} edge starts, {b.size} ends")
+    kernel = components_kernel()
+    if kernel is not None:
+        labels = np.empty(n, dtype=np.int64)
+        count = kernel(n, a.size, a, b, labels)
+        if count == -1:
+            raise ValueError(f"edge_components: a node index outside 0..{n - 1}")
+        if count >= 0:
+            return int(count), labels
+    g = sp.coo_matrix((np.ones(a.size, dtype=bool), (a, b)), shape=(n, n))
+    count, labels = connected_components(g, directed=False)
+    return int(count), labels.astype(np.int64)
+
+
 def face_adjacency_pairs(face_edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (a, b) of positions in the (F, 3) ``face_edges`` whose faces share an edge."""
     fe = np.asarray(face_edges).ravel()
@@ -238,9 +264,8 @@ def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.nd
     finally:
         local[ids] = -1
     keep = lk >= 0
-    g = sp.coo_matrix((np.ones(int(keep.sum()), dtype=bool), (src[keep], lk[keep])), shape=(ids.size, ids.size))
-    n_comp, labels = connected_components(g, directed=False)
-    return ids, labels.astype(np.int64), int(n_comp)
+    n_comp, labels = edge_components(ids.size, src[keep], lk[keep])
+    return ids, labels, n_comp
 
 
 def exact_duplicate_map(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
@@ -351,8 +376,7 @@ def topology_summary(n_vertices: int, faces: np.ndarray) -> dict:
     used = np.unique(t.faces)
 
     def components(edges):
-        g = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
-        lab = connected_components(g, directed=False)[1]
+        lab = edge_components(n_vertices, edges[:, 0], edges[:, 1])[1]
         return len(np.unique(lab[np.unique(edges)])) if len(edges) else 0
 
     return {
@@ -387,8 +411,7 @@ def pinched_vertices(n_vertices: int, faces: np.ndarray, *, topology: MeshTopolo
 
     rows = np.concatenate([corner(h1, he[h1, end]) for end in (0, 1)])
     cols = np.concatenate([corner(h2, he[h1, end]) for end in (0, 1)])
-    g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m))
-    lab = connected_components(g, directed=False)[1]
+    lab = edge_components(3 * m, rows, cols)[1]
     fans = np.unique(np.stack([faces.ravel(), lab], axis=1), axis=0)[:, 0]
     return np.bincount(fans, minlength=n_vertices) > 1
 

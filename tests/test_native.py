@@ -118,3 +118,30 @@ def test_a_hub_of_thousands_of_faces_stays_and_its_rim_thins(native, monkeypatch
     e = np.linalg.norm(out.vertices[out.faces[:, 1]] - out.vertices[out.faces[:, 2]], axis=1)
     assert e.max() <= 1.5 * 0.1 + 1e-12  # the rim's new edges within the cap
     assert orientation_conflicts(len(out.vertices), out.faces) == 0
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_edge_components_number_components_as_scipy_does(native, monkeypatch):
+    """The union-find (or its scipy fallback) against scipy's connected_components: the same labels
+    (components numbered by their smallest node) on random graphs with isolated nodes, self loops and
+    repeated edges; bad indices refused."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from planemesh.native import components_kernel
+    from planemesh.topology import edge_components
+
+    monkeypatch.setenv("PLANEMESH_NATIVE", "1" if native else "0")
+    assert (components_kernel() is not None) == (native and HAS_CC)
+    rng = np.random.default_rng(3)
+    for n, m in ((0, 0), (1, 0), (5, 0), (7, 3), (200, 150), (5000, 4000), (5000, 12000)):
+        a = rng.integers(0, max(n, 1), m)
+        b = np.where(rng.random(m) < 0.1, a, rng.integers(0, max(n, 1), m))  # some self loops
+        a, b = np.r_[a, b[: m // 5]], np.r_[b, a[: m // 5]]  # some edges twice, reversed
+        count, labels = edge_components(n, a, b)
+        ref_count, ref = connected_components(coo_matrix((np.ones(a.size), (a, b)), shape=(n, n)), directed=False)
+        assert count == ref_count and labels.dtype == np.int64
+        np.testing.assert_array_equal(labels, ref)
+    for bad in ([0, 3], [0, -1]):
+        with pytest.raises(ValueError):
+            edge_components(3, bad, [1, 2])

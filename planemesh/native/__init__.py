@@ -7,8 +7,8 @@ the source and the flags, written under a temporary name and renamed, so concurr
 clash and a half-written library is never loaded.  A cache directory that is not the user's own, or that
 others may write to, is not used (the library is then built in a private temporary directory).
 
-Where no compiler is found, the build fails, or ``PLANEMESH_NATIVE=0``, :func:`collapse_kernel` returns
-None and the callers run their numpy path.
+Where no compiler is found, the build fails, or ``PLANEMESH_NATIVE=0``, :func:`collapse_kernel` and
+:func:`components_kernel` return None and the callers run their numpy (scipy) path.
 """
 
 from __future__ import annotations
@@ -25,12 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["collapse_kernel", "native_enabled"]
+__all__ = ["collapse_kernel", "components_kernel", "native_enabled"]
 
 log = logging.getLogger(__name__)
 
 _FLAGS = ["-O2", "-std=c99", "-shared", "-fPIC"]
 _SOURCE = Path(__file__).with_name("collapse.c")
+_COMPONENTS = Path(__file__).with_name("components.c")
 _LOADED: dict = {}  # (source, the environment that picks the build) -> library or None
 
 
@@ -125,4 +126,18 @@ def collapse_kernel():
         fn.restype = ctypes.c_int64
         fn.argtypes = [ctypes.c_int64, ctypes.c_int64, f64, f64, f64, i64, i64, u8, i64, i64, u8, u8, f64]
         fn.argtypes += [ctypes.c_double] * 4 + [ctypes.c_int64]
+    return fn
+
+
+def components_kernel():
+    """The union-find of :func:`planemesh.topology.edge_components` (``edge_components`` of components.c), or
+    None."""
+    lib = _library(_COMPONENTS)
+    if lib is None:
+        return None
+    fn = lib.edge_components
+    if fn.argtypes is None:
+        i64 = _arg(np.int64)
+        fn.restype = ctypes.c_int64
+        fn.argtypes = [ctypes.c_int64, ctypes.c_int64, i64, i64, i64]
     return fn

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .topology import MeshTopology, edge_components, face_adjacency_pairs, orientation_conflict_mask
+from .topology import MeshTopology, edge_components, face_components, orientation_conflict_mask
 
 __all__ = [
     "PatchTopology",
@@ -126,8 +126,7 @@ def split_patches(topology: MeshTopology, face_ids: np.ndarray) -> list[np.ndarr
     face_ids = np.asarray(face_ids, dtype=np.int64)
     if face_ids.size == 0:
         return []
-    a, b = face_adjacency_pairs(topology.face_edges[face_ids])
-    n_comp, comp = edge_components(face_ids.size, a, b)
+    _, comp = face_components(topology.face_edges[face_ids], len(topology.edges))
     order = np.argsort(comp, kind="stable")
     bounds = np.flatnonzero(np.diff(comp[order])) + 1
     groups = np.split(face_ids[order], bounds)
@@ -154,9 +153,7 @@ def split_by_label(topology: MeshTopology, face_ids: np.ndarray, labels: np.ndar
     lab = np.asarray(labels, dtype=np.int64)
     if ids.size == 0:
         return []
-    a, b = face_adjacency_pairs(topology.face_edges[ids])
-    same = lab[a] == lab[b]
-    _, comp = edge_components(ids.size, a[same], b[same])
+    _, comp = face_components(topology.face_edges[ids], len(topology.edges), lab)
     size = np.bincount(comp)
     label_of = np.zeros(size.size, dtype=np.int64)
     label_of[comp] = lab

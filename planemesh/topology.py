@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .native import components_kernel
+from .native import components_kernel, face_components_kernel
 
 __all__ = [
     "MeshTopology",
@@ -32,6 +32,7 @@ __all__ = [
     "consistently_oriented",
     "face_adjacency_pairs",
     "edge_components",
+    "face_components",
     "compact_vertices",
     "orientation_conflict_mask",
     "half_edges",
@@ -227,6 +228,33 @@ def face_adjacency_pairs(face_edges: np.ndarray) -> tuple[np.ndarray, np.ndarray
     fe_s, ow_s = fe[order], owner[order]
     same = fe_s[1:] == fe_s[:-1]
     return ow_s[:-1][same], ow_s[1:][same]
+
+
+def face_components(face_edges: np.ndarray, n_edges: int, labels=None) -> tuple[int, np.ndarray]:
+    """Components of the faces with these (F, 3) edge ids, joined through the edges they share (where their
+    ``labels`` agree, when given): each edge joins the faces that use it one after the other in face order,
+    the pairs of :func:`face_adjacency_pairs`.  ``(count, (F,) int64 labels)`` numbered by their smallest
+    face, as :func:`edge_components` on those pairs gives them (which runs where the compiled kernel does
+    not)."""
+    fe = np.ascontiguousarray(face_edges, dtype=np.int64).reshape(-1, 3)
+    lab = None if labels is None else np.ascontiguousarray(labels, dtype=np.int64).ravel()
+    if lab is not None and lab.size != len(fe):
+        raise ValueError(f"face_components: {lab.size} labels for {len(fe)} faces")
+    kernel = face_components_kernel()
+    if kernel is not None:
+        out = np.empty(len(fe), dtype=np.int64)
+        count = kernel(len(fe), int(n_edges), fe, None if lab is None else lab.ctypes.data, out)
+        if count == -1:
+            raise ValueError(f"face_components: an edge id outside 0..{int(n_edges) - 1}")
+        if count >= 0:
+            return int(count), out
+    elif fe.size and (fe.min() < 0 or fe.max() >= n_edges):
+        raise ValueError(f"face_components: an edge id outside 0..{int(n_edges) - 1}")
+    a, b = face_adjacency_pairs(fe)
+    if lab is not None:
+        same = lab[a] == lab[b]
+        a, b = a[same], b[same]
+    return edge_components(len(fe), a, b)
 
 
 def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:

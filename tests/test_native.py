@@ -145,3 +145,31 @@ def test_edge_components_number_components_as_scipy_does(native, monkeypatch):
     for bad in ([0, 3], [0, -1]):
         with pytest.raises(ValueError):
             edge_components(3, bad, [1, 2])
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_face_components_join_faces_as_their_edge_pairs_do(native, monkeypatch):
+    """Faces joined through shared edges (the kernel keeps the last face seen per edge in an array or, for a
+    few faces of a big mesh, a hash table) against face_adjacency_pairs + scipy: the same labels, with
+    labels given (an edge used by faces of two labels joins only consecutive faces of one), with edges of
+    three and more faces."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from planemesh.topology import face_adjacency_pairs, face_components
+
+    monkeypatch.setenv("PLANEMESH_NATIVE", "1" if native else "0")
+    rng = np.random.default_rng(4)
+    for k, n_edges in ((0, 10), (1, 3), (40, 30), (40, 10**7), (3000, 4000), (3000, 10**6)):
+        fe = rng.integers(0, min(n_edges, 3 * k // 2 + 3), (k, 3))
+        for labels in (None, rng.integers(0, 3, k)):
+            count, comp = face_components(fe, n_edges, labels)
+            a, b = face_adjacency_pairs(fe)
+            if labels is not None:
+                keep = labels[a] == labels[b]
+                a, b = a[keep], b[keep]
+            ref_count, ref = connected_components(coo_matrix((np.ones(a.size), (a, b)), shape=(k, k)), directed=False)
+            assert count == ref_count
+            np.testing.assert_array_equal(comp, ref)
+    with pytest.raises(ValueError):
+        face_components(np.array([[0, 1, 5]]), 5)

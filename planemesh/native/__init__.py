@@ -8,7 +8,7 @@ clash and a half-written library is never loaded.  A cache directory that is not
 others may write to, is not used (the library is then built in a private temporary directory).
 
 Where no compiler is found, the build fails, or ``PLANEMESH_NATIVE=0``, :func:`collapse_kernel` and
-:func:`components_kernel` return None and the callers run their numpy (scipy) path.
+:func:`components_kernel` (and :func:`face_components_kernel`) return None and the callers run their numpy (scipy) path.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["collapse_kernel", "components_kernel", "native_enabled"]
+__all__ = ["collapse_kernel", "components_kernel", "face_components_kernel", "native_enabled"]
 
 log = logging.getLogger(__name__)
 
@@ -115,29 +115,34 @@ def _arg(dtype):
     return np.ctypeslib.ndpointer(dtype=dtype, flags="C_CONTIGUOUS")
 
 
-def collapse_kernel():
-    """The greedy collapse of :mod:`planemesh.concise` (``concise_collapse`` of collapse.c), or None."""
-    lib = _library(_SOURCE)
+def _function(source: Path, name: str, argtypes: list):
+    """The C function ``name`` of the compiled ``source`` (returning int64), or None."""
+    lib = _library(source)
     if lib is None:
         return None
-    fn = lib.concise_collapse
+    fn = getattr(lib, name)
     if fn.argtypes is None:
-        f64, i64, u8 = _arg(np.float64), _arg(np.int64), _arg(np.uint8)
         fn.restype = ctypes.c_int64
-        fn.argtypes = [ctypes.c_int64, ctypes.c_int64, f64, f64, f64, i64, i64, u8, i64, i64, u8, u8, f64]
-        fn.argtypes += [ctypes.c_double] * 4 + [ctypes.c_int64]
+        fn.argtypes = argtypes
     return fn
+
+
+def collapse_kernel():
+    """The greedy collapse of :mod:`planemesh.concise` (``concise_collapse`` of collapse.c), or None."""
+    f64, i64, u8 = _arg(np.float64), _arg(np.int64), _arg(np.uint8)
+    args = [ctypes.c_int64, ctypes.c_int64, f64, f64, f64, i64, i64, u8, i64, i64, u8, u8, f64]
+    return _function(_SOURCE, "concise_collapse", args + [ctypes.c_double] * 4 + [ctypes.c_int64])
 
 
 def components_kernel():
     """The union-find of :func:`planemesh.topology.edge_components` (``edge_components`` of components.c), or
     None."""
-    lib = _library(_COMPONENTS)
-    if lib is None:
-        return None
-    fn = lib.edge_components
-    if fn.argtypes is None:
-        i64 = _arg(np.int64)
-        fn.restype = ctypes.c_int64
-        fn.argtypes = [ctypes.c_int64, ctypes.c_int64, i64, i64, i64]
-    return fn
+    i64 = _arg(np.int64)
+    return _function(_COMPONENTS, "edge_components", [ctypes.c_int64, ctypes.c_int64, i64, i64, i64])
+
+
+def face_components_kernel():
+    """The union-find of :func:`planemesh.topology.face_components` (``face_components`` of components.c; its
+    label argument: an int64 array's address or None), or None."""
+    i64 = _arg(np.int64)
+    return _function(_COMPONENTS, "face_components", [ctypes.c_int64, ctypes.c_int64, i64, ctypes.c_void_p, i64])

@@ -1,4 +1,5 @@
-/* Connected components of an undirected graph given as edge lists (planemesh.topology.edge_components).
+/* Connected components of an undirected graph given as edge lists (planemesh.topology.edge_components),
+ * and of faces through their shared edges (planemesh.topology.face_components).
  *
  * Union-find with path halving; a root is always the smallest node of its set (the larger root is hung
  * under the smaller), so numbering the roots in node order gives each component the label scipy's
@@ -10,6 +11,7 @@
  */
 #include <stdint.h>
 #include <stdlib.h>
+#include <string.h>
 
 typedef int64_t i64;
 
@@ -21,6 +23,25 @@ static i64 find(i64 *parent, i64 x) {
     return x;
 }
 
+/* the roots of parent (n) numbered in node order into label (a root r <= i is numbered before i); returns
+ * their number */
+static i64 number_roots(i64 *parent, i64 n, i64 *label) {
+    i64 count = 0;
+    for (i64 i = 0; i < n; i++) {
+        i64 r = find(parent, i);
+        label[i] = r == i ? count++ : label[r];
+    }
+    return count;
+}
+
+static void join(i64 *parent, i64 x, i64 y) {
+    i64 rx = find(parent, x), ry = find(parent, y);
+    if (rx < ry)
+        parent[ry] = rx;
+    else if (ry < rx)
+        parent[rx] = ry;
+}
+
 /* labels (n) of the components of the graph on n nodes with the m edges (a[i], b[i]); returns their
  * number, -1 when a node index is out of range, -2 when out of memory */
 i64 edge_components(i64 n, i64 m, const i64 *a, const i64 *b, i64 *label) {
@@ -29,18 +50,56 @@ i64 edge_components(i64 n, i64 m, const i64 *a, const i64 *b, i64 *label) {
     i64 *parent = malloc((size_t)(n > 0 ? n : 1) * sizeof(i64));
     if (!parent) return -2;
     for (i64 i = 0; i < n; i++) parent[i] = i;
-    for (i64 i = 0; i < m; i++) {
-        i64 ra = find(parent, a[i]), rb = find(parent, b[i]);
-        if (ra < rb)
-            parent[rb] = ra;
-        else if (rb < ra)
-            parent[ra] = rb;
-    }
-    i64 count = 0;
-    for (i64 i = 0; i < n; i++) {
-        i64 r = find(parent, i); /* r <= i: labelled already when r < i */
-        label[i] = r == i ? count++ : label[r];
-    }
+    for (i64 i = 0; i < m; i++) join(parent, a[i], b[i]);
+    i64 count = number_roots(parent, n, label);
     free(parent);
+    return count;
+}
+
+/* labels (k) of the components of k faces whose edge ids (k * 3, in 0..n_edges) are fe: each edge joins the
+ * faces that use it one after the other in face order (what face_adjacency_pairs pairs), where their
+ * label (NULL: none) is the same.  The last face seen on each edge sits in an array over all edge ids
+ * when that is small next to the faces, else in a hash table.  Returns the number of components, -1 for
+ * an edge id out of range, -2 when out of memory. */
+i64 face_components(i64 k, i64 n_edges, const i64 *fe, const i64 *label, i64 *out) {
+    i64 n = 3 * k;
+    for (i64 p = 0; p < n; p++)
+        if (fe[p] < 0 || fe[p] >= n_edges) return -1;
+    int direct = n_edges <= 8 * n + 1024;
+    uint64_t cap = 1;
+    while (!direct && cap < 2 * (uint64_t)n) cap <<= 1;
+    i64 slots = direct ? n_edges : (i64)cap;
+    i64 *parent = malloc((size_t)(k > 0 ? k : 1) * sizeof(i64));
+    i64 *last = malloc((size_t)(slots > 0 ? slots : 1) * sizeof(i64));
+    i64 *key = direct ? NULL : malloc((size_t)cap * sizeof(i64));
+    if (!parent || !last || (!direct && !key)) {
+        free(parent);
+        free(last);
+        free(key);
+        return -2;
+    }
+    for (i64 i = 0; i < k; i++) parent[i] = i;
+    if (direct)
+        for (i64 i = 0; i < slots; i++) last[i] = -1;
+    else
+        memset(key, 0xff, (size_t)cap * sizeof(i64)); /* every key -1: empty */
+    for (i64 p = 0; p < n; p++) {
+        i64 e = fe[p], f = p / 3, h = e;
+        if (!direct) {
+            h = (i64)(((uint64_t)e * 0x9E3779B97F4A7C15ull) & (cap - 1));
+            while (key[h] >= 0 && key[h] != e) h = (i64)(((uint64_t)h + 1) & (cap - 1));
+            if (key[h] < 0) {
+                key[h] = e;
+                last[h] = -1;
+            }
+        }
+        i64 g = last[h];
+        last[h] = f;
+        if (g >= 0 && (!label || label[g] == label[f])) join(parent, g, f);
+    }
+    i64 count = number_roots(parent, k, out);
+    free(parent);
+    free(last);
+    free(key);
     return count;
 }

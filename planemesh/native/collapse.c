@@ -55,6 +55,12 @@ typedef struct {
     double *cost;
     uint8_t *dirty;
     i64 *touched, n_touched, cap_touched;
+    /* per vertex: the neighbour slots (bits, the first 64) whose collapse its last evaluation found flipping
+     * a face or making a sliver worse (what geometry() checks first, from the fan and the two positions
+     * alone), valid while fan_version is what it was then: a vertex's fan changes only when a collapse's fan
+     * holds it, and its neighbours keep their slots until then */
+    uint64_t *refused;
+    i64 *refused_at, *fan_version;
 } Ctx;
 
 typedef struct {
@@ -366,10 +372,12 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
     }
     double best = INFINITY, best_len = 0.0, best_cost = INFINITY;
     i64 best_rank = 0;
+    uint64_t refused = c->refused_at[u] == c->fan_version[u] ? c->refused[u] : 0;
     for (i64 i = 0; i < k; i++) {
         i64 w = c->nb[i];
         if (c->frozen[w] || (restrict_to > 0 && c->in_fan[w] != c->tick)) continue;
         if (border && c->cnt[i] != 1) continue;
+        if (i < 64 && (refused >> i & 1)) continue;
         if (!subset(c->member + 3 * u, c->member + 3 * w)) continue;
         /* the new edges at w go to u's other neighbours (each lies on a face that stays): none over the cap */
         const double *pw = c->v + 3 * w;
@@ -403,6 +411,10 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
         double absorbed = (flat && x < 0) ? 0.0 : fan_err;
         if (!(absorbed <= c->tol)) continue;
         double near = geometry(c, u, w, x, m, absorbed);
+        if (near == INFINITY) {
+            if (i < 64) refused |= (uint64_t)1 << i;
+            continue;
+        }
         double cost = absorbed + near;
         if (!(cost <= c->tol)) continue;
         /* cheapest; ties: the shorter edge, then the target's rank (both rounded: rotation-stable) */
@@ -416,6 +428,8 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
             *best_w = w;
         }
     }
+    c->refused[u] = refused;
+    c->refused_at[u] = c->fan_version[u];
     return best_cost;
 }
 
@@ -487,15 +501,21 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.version = calloc(nn, sizeof(i64));
     c.deg = calloc(nn, sizeof(i64));
     c.dirty = calloc(nn, 1);
+    c.refused = calloc(nn, sizeof(uint64_t));
+    c.refused_at = malloc(nn * sizeof(i64));
+    c.fan_version = calloc(nn, sizeof(i64));
     for (int j = 0; j < 2; j++) {
         c.mark[j] = calloc(nn, sizeof(i64));
         c.slot[j] = malloc(nn * sizeof(int));
         if (!c.mark[j] || !c.slot[j]) goto done;
     }
     if (!c.cost || !c.target || !c.head || !c.next || !c.stamp || !c.in_fan || !c.version || !c.deg || !c.dirty ||
-        grow(&c, 64, 64))
+        !c.refused || !c.refused_at || !c.fan_version || grow(&c, 64, 64))
         goto done;
-    for (i64 i = 0; i < n; i++) c.head[i] = -1;
+    for (i64 i = 0; i < n; i++) {
+        c.head[i] = -1;
+        c.refused_at[i] = -1;
+    }
     for (i64 k = 3 * nf - 1; k >= 0; k--) {
         if (!alive[k / 3]) continue;
         i64 y = faces[k];
@@ -533,7 +553,10 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
             }
         }
         nc = c.n_touched;
-        for (i64 i = 0; i < nc; i++) c.in_fan[c.touched[i]] = c.tick;
+        for (i64 i = 0; i < nc; i++) {
+            c.in_fan[c.touched[i]] = c.tick;
+            c.fan_version[c.touched[i]]++;
+        }
         for (i64 i = 0; i < m; i++) {
             i64 f = c.fan[i], *t = faces + 3 * f;
             source[f] = -1;
@@ -597,6 +620,9 @@ done:
     free(c.version);
     free(c.deg);
     free(c.dirty);
+    free(c.refused);
+    free(c.refused_at);
+    free(c.fan_version);
     for (int j = 0; j < 2; j++) {
         free(c.mark[j]);
         free(c.slot[j]);

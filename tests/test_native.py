@@ -75,10 +75,16 @@ def test_cache_others_may_write_to_is_not_used(tmp_path, monkeypatch):
     assert collapse_kernel() is not None  # built in a private temporary directory instead
     assert not list(shared.iterdir())
     own = tmp_path / "own"
+    own.mkdir(mode=0o700)
+    stale, recent, other = (own / f"collapse-{d}.so" for d in ("0123456789abcdef", "fedcba9876543210", "notes"))
+    for path in (stale, recent, other):
+        path.write_bytes(b"an older build")
+    os.utime(stale, (1e9, 1e9))  # unused since 2001
     monkeypatch.setenv("PLANEMESH_CACHE", str(own))
     assert collapse_kernel() is not None
-    built = list(own.iterdir())
-    assert len(built) == 1 and built[0].suffix == ".so"
+    built = sorted(p for p in own.iterdir() if p not in (recent, other))
+    assert len(built) == 1 and built[0].suffix == ".so" and built[0] != stale  # the long unused build removed
+    assert recent.exists() and other.exists()
     assert not own.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH)
 
 

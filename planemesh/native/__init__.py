@@ -4,7 +4,8 @@ The C source ships inside the package.  The first process that needs it compiles
 compiler (``$CC``, else ``cc`` or ``gcc``: ``-O2 -shared -fPIC``, about a second) into a per-user cache
 (``$PLANEMESH_CACHE``, else ``$XDG_CACHE_HOME/planemesh``, else ``~/.cache/planemesh``), named by a hash of
 the source and the flags, written under a temporary name and renamed, so concurrent first runs do not
-clash and a half-written library is never loaded.  A cache directory that is not the user's own, or that
+clash and a half-written library is never loaded; builds of other sources unused for 30 days are removed
+then.  A cache directory that is not the user's own, or that
 others may write to, is not used (the library is then built in a private temporary directory).
 
 Where no compiler is found, the build fails, or ``PLANEMESH_NATIVE=0``, :func:`collapse_kernel` and
@@ -21,6 +22,7 @@ import shutil
 import stat
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +67,26 @@ def _compiler() -> str | None:
     return None
 
 
+_PRUNE_AGE_S = 30 * 86400
+
+
+def _prune(target: Path) -> None:
+    """Remove from ``target``'s folder the builds of other versions of its source not built or used for
+    ``_PRUNE_AGE_S`` (two installed versions used in turn do not rebuild each other; a process still using
+    one keeps its mapping)."""
+    stem = target.name.rsplit("-", 1)[0]
+    now = time.time()
+    for old in target.parent.glob(f"{stem}-*.so"):
+        digest = old.name[len(stem) + 1 : -3]
+        if old == target or len(digest) != 16 or any(ch not in "0123456789abcdef" for ch in digest):
+            continue
+        try:
+            if now - max(old.stat().st_mtime, old.stat().st_atime) > _PRUNE_AGE_S:
+                old.unlink()
+        except OSError:
+            pass
+
+
 def _build(source: Path, target: Path, cc: str) -> bool:
     fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
     os.close(fd)
@@ -76,6 +98,7 @@ def _build(source: Path, target: Path, cc: str) -> bool:
             log.info("native kernels not built (%s): %s", cc, done.stderr.strip()[:500])
             return False
         os.replace(tmp, target)
+        _prune(target)
         return True
     except (OSError, subprocess.SubprocessError) as exc:
         log.info("native kernels not built: %s", exc)

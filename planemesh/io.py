@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._alloc import big_job
 from .errors import InvalidMeshError, OutputError
 
 __all__ = [
@@ -119,6 +120,7 @@ def as_mesh_arrays(mesh, *, name: str = "") -> tuple[np.ndarray, np.ndarray]:
     return _validate(vertices, faces, prefix)
 
 
+@big_job()
 def load_mesh(path: str | os.PathLike) -> MeshData:
     """Read a triangle mesh (PLY, OBJ, OFF, GLB/GLTF, STL) without renumbering vertices.
 
@@ -471,6 +473,7 @@ def _ply_bytes(vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarra
     return ("\n".join(header) + "\n").encode("ascii") + vrec.tobytes() + frec.tobytes()
 
 
+@big_job()
 def save_mesh(
     path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray | None = None
 ) -> None:

@@ -46,6 +46,7 @@ from .drift import PlaneSurfaces, fit_drift
 from .fitting import robust_sigma
 from .forkpool import fork_available, fork_map, state
 from .islands import absorb_islands
+from .native import region_pinches_kernel
 from .planes import PlaneSet
 from .slabs import SlabIndex
 from .topology import (
@@ -392,8 +393,16 @@ def assign_vertices_to_planes(
 
 def pinch_vertices(topology: MeshTopology, label: np.ndarray) -> np.ndarray:
     """Vertices where the planar faces of their own plane form two or more fans (the region's boundary
-    touches itself there): sorted ids."""
+    touches itself there): sorted ids (the compiled kernel of :mod:`planemesh.native`, else numpy)."""
     faces = topology.faces
+    kernel = region_pinches_kernel()
+    if kernel is not None:
+        out = np.empty(topology.n_vertices, dtype=np.int64)
+        label = np.ascontiguousarray(label, dtype=np.int64)
+        fe = np.ascontiguousarray(topology.face_edges, dtype=np.int64)
+        m = kernel(topology.n_vertices, len(faces), len(topology.edges), np.ascontiguousarray(faces), fe, label, out)
+        if m >= 0:
+            return out[:m].copy()
     lab = label[faces]
     planar = (lab[:, 0] >= 0) & (lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])
     if not planar.any():

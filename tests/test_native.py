@@ -179,3 +179,26 @@ def test_face_components_join_faces_as_their_edge_pairs_do(native, monkeypatch):
             np.testing.assert_array_equal(comp, ref)
     with pytest.raises(ValueError):
         face_components(np.array([[0, 1, 5]]), 5)
+
+
+def test_region_pinches_match_the_numpy_count(monkeypatch):
+    """pinch_vertices (compiled) against its numpy path: two squares of one plane meeting at a corner (across
+    the grid's diagonals) pinch there; a random labelling pinches at many vertices."""
+    from planemesh.assign import pinch_vertices
+    from planemesh.synth import grid_plane
+    from planemesh.topology import build_topology
+
+    v, f = grid_plane(40, 40, spacing=0.1)
+    topo = build_topology(len(v), f)
+    ij = np.round((v[:, :2] - v[:, :2].min(axis=0)) / 0.1).astype(np.int64)
+    i, j = ij[:, 0], ij[:, 1]
+    squares = np.where(((i >= 10) & (i <= 20) & (j <= 10)) | ((i <= 10) & (j >= 10) & (j <= 20)), 0, -1)
+    rng = np.random.default_rng(2)
+    for label in (squares, rng.integers(-1, 2, len(v))):
+        found = {}
+        for native in ("1", "0"):
+            monkeypatch.setenv("PLANEMESH_NATIVE", native)
+            found[native] = pinch_vertices(topo, label)
+        np.testing.assert_array_equal(found["1"], found["0"])
+        assert found["1"].size > 0
+    assert ij[pinch_vertices(topo, squares)].tolist() == [[10, 10]]

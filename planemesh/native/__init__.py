@@ -9,7 +9,7 @@ then.  A cache directory that is not the user's own, or that
 others may write to, is not used (the library is then built in a private temporary directory).
 
 Where no compiler is found, the build fails, or ``PLANEMESH_NATIVE=0``, :func:`collapse_kernel` and
-:func:`components_kernel` (and :func:`face_components_kernel`) return None and the callers run their numpy (scipy) path.
+the other kernels return None and the callers run their numpy (scipy) path.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["collapse_kernel", "components_kernel", "face_components_kernel", "native_enabled"]
+__all__ = ["collapse_kernel", "components_kernel", "face_components_kernel", "region_pinches_kernel", "native_enabled"]
 
 log = logging.getLogger(__name__)
 
@@ -169,3 +169,9 @@ def face_components_kernel():
     label argument: an int64 array's address or None), or None."""
     i64 = _arg(np.int64)
     return _function(_COMPONENTS, "face_components", [ctypes.c_int64, ctypes.c_int64, i64, ctypes.c_void_p, i64])
+
+
+def region_pinches_kernel():
+    """The pinch count of :func:`planemesh.assign.pinch_vertices` (``region_pinches`` of components.c), or None."""
+    i64 = _arg(np.int64)
+    return _function(_COMPONENTS, "region_pinches", [ctypes.c_int64] * 3 + [i64] * 4)

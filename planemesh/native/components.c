@@ -103,3 +103,37 @@ i64 face_components(i64 k, i64 n_edges, const i64 *fe, const i64 *label, i64 *ou
     free(key);
     return count;
 }
+
+/* the vertices (sorted, into out; returns how many, -2 when out of memory) where the faces whose three
+ * labels agree (and are >= 0) form two or more fans: two or more of their boundary half-edges (on an edge
+ * no other such face uses) start there.  faces and face_edges: nf * 3, label: n per vertex, edges in
+ * 0..n_edges. */
+i64 region_pinches(i64 n, i64 nf, i64 n_edges, const i64 *faces, const i64 *face_edges, const i64 *label, i64 *out) {
+    uint8_t *count = calloc((size_t)(n_edges > 0 ? n_edges : 1), 1);
+    uint8_t *starts = calloc((size_t)(n > 0 ? n : 1), 1);
+    if (!count || !starts) {
+        free(count);
+        free(starts);
+        return -2;
+    }
+    for (i64 f = 0; f < nf; f++) {
+        const i64 *t = faces + 3 * f;
+        i64 k = label[t[0]];
+        if (k < 0 || label[t[1]] != k || label[t[2]] != k) continue;
+        for (int j = 0; j < 3; j++)
+            if (count[face_edges[3 * f + j]] < 2) count[face_edges[3 * f + j]]++;
+    }
+    for (i64 f = 0; f < nf; f++) {
+        const i64 *t = faces + 3 * f;
+        i64 k = label[t[0]];
+        if (k < 0 || label[t[1]] != k || label[t[2]] != k) continue;
+        for (int j = 0; j < 3; j++) /* half-edge j of a face starts at its corner j */
+            if (count[face_edges[3 * f + j]] == 1 && starts[t[j]] < 2) starts[t[j]]++;
+    }
+    i64 m = 0;
+    for (i64 v = 0; v < n; v++)
+        if (starts[v] >= 2) out[m++] = v;
+    free(count);
+    free(starts);
+    return m;
+}

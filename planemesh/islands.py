@@ -36,12 +36,11 @@ def island_planes(vertices, topology, label, surfaces, config, *, open_border: b
     size = np.bincount(comp, minlength=n_comp)
     comp_of = np.full(len(label), -1, dtype=np.int64)
     comp_of[ids] = comp
-    e = topology.edges
+    e0, e1 = topology.edges[:, 0], topology.edges[:, 1]
     # edges between an island vertex and an assigned vertex, both directions
-    a = np.r_[e[:, 0], e[:, 1]]
-    b = np.r_[e[:, 1], e[:, 0]]
-    cross = (comp_of[a] >= 0) & (label[b] >= 0)
-    ca, lb = comp_of[a[cross]], label[b[cross]]
+    c0, c1, l0, l1 = comp_of[e0], comp_of[e1], label[e0], label[e1]
+    fwd, back = (c0 >= 0) & (l1 >= 0), (c1 >= 0) & (l0 >= 0)
+    ca, lb = np.r_[c0[fwd], c1[back]], np.r_[l1[fwd], l0[back]]
     lo = np.full(n_comp, np.iinfo(np.int64).max)
     hi = np.full(n_comp, -1)
     np.minimum.at(lo, ca, lb)
@@ -59,7 +58,8 @@ def island_planes(vertices, topology, label, surfaces, config, *, open_border: b
         # of each face's area goes to each of its corners in a big candidate island
         in_big = np.zeros(len(label), dtype=bool)
         in_big[ids[big[comp]]] = True
-        f = topology.faces[in_big[topology.faces].any(axis=1)]
+        tf = topology.faces
+        f = tf[in_big[tf[:, 0]] | in_big[tf[:, 1]] | in_big[tf[:, 2]]]
         fa = 0.5 * np.linalg.norm(face_normals(vertices, f), axis=1)
         corner = f.ravel()
         inside = in_big[corner]

@@ -46,8 +46,8 @@ from .drift import PlaneSurfaces, fit_drift
 from .fitting import robust_sigma
 from .forkpool import fork_available, fork_map, state
 from .islands import absorb_islands
-from .native import region_pinches_kernel
 from .planes import PlaneSet
+from .regions import pinch_vertices
 from .slabs import SlabIndex
 from .topology import (
     MeshTopology,
@@ -389,31 +389,6 @@ def assign_vertices_to_planes(
         label = _close_pinches(vertices, topology, label, surfaces, blocked)
     label[~has_faces] = -1  # vertices no face uses are not part of any surface
     return Assignment(label, seed_mask & has_faces, blocked, tolerance, delta, surfaces, twins)
-
-
-def pinch_vertices(topology: MeshTopology, label: np.ndarray) -> np.ndarray:
-    """Vertices where the planar faces of their own plane form two or more fans (the region's boundary
-    touches itself there): sorted ids (the compiled kernel of :mod:`planemesh.native`, else numpy)."""
-    faces = topology.faces
-    kernel = region_pinches_kernel()
-    if kernel is not None:
-        out = np.empty(topology.n_vertices, dtype=np.int64)
-        label = np.ascontiguousarray(label, dtype=np.int64)
-        fe = np.ascontiguousarray(topology.face_edges, dtype=np.int64)
-        m = kernel(topology.n_vertices, len(faces), len(topology.edges), np.ascontiguousarray(faces), fe, label, out)
-        if m >= 0:
-            return out[:m].copy()
-    lab = label[faces]
-    planar = (lab[:, 0] >= 0) & (lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])
-    if not planar.any():
-        return np.zeros(0, dtype=np.int64)
-    idx = np.flatnonzero(planar)
-    fe = topology.face_edges.take(idx, axis=0).ravel()
-    count = np.bincount(fe, minlength=len(topology.edges))
-    # half-edge j of a face starts at its corner j (half_edges order)
-    starts = faces.take(idx, axis=0).ravel()[count[fe] == 1]
-    n_starts = np.bincount(starts, minlength=topology.n_vertices)
-    return np.flatnonzero(n_starts >= 2)
 
 
 def _close_pinches(vertices, topology, label, surfaces: PlaneSurfaces, blocked, rounds: int = 4, reach: float = 2.0):

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .native import region_pinches_kernel
 from .topology import MeshTopology, edge_components, face_components, orientation_conflict_mask
 
 __all__ = [
@@ -39,6 +40,7 @@ __all__ = [
     "shrink_patch",
     "drop_minor_fans",
     "chain_cycles",
+    "pinch_vertices",
 ]
 
 
@@ -423,3 +425,28 @@ def drop_minor_fans(topology: MeshTopology, face_ids: np.ndarray, vertex_ids: np
     drop = np.zeros(face_ids.size, dtype=bool)
     drop[rows[fan != best[key_v]]] = True
     return face_ids[~drop]
+
+
+def pinch_vertices(topology: MeshTopology, label: np.ndarray) -> np.ndarray:
+    """Vertices where the planar faces of their own plane form two or more fans (the region's boundary
+    touches itself there): sorted ids (the compiled kernel of :mod:`planemesh.native`, else numpy)."""
+    faces = topology.faces
+    kernel = region_pinches_kernel()
+    if kernel is not None:
+        out = np.empty(topology.n_vertices, dtype=np.int64)
+        label = np.ascontiguousarray(label, dtype=np.int64)
+        fe = np.ascontiguousarray(topology.face_edges, dtype=np.int64)
+        m = kernel(topology.n_vertices, len(faces), len(topology.edges), np.ascontiguousarray(faces), fe, label, out)
+        if m >= 0:
+            return out[:m].copy()
+    lab = label[faces]
+    planar = (lab[:, 0] >= 0) & (lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])
+    if not planar.any():
+        return np.zeros(0, dtype=np.int64)
+    idx = np.flatnonzero(planar)
+    fe = topology.face_edges.take(idx, axis=0).ravel()
+    count = np.bincount(fe, minlength=len(topology.edges))
+    # half-edge j of a face starts at its corner j (half_edges order)
+    starts = faces.take(idx, axis=0).ravel()[count[fe] == 1]
+    n_starts = np.bincount(starts, minlength=topology.n_vertices)
+    return np.flatnonzero(n_starts >= 2)

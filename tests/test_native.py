@@ -184,7 +184,7 @@ def test_face_components_join_faces_as_their_edge_pairs_do(native, monkeypatch):
 def test_region_pinches_match_the_numpy_count(monkeypatch):
     """pinch_vertices (compiled) against its numpy path: two squares of one plane meeting at a corner (across
     the grid's diagonals) pinch there; a random labelling pinches at many vertices."""
-    from planemesh.assign import pinch_vertices
+    from planemesh.regions import pinch_vertices
     from planemesh.synth import grid_plane
     from planemesh.topology import build_topology
 

@@ -172,6 +172,6 @@ def face_components_kernel():
 
 
 def region_pinches_kernel():
-    """The pinch count of :func:`planemesh.assign.pinch_vertices` (``region_pinches`` of components.c), or None."""
+    """The pinch count of :func:`planemesh.regions.pinch_vertices` (``region_pinches`` of components.c), or None."""
     i64 = _arg(np.int64)
     return _function(_COMPONENTS, "region_pinches", [ctypes.c_int64] * 3 + [i64] * 4)

@@ -28,8 +28,9 @@ def _angle(p, q, r):
 
 
 def _candidates(vertices, faces):
-    """Edges between two faces with the Lawson flip criterion, as (f1, f2, j1, j2):
-    the faces and the position in each of the vertex opposite the edge; sorted worst first."""
+    """Edges between two faces with the Lawson flip criterion, as (f1, f2, j1, j2, s, key): the faces
+    (f1 < f2), the position in each of the vertex opposite the edge, the opposite angles' sum and the
+    edge's key (min * N + max of its ends), in edge-key order."""
     topo = build_topology(len(vertices), faces)
     inner = topo.edge_face_count == 2
     fe = topo.face_edges
@@ -52,9 +53,24 @@ def _candidates(vertices, faces):
     side_a = np.einsum("ij,ij->i", np.cross(v[d] - v[c], v[a] - v[c]), n)
     side_b = np.einsum("ij,ij->i", np.cross(v[d] - v[c], v[b] - v[c]), n)
     ok = (s > np.pi + _EPS) & (side_a * side_b < 0) & (c != d)
-    f1, f2, j1, j2, s = f1[ok], f2[ok], j1[ok], j2[ok], s[ok]
-    rank = np.lexsort((f1, -s))
-    return f1[rank], f2[rank], j1[rank], j2[rank]
+    key = np.minimum(a, b) * np.int64(len(vertices)) + np.maximum(a, b)
+    return f1[ok], f2[ok], j1[ok], j2[ok], s[ok], key[ok]
+
+
+def _next_candidates(vertices, faces, cand, changed):
+    """The candidates of ``faces`` after the faces ``changed`` (a mask) flipped: those of edges between
+    two unchanged faces stay as they were (same faces, same angles); the others are found again among
+    the faces sharing a vertex with a changed one (an edge's two faces both share its ends)."""
+    if not changed.any():
+        return cand
+    stay = ~(changed[cand[0]] | changed[cand[1]])
+    hot = np.zeros(len(vertices), dtype=bool)
+    hot[faces[changed].ravel()] = True
+    near = np.flatnonzero(hot[faces[:, 0]] | hot[faces[:, 1]] | hot[faces[:, 2]])  # sorted: f1 < f2 kept
+    g1, g2, j1, j2, s, key = _candidates(vertices, faces[near])
+    g1, g2 = near[g1], near[g2]
+    fresh = changed[g1] | changed[g2]
+    return tuple(np.concatenate([c[stay], n[fresh]]) for c, n in zip(cand, (g1, g2, j1, j2, s, key)))
 
 
 def flip_to_delaunay(vertices: np.ndarray, faces: np.ndarray, flat: np.ndarray, *, max_rounds: int = 30):
@@ -88,8 +104,12 @@ def flip_to_delaunay(vertices: np.ndarray, faces: np.ndarray, flat: np.ndarray, 
     e = topo.edges[on[topo.edges].all(axis=1)]
     known = set((e[:, 0] * np.int64(n) + e[:, 1]).tolist())
     total = 0
+    cand = _candidates(vertices, faces[mine])
     for _ in range(max_rounds):
-        g1, g2, j1, j2 = _candidates(vertices, faces[mine])
+        g1, g2, j1, j2, s, key = cand
+        # worst first; the edge key orders ties (as the edges come, by key, in a fresh topology)
+        rank = np.lexsort((key, g1, -s))
+        g1, g2, j1, j2 = g1[rank], g2[rank], j1[rank], j2[rank]
         f1, f2 = mine[g1], mine[g2]
         same = flat[f1] == flat[f2]
         f1, f2, j1, j2 = f1[same], f2[same], j1[same], j2[same]
@@ -115,4 +135,5 @@ def flip_to_delaunay(vertices: np.ndarray, faces: np.ndarray, flat: np.ndarray, 
         total += done
         if done == 0:
             break
+        cand = _next_candidates(vertices, faces[mine], cand, used[mine])
     return faces, total

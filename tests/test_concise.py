@@ -119,3 +119,37 @@ def test_delaunay_flips_remove_slivers_without_moving_anything():
     assert n2 == 0 and np.array_equal(out2, f)
     lab = np.arange(len(f))  # every face its own plane: no shared plane, no flip
     assert flip_to_delaunay(v, f, lab)[1] == 0
+
+
+def test_delaunay_flips_keep_candidates_across_rounds_as_a_fresh_search_would():
+    """The flips carry each round's candidates over to the next, searching again only around the faces
+    that flipped: the same faces as rounds that each search the whole mesh (one round per call), on a
+    jittered grid with random diagonals that takes several rounds, two planes side by side."""
+    from planemesh.flips import flip_to_delaunay
+
+    rng = np.random.default_rng(7)
+    n = 30
+    x, y = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float), indexing="ij")
+    v = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
+    v[:, :2] += rng.uniform(-0.3, 0.3, (n * n, 2))
+    f = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a, b, c, d = i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1
+            f += [[a, b, c], [a, c, d]] if rng.random() < 0.5 else [[a, b, d], [b, c, d]]
+    f = np.array(f)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+    f[cross < 0] = f[cross < 0][:, ::-1]
+    # stretched in x so that many diagonals are bad, and the right half on another plane label
+    v[:, 0] *= 3.0
+    flat = np.where(v[f].mean(axis=1)[:, 0] < 1.5 * n, 0, 1)
+    out, total = flip_to_delaunay(v, f, flat)
+    ref, ref_total, rounds = f.copy(), 0, 0
+    while True:
+        ref, k = flip_to_delaunay(v, ref, flat, max_rounds=1)
+        ref_total += k
+        rounds += 1
+        if k == 0:
+            break
+    assert rounds >= 4 and total == ref_total > 100
+    np.testing.assert_array_equal(out, ref)

@@ -431,12 +431,16 @@ def pinch_vertices(topology: MeshTopology, label: np.ndarray) -> np.ndarray:
     """Vertices where the planar faces of their own plane form two or more fans (the region's boundary
     touches itself there): sorted ids (the compiled kernel of :mod:`planemesh.native`, else numpy)."""
     faces = topology.faces
+    label = np.ascontiguousarray(label, dtype=np.int64)
+    if label.shape != (topology.n_vertices,):
+        raise ValueError(f"pinch_vertices: {label.size} labels for {topology.n_vertices} vertices")
     kernel = region_pinches_kernel()
     if kernel is not None:
         out = np.empty(topology.n_vertices, dtype=np.int64)
-        label = np.ascontiguousarray(label, dtype=np.int64)
-        fe = np.ascontiguousarray(topology.face_edges, dtype=np.int64)
-        m = kernel(topology.n_vertices, len(faces), len(topology.edges), np.ascontiguousarray(faces), fe, label, out)
+        face_edges = np.ascontiguousarray(topology.face_edges, dtype=np.int64)
+        m = kernel(
+            topology.n_vertices, len(faces), len(topology.edges), np.ascontiguousarray(faces), face_edges, label, out
+        )
         if m >= 0:
             return out[:m].copy()
     lab = label[faces]

@@ -81,7 +81,8 @@ def _prune(target: Path) -> None:
         if old == target or len(digest) != 16 or any(ch not in "0123456789abcdef" for ch in digest):
             continue
         try:
-            if now - max(old.stat().st_mtime, old.stat().st_atime) > _PRUNE_AGE_S:
+            st = old.stat()
+            if now - max(st.st_mtime, st.st_atime) > _PRUNE_AGE_S:
                 old.unlink()
         except OSError:
             pass

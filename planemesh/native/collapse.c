@@ -16,7 +16,6 @@
 
 typedef int64_t i64;
 
-
 static const double PI = 3.14159265358979323846;
 
 /* p = realloc(p, count elements); returns -1 from the calling function when out of memory */

@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .native import components_kernel, face_components_kernel
+from .native import components_kernel, face_components_kernel, mesh_edges_kernels
 
 __all__ = [
     "MeshTopology",
@@ -104,6 +104,44 @@ def edge_keys(faces: np.ndarray, n_vertices: int) -> np.ndarray:
 def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
     """Build :class:`MeshTopology` for ``faces`` over ``n_vertices`` vertices."""
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    kernels = mesh_edges_kernels()
+    built = _native_edges(kernels, n_vertices, faces) if kernels is not None else None
+    if built is None:
+        built = _numpy_edges(n_vertices, faces)
+    edges, face_edges, edge_face_count, (indptr, indices) = built
+    vertex_face_count = np.bincount(faces.ravel(), minlength=n_vertices).astype(np.int64)
+    shape = (n_vertices, n_vertices)
+    adj = sp.csr_matrix((np.ones(indices.size, dtype=bool), indices, indptr), shape=shape)
+    adj.has_sorted_indices = True
+    return MeshTopology(n_vertices, faces, edges, face_edges, edge_face_count, vertex_face_count, adj)
+
+
+def _native_edges(kernels, n_vertices: int, faces: np.ndarray):
+    """:func:`_numpy_edges` in the compiled kernels (a counting sort, no sort of all half-edges): the same
+    arrays, or None where the kernel could not run (out of memory)."""
+    mesh_edges, edge_adjacency = kernels
+    faces = np.ascontiguousarray(faces)
+    m = faces.size
+    face_edges = np.empty(m, dtype=np.int64)
+    edges = np.empty((max(m, 1), 2), dtype=np.int64)
+    count = np.empty(max(m, 1), dtype=np.int64)
+    n_edges = mesh_edges(n_vertices, len(faces), faces, face_edges, edges, count)
+    if n_edges == -2:
+        raise ValueError(f"build_topology: a face index outside 0..{n_vertices - 1}")
+    if n_edges < 0:
+        return None
+    edges, count = edges[:n_edges].copy(), count[:n_edges].copy()
+    indptr = np.empty(n_vertices + 1, dtype=np.int64)
+    indices = np.empty(max(2 * n_edges, 1), dtype=np.int64)
+    nnz = edge_adjacency(n_vertices, n_edges, edges, indptr, indices)
+    if nnz < 0:
+        return None
+    return edges, face_edges.reshape(-1, 3), count, (indptr, indices[:nnz].copy())
+
+
+def _numpy_edges(n_vertices: int, faces: np.ndarray):
+    """``(edges, face_edges, edge_face_count, (indptr, indices))``: the sorted unique edges, each
+    half-edge's edge, the faces on each edge and the vertex adjacency's CSR rows (sorted)."""
     n = max(n_vertices, 1)
     key = edge_keys(faces, n_vertices)
     # np.unique(return_inverse) without its extra passes: one argsort, one scatter
@@ -117,9 +155,7 @@ def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
     inverse = np.empty(ks.size, dtype=np.int64)
     inverse[order] = np.cumsum(first) - 1
     edges = np.stack([uniq // n, uniq % n], axis=1)
-    face_edges = inverse.reshape(-1, 3)
     edge_face_count = np.bincount(inverse, minlength=len(uniq)).astype(np.int64)
-    vertex_face_count = np.bincount(faces.ravel(), minlength=n_vertices).astype(np.int64)
     e = edges[edges[:, 0] != edges[:, 1]]
     # symmetric vertex adjacency: the edges, sorted by (min, max), are the upper triangle in CSR order
     # already; its CSC form (a counting sort in C) is the lower triangle's CSR
@@ -128,8 +164,8 @@ def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
     shape = (n_vertices, n_vertices)
     upper = sp.csr_matrix((np.ones(len(e), dtype=bool), e[:, 1], indptr), shape=shape)
     lower = upper.tocsc()
-    adj = (upper + sp.csr_matrix((lower.data, lower.indices, lower.indptr), shape=shape)).astype(bool)
-    return MeshTopology(n_vertices, faces, edges, face_edges, edge_face_count, vertex_face_count, adj)
+    adj = upper + sp.csr_matrix((lower.data, lower.indices, lower.indptr), shape=shape)
+    return edges, inverse.reshape(-1, 3), edge_face_count, (adj.indptr, adj.indices)
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

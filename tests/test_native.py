@@ -202,3 +202,38 @@ def test_region_pinches_match_the_numpy_count(monkeypatch):
         np.testing.assert_array_equal(found["1"], found["0"])
         assert found["1"].size > 0
     assert ij[pinch_vertices(topo, squares)].tolist() == [[10, 10]]
+
+
+def test_mesh_edges_build_the_topology_numpy_builds(monkeypatch):
+    """build_topology with the compiled counting sort against its numpy path: the same edges, face edges,
+    edge face counts and adjacency (rows sorted) on random faces with repeated vertices (degenerate
+    faces), repeated and non-manifold edges and unused vertices, on a hub of thousands of faces, and on
+    no faces; a face index outside the vertices refused."""
+    from planemesh.native import mesh_edges_kernels
+    from planemesh.synth import grid_plane
+    from planemesh.topology import build_topology
+
+    rng = np.random.default_rng(5)
+    cases = [(n, rng.integers(0, n, (m, 3))) for n, m in ((1, 0), (3, 1), (5, 9), (40, 60), (300, 2000))]
+    ring = np.arange(1, 5001)
+    cases.append((5001, np.stack([np.zeros(5000, int), ring, np.roll(ring, -1)], axis=1)[rng.permutation(5000)]))
+    v, f = grid_plane(30, 20, spacing=0.1)
+    cases.append((len(v) + 7, f[rng.permutation(len(f))]))
+    for n, faces in cases:
+        built = {}
+        for native in ("1", "0"):
+            monkeypatch.setenv("PLANEMESH_NATIVE", native)
+            assert (mesh_edges_kernels() is not None) == (native == "1" and HAS_CC)
+            built[native] = build_topology(n, faces)
+        a, b = built["1"], built["0"]
+        for name in ("edges", "face_edges", "edge_face_count", "vertex_face_count"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.dtype == y.dtype == np.int64 and x.shape == y.shape
+            np.testing.assert_array_equal(x, y)
+        assert a.adjacency.has_sorted_indices and (a.adjacency != b.adjacency).nnz == 0
+        np.testing.assert_array_equal(a.adjacency.indptr, b.adjacency.indptr)
+        np.testing.assert_array_equal(a.adjacency.indices, b.adjacency.indices)
+    if HAS_CC:
+        monkeypatch.setenv("PLANEMESH_NATIVE", "1")
+        with pytest.raises(ValueError):
+            build_topology(3, np.array([[0, 1, 3]]))

@@ -27,13 +27,21 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["collapse_kernel", "components_kernel", "face_components_kernel", "region_pinches_kernel", "native_enabled"]
+__all__ = [
+    "collapse_kernel",
+    "components_kernel",
+    "face_components_kernel",
+    "region_pinches_kernel",
+    "mesh_edges_kernels",
+    "native_enabled",
+]
 
 log = logging.getLogger(__name__)
 
 _FLAGS = ["-O2", "-std=c99", "-shared", "-fPIC"]
 _SOURCE = Path(__file__).with_name("collapse.c")
 _COMPONENTS = Path(__file__).with_name("components.c")
+_TOPOLOGY = Path(__file__).with_name("topology.c")
 _LOADED: dict = {}  # (source, the environment that picks the build) -> library or None
 
 
@@ -176,3 +184,13 @@ def region_pinches_kernel():
     """The pinch count of :func:`planemesh.regions.pinch_vertices` (``region_pinches`` of components.c), or None."""
     i64 = _arg(np.int64)
     return _function(_COMPONENTS, "region_pinches", [ctypes.c_int64] * 3 + [i64] * 4)
+
+
+def mesh_edges_kernels():
+    """``(mesh_edges, edge_adjacency)`` of topology.c, the edges and the adjacency of
+    :func:`planemesh.topology.build_topology`, or None."""
+    i64 = _arg(np.int64)
+    edges = _function(_TOPOLOGY, "mesh_edges", [ctypes.c_int64, ctypes.c_int64] + [i64] * 4)
+    if edges is None:
+        return None
+    return edges, _function(_TOPOLOGY, "edge_adjacency", [ctypes.c_int64, ctypes.c_int64] + [i64] * 3)

@@ -67,6 +67,25 @@ def test_kernel_result_does_not_depend_on_the_numbering(wavy_room, monkeypatch):
 
 
 @pytest.mark.skipif(not HAS_CC, reason="no C compiler")
+def test_kernel_cache_of_allowed_collapses_changes_nothing(wavy_room, tmp_path, monkeypatch):
+    """The kernel keeps each vertex's allowed collapses (their distance bound, and their topology while
+    the target's fan stays) until its fan changes; built without that cache it makes the same mesh."""
+    import planemesh.native as native
+
+    monkeypatch.setenv("PLANEMESH_NATIVE", "1")
+    monkeypatch.setenv("PLANEMESH_CACHE", str(tmp_path))
+    planes = scene_planes(wavy_room)
+    out = []
+    for extra in ([], ["-DPLANEMESH_NO_CACHE"]):
+        monkeypatch.setattr(native, "_FLAGS", [*native._FLAGS, *extra])
+        monkeypatch.setattr(native, "_LOADED", {})
+        out.append(refine((wavy_room.vertices, wavy_room.faces), planes))
+    assert out[0].seam_vertices_removed > 0 and len(list(tmp_path.glob("collapse-*.so"))) == 2
+    np.testing.assert_array_equal(out[0].vertices, out[1].vertices)
+    np.testing.assert_array_equal(out[0].faces, out[1].faces)
+
+
+@pytest.mark.skipif(not HAS_CC, reason="no C compiler")
 def test_cache_others_may_write_to_is_not_used(tmp_path, monkeypatch):
     shared = tmp_path / "shared"
     shared.mkdir()

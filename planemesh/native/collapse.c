@@ -55,12 +55,20 @@ typedef struct {
     uint8_t *dirty;
     i64 *touched, n_touched, cap_touched;
     /* per vertex: the neighbour slots (bits, the first 64) whose collapse its last evaluation found flipping
-     * a face or making a sliver worse (what geometry() checks first, from the fan and the two positions
-     * alone), valid while fan_version is what it was then: a vertex's fan changes only when a collapse's fan
-     * holds it, and its neighbours keep their slots until then */
+     * a face, making a sliver worse or passing the tolerance (geometry() works from the fan and the two
+     * positions alone, and the absorbed error only grows), valid while fan_version is what it was then: a
+     * vertex's fan changes only when a collapse's fan holds it, and its neighbours keep their slots until
+     * then */
     uint64_t *refused;
     i64 *refused_at, *fan_version;
+    /* per removable vertex (slot_of: its row, -1 for the others), for its first SLOTS neighbour slots while
+     * its fan is as it was at refused_at: the distance bound of an allowed collapse into that neighbour
+     * (near) and the neighbour's fan_version when its topology was checked (near_w; -1: none known) */
+    i64 *slot_of, *near_w;
+    double *near, *near_abs; /* near_abs: the absorbed error the row's bounds were measured with */
 } Ctx;
+
+enum { SLOTS = 8 };
 
 typedef struct {
     double key;
@@ -357,66 +365,100 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
     int border = open > 0;
     if (!border && m == 3) return INFINITY;
     double fan_err = 0.0;
-    int flat = c->member[3 * u] >= 0;
-    for (i64 i = 0; i < m; i++) {
-        const i64 *t = c->faces + 3 * c->fan[i];
-        const double *p0 = c->v + 3 * t[0], *p1 = c->v + 3 * t[1], *p2 = c->v + 3 * t[2];
-        double *n0 = c->n0 + 3 * i;
-        cross3(p1, p2, p0, n0);
-        c->l0[i] = sqrt(dot3(n0, n0));
-        c->a0[i] = corner_max_cot(p0, p1, p2, c->l0[i]);
-        for (int j = 0; j < 3; j++)
-            if (c->err[t[j]] > fan_err) fan_err = c->err[t[j]];
-        if (flat && !face_on_plane(c, t)) flat = 0;
-    }
+    int flat = c->member[3 * u] >= 0, measured = 0;
     double best = INFINITY, best_len = 0.0, best_cost = INFINITY;
     i64 best_rank = 0;
-    uint64_t refused = c->refused_at[u] == c->fan_version[u] ? c->refused[u] : 0;
+    int same_fan = c->refused_at[u] == c->fan_version[u];
+    uint64_t refused = same_fan ? c->refused[u] : 0;
+#ifdef PLANEMESH_NO_CACHE /* tests: the same collapses without the cache */
+    double *known = NULL;
+#else
+    double *known = c->slot_of[u] >= 0 ? c->near + SLOTS * c->slot_of[u] : NULL;
+#endif
+    i64 *known_w = known ? c->near_w + SLOTS * c->slot_of[u] : NULL;
+    double *known_abs = known ? c->near_abs + c->slot_of[u] : NULL;
+    if (known && !same_fan)
+        for (int j = 0; j < SLOTS; j++) known_w[j] = -1;
     for (i64 i = 0; i < k; i++) {
         i64 w = c->nb[i];
         if (c->frozen[w] || (restrict_to > 0 && c->in_fan[w] != c->tick)) continue;
         if (border && c->cnt[i] != 1) continue;
         if (i < 64 && (refused >> i & 1)) continue;
-        if (!subset(c->member + 3 * u, c->member + 3 * w)) continue;
-        /* the new edges at w go to u's other neighbours (each lies on a face that stays): none over the cap */
-        const double *pw = c->v + 3 * w;
-        double longest2 = 0.0;
-        for (i64 j = 0; j < k; j++) {
-            if (j == i) continue;
-            const double *px = c->v + 3 * c->nb[j];
-            double d[3] = {px[0] - pw[0], px[1] - pw[1], px[2] - pw[2]};
-            double d2 = dot3(d, d);
-            if (d2 > longest2) longest2 = d2;
+        /* a collapse allowed before, with u's fan as it is now: its cap and geometry hold still, and its
+         * topology too while w's fan is as it was */
+        int cached = known && i < SLOTS && known_w[i] >= 0;
+        if (!cached) {
+            if (!subset(c->member + 3 * u, c->member + 3 * w)) continue;
+            /* the new edges at w go to u's other neighbours (each lies on a face that stays): none over the cap */
+            const double *pw = c->v + 3 * w;
+            double longest2 = 0.0;
+            for (i64 j = 0; j < k; j++) {
+                if (j == i) continue;
+                const double *px = c->v + 3 * c->nb[j];
+                double d[3] = {px[0] - pw[0], px[1] - pw[1], px[2] - pw[2]};
+                double d2 = dot3(d, d);
+                if (d2 > longest2) longest2 = d2;
+            }
+            if (sqrt(longest2) > c->cap[u]) continue;
         }
-        if (sqrt(longest2) > c->cap[u]) continue;
-        if (c->deg[w] > c->max_fan) continue;
-        i64 mw = gather(c, w, 1);
-        if (mw < 0) return NAN;
-        if (grow(c, 0, 2 * mw + 2)) return NAN;
-        i64 kw = neighbours(c, w, c->fan2, mw, 1);
-        int w_bad = 0, w_open = 0;
-        for (i64 q = 0; q < kw; q++) {
-            if (c->cnt2[q] > 2) w_bad = 1;
-            if (c->cnt2[q] == 1) w_open = 1;
+        if (!cached || known_w[i] != c->fan_version[w]) {
+            if (c->deg[w] > c->max_fan) continue;
+            i64 mw = gather(c, w, 1);
+            if (mw < 0) return NAN;
+            if (grow(c, 0, 2 * mw + 2)) return NAN;
+            i64 kw = neighbours(c, w, c->fan2, mw, 1);
+            int w_bad = 0, w_open = 0;
+            for (i64 q = 0; q < kw; q++) {
+                if (c->cnt2[q] > 2) w_bad = 1;
+                if (c->cnt2[q] == 1) w_open = 1;
+            }
+            if (w_bad) continue;
+            if (!border && w_open && c->cnt[i] != 2) continue;
+            /* link condition: u and w share exactly the neighbours opposite their common edge */
+            int common = 0;
+            for (i64 j = 0; j < k; j++)
+                if (j != i && c->mark[1][c->nb[j]] == c->token[1]) common++;
+            if (common != c->cnt[i]) continue;
         }
-        if (w_bad) continue;
-        if (!border && w_open && c->cnt[i] != 2) continue;
-        /* link condition: u and w share exactly the neighbours opposite their common edge */
-        int common = 0;
-        for (i64 j = 0; j < k; j++)
-            if (j != i && c->mark[1][c->nb[j]] == c->token[1]) common++;
-        if (common != c->cnt[i]) continue;
+        if (!measured) {
+            /* the fan's normals, lengths, smallest angles and absorbed error, once u has a candidate */
+            measured = 1;
+            for (i64 j = 0; j < m; j++) {
+                const i64 *t = c->faces + 3 * c->fan[j];
+                const double *p0 = c->v + 3 * t[0], *p1 = c->v + 3 * t[1], *p2 = c->v + 3 * t[2];
+                double *n0 = c->n0 + 3 * j;
+                cross3(p1, p2, p0, n0);
+                c->l0[j] = sqrt(dot3(n0, n0));
+                c->a0[j] = corner_max_cot(p0, p1, p2, c->l0[j]);
+                for (int q = 0; q < 3; q++)
+                    if (c->err[t[q]] > fan_err) fan_err = c->err[t[q]];
+                if (flat && !face_on_plane(c, t)) flat = 0;
+            }
+        }
         i64 x = border ? x_sum - w : -1;
         double absorbed = (flat && x < 0) ? 0.0 : fan_err;
         if (!(absorbed <= c->tol)) continue;
-        double near = geometry(c, u, w, x, m, absorbed);
-        if (near == INFINITY) {
+        /* the bound is the same only for the same absorbed error (which sets how far geometry() refines it) */
+        int near_known = cached && *known_abs == absorbed && known[i] == known[i];
+        double near = near_known ? known[i] : geometry(c, u, w, x, m, absorbed);
+        double cost = absorbed + near;
+        if (!(cost <= c->tol)) {
+            /* refused for as long as u's fan stays: the geometry is the same, and the absorbed error only
+             * grows (a bound cut short because it passed the tolerance only ends the same way) */
             if (i < 64) refused |= (uint64_t)1 << i;
+            if (cached) known_w[i] = -1;
             continue;
         }
-        double cost = absorbed + near;
-        if (!(cost <= c->tol)) continue;
+        if (known && i < SLOTS) {
+            if (*known_abs != absorbed) { /* the row's bounds were for another absorbed error */
+                for (int j = 0; j < SLOTS; j++) known[j] = NAN;
+                *known_abs = absorbed;
+            }
+            known[i] = near;
+            known_w[i] = c->fan_version[w];
+        }
         /* cheapest; ties: the shorter edge, then the target's rank (both rounded: rotation-stable) */
+        const double *pw = c->v + 3 * w;
         double q = nearbyint(cost / c->unit);
         double len = nearbyint(dist_to(c->v + 3 * u, pw) / c->unit);
         if (q < best || (q == best && (len < best_len || (len == best_len && c->rank[w] < best_rank)))) {
@@ -503,14 +545,23 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.refused = calloc(nn, sizeof(uint64_t));
     c.refused_at = malloc(nn * sizeof(i64));
     c.fan_version = calloc(nn, sizeof(i64));
+    c.slot_of = malloc(nn * sizeof(i64));
     for (int j = 0; j < 2; j++) {
         c.mark[j] = calloc(nn, sizeof(i64));
         c.slot[j] = malloc(nn * sizeof(int));
         if (!c.mark[j] || !c.slot[j]) goto done;
     }
     if (!c.cost || !c.target || !c.head || !c.next || !c.stamp || !c.in_fan || !c.version || !c.deg || !c.dirty ||
-        !c.refused || !c.refused_at || !c.fan_version || grow(&c, 64, 64))
+        !c.refused || !c.refused_at || !c.fan_version || !c.slot_of || grow(&c, 64, 64))
         goto done;
+    i64 rows = 0;
+    for (i64 i = 0; i < n; i++) c.slot_of[i] = removable[i] && !frozen[i] ? rows++ : -1;
+    c.near = malloc((size_t)(rows > 0 ? rows : 1) * SLOTS * sizeof(double));
+    c.near_w = malloc((size_t)(rows > 0 ? rows : 1) * SLOTS * sizeof(i64));
+    c.near_abs = malloc((size_t)(rows > 0 ? rows : 1) * sizeof(double));
+    if (!c.near || !c.near_w || !c.near_abs) goto done;
+    for (i64 i = 0; i < rows; i++) c.near_abs[i] = NAN;
+    memset(c.near_w, 0xff, (size_t)(rows > 0 ? rows : 1) * SLOTS * sizeof(i64));
     for (i64 i = 0; i < n; i++) {
         c.head[i] = -1;
         c.refused_at[i] = -1;
@@ -622,6 +673,10 @@ done:
     free(c.refused);
     free(c.refused_at);
     free(c.fan_version);
+    free(c.slot_of);
+    free(c.near);
+    free(c.near_w);
+    free(c.near_abs);
     for (int j = 0; j < 2; j++) {
         free(c.mark[j]);
         free(c.slot[j]);

@@ -68,8 +68,9 @@ def test_kernel_result_does_not_depend_on_the_numbering(wavy_room, monkeypatch):
 
 @pytest.mark.skipif(not HAS_CC, reason="no C compiler")
 def test_kernel_cache_of_allowed_collapses_changes_nothing(wavy_room, tmp_path, monkeypatch):
-    """The kernel keeps each vertex's allowed collapses (their distance bound, and their topology while
-    the target's fan stays) until its fan changes; built without that cache it makes the same mesh."""
+    """The kernel keeps each vertex's allowed collapses (their distance bound, reused while the absorbed
+    error leaves it as it was, and their topology while the target's fan stays) until its fan changes;
+    built without that cache it makes the same mesh."""
     import planemesh.native as native
 
     monkeypatch.setenv("PLANEMESH_NATIVE", "1")

@@ -65,7 +65,7 @@ typedef struct {
      * its fan is as it was at refused_at: the distance bound of an allowed collapse into that neighbour
      * (near) and the neighbour's fan_version when its topology was checked (near_w; -1: none known) */
     i64 *slot_of, *near_w;
-    double *near, *near_abs; /* near_abs: the absorbed error the row's bounds were measured with */
+    double *near;
 } Ctx;
 
 enum { SLOTS = 8 };
@@ -376,7 +376,6 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
     double *known = c->slot_of[u] >= 0 ? c->near + SLOTS * c->slot_of[u] : NULL;
 #endif
     i64 *known_w = known ? c->near_w + SLOTS * c->slot_of[u] : NULL;
-    double *known_abs = known ? c->near_abs + c->slot_of[u] : NULL;
     if (known && !same_fan)
         for (int j = 0; j < SLOTS; j++) known_w[j] = -1;
     for (i64 i = 0; i < k; i++) {
@@ -438,8 +437,10 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
         i64 x = border ? x_sum - w : -1;
         double absorbed = (flat && x < 0) ? 0.0 : fan_err;
         if (!(absorbed <= c->tol)) continue;
-        /* the bound is the same only for the same absorbed error (which sets how far geometry() refines it) */
-        int near_known = cached && *known_abs == absorbed && known[i] == known[i];
+        /* a bound known from before holds as it was while no part of it passes tol - absorbed, past which
+         * geometry() refines it (the absorbed error may have grown since) */
+        double kept = cached ? known[i] : NAN;
+        int near_known = kept + absorbed <= c->tol && kept <= c->tol - absorbed;
         double near = near_known ? known[i] : geometry(c, u, w, x, m, absorbed);
         double cost = absorbed + near;
         if (!(cost <= c->tol)) {
@@ -450,10 +451,6 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
             continue;
         }
         if (known && i < SLOTS) {
-            if (*known_abs != absorbed) { /* the row's bounds were for another absorbed error */
-                for (int j = 0; j < SLOTS; j++) known[j] = NAN;
-                *known_abs = absorbed;
-            }
             known[i] = near;
             known_w[i] = c->fan_version[w];
         }
@@ -558,9 +555,7 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     for (i64 i = 0; i < n; i++) c.slot_of[i] = removable[i] && !frozen[i] ? rows++ : -1;
     c.near = malloc((size_t)(rows > 0 ? rows : 1) * SLOTS * sizeof(double));
     c.near_w = malloc((size_t)(rows > 0 ? rows : 1) * SLOTS * sizeof(i64));
-    c.near_abs = malloc((size_t)(rows > 0 ? rows : 1) * sizeof(double));
-    if (!c.near || !c.near_w || !c.near_abs) goto done;
-    for (i64 i = 0; i < rows; i++) c.near_abs[i] = NAN;
+    if (!c.near || !c.near_w) goto done;
     memset(c.near_w, 0xff, (size_t)(rows > 0 ? rows : 1) * SLOTS * sizeof(i64));
     for (i64 i = 0; i < n; i++) {
         c.head[i] = -1;
@@ -676,7 +671,6 @@ done:
     free(c.slot_of);
     free(c.near);
     free(c.near_w);
-    free(c.near_abs);
     for (int j = 0; j < 2; j++) {
         free(c.mark[j]);
         free(c.slot[j]);

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .native import region_pinches_kernel
+from .native import patch_counts_kernel, region_pinches_kernel
 from .topology import MeshTopology, edge_components, face_components, orientation_conflict_mask
 
 __all__ = [
@@ -251,10 +251,9 @@ def patch_topology(
         if out is not None:
             return out
     fe = topology.face_edges[face_ids].ravel()
-    per_he, he, wrong = _patch_edges(faces, fe, len(topology.edges))
-    if np.any(per_he > 2):
-        bad = np.unique(he[per_he > 2])
-        return PatchProblem("non-manifold edge inside the patch", bad)
+    bnd, odd, wrong, counted = _patch_edges(faces, fe, len(topology.edges), topology.n_vertices)
+    if odd.size:
+        return PatchProblem("non-manifold edge inside the patch", np.unique(odd))
     # consistent orientation: the two half-edges of an interior edge run opposite ways
     if wrong.size and facing is not None:
         majority = 1.0 if float(np.sum(np.sign(facing))) >= 0 else -1.0
@@ -265,11 +264,10 @@ def patch_topology(
             faces[flip] = faces[flip][:, [0, 2, 1]]
             fe2 = fe.reshape(-1, 3).copy()
             fe2[flip] = fe2[flip][:, [2, 1, 0]]
-            per_he, he, wrong = _patch_edges(faces, fe2.ravel(), len(topology.edges))
+            bnd, _, wrong, counted = _patch_edges(faces, fe2.ravel(), len(topology.edges), topology.n_vertices)
     if wrong.size:
         bad = np.unique(topology.edges[wrong])
         return PatchProblem("inconsistent face orientation inside the patch", bad)
-    bnd = he[per_he == 1]
     starts, ends = bnd[:, 0], bnd[:, 1]
     if starts.size == 0:
         return PatchProblem("closed patch without boundary", np.zeros(0, dtype=np.int64))
@@ -284,22 +282,41 @@ def patch_topology(
     if short is not None:
         return short
     boundary = np.concatenate(loops)
-    verts, in_patch = np.unique(faces.ravel(), return_counts=True)
-    is_bnd = np.isin(verts, boundary)
+    verts, in_patch = counted if counted is not None else np.unique(faces.ravel(), return_counts=True)
+    is_bnd = np.zeros(verts.size, dtype=bool)
+    is_bnd[np.searchsorted(verts, boundary)] = True  # the loops' vertices are the patch's
     return _with_interior(topology, plane_index, face_ids, faces, loops, boundary, verts, in_patch, is_bnd)
 
 
-def _patch_edges(faces: np.ndarray, fe: np.ndarray, n_edges: int):
-    """``(per_he, he, wrong)`` of a patch: faces of the patch on each half-edge's edge, the half-edges,
-    and the sorted ids of the edges whose two patch faces run them the same way.  A large patch counts
-    on the mesh's edge array (linear), a small one on its own sorted edges (no array of all edges)."""
+def _patch_edges(faces: np.ndarray, fe: np.ndarray, n_edges: int, n_vertices: int):
+    """``(bnd, odd, wrong, counted)`` of a patch: its boundary half-edges (B, 2) (on an edge of no other
+    patch face, in half-edge order), both ends of its half-edges on edges of three or more patch faces,
+    the sorted ids of the edges whose two patch faces run them the same way, and ``(vertices, faces on
+    each)`` (sorted; None where not counted).  The compiled kernel counts on arrays over the mesh's edges
+    and vertices; without it a large patch counts on the mesh's edge array (linear), a small one on its
+    own sorted edges (no array of all edges)."""
+    kernel = patch_counts_kernel()
+    if kernel is not None:
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        fe = np.ascontiguousarray(fe, dtype=np.int64)
+        bnd, odd = np.empty((fe.size, 2), dtype=np.int64), np.empty(2 * fe.size, dtype=np.int64)
+        wrong, verts, in_patch = (np.empty(fe.size, dtype=np.int64) for _ in range(3))
+        sizes = np.zeros(4, dtype=np.int64)
+        status = kernel(len(faces), n_edges, n_vertices, faces, fe, bnd, odd, wrong, verts, in_patch, sizes)
+        if status == -1:
+            raise ValueError(f"patch_topology: an index outside the mesh's {n_vertices} vertices or {n_edges} edges")
+        if status == 0:
+            nb, no, nw, nv = sizes.tolist()
+            return bnd[:nb].copy(), odd[:no].copy(), wrong[:nw].copy(), (verts[:nv].copy(), in_patch[:nv].copy())
     if fe.size * 8 >= n_edges:
         count = np.bincount(fe, minlength=n_edges)
         he, conflict = orientation_conflict_mask(faces, fe, count, n_edges)
-        return count[fe], he, np.flatnonzero(conflict)
-    uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
-    he, conflict = orientation_conflict_mask(faces, inv, count, uniq.size)
-    return count[inv], he, uniq[conflict]
+        per_he, wrong = count[fe], np.flatnonzero(conflict)
+    else:
+        uniq, inv, count = np.unique(fe, return_inverse=True, return_counts=True)
+        he, conflict = orientation_conflict_mask(faces, inv, count, uniq.size)
+        per_he, wrong = count[inv], uniq[conflict]
+    return he[per_he == 1], he[per_he > 2].ravel(), wrong, None
 
 
 def _short_loops(loops) -> PatchProblem | None:

@@ -213,3 +213,45 @@ def test_small_patch_path_matches_the_general_one(rng, monkeypatch):
             assert np.array_equal(a.interior_vertex_ids, b.interior_vertex_ids)
             assert np.array_equal(a.free_boundary, b.free_boundary)
     assert "ok" in kinds and len(kinds) >= 2
+
+
+def test_compiled_patch_counts_match_the_numpy_path(rng, monkeypatch):
+    """patch_topology's general path with the compiled edge and vertex counts against numpy's (its small-
+    and large-patch counts): the same loops, interior vertices and free border, or the same problem, on
+    pieces of a grid with holes, a pinch, faces flipped (fixed by ``facing``, or not) and a face added
+    twice (a non-manifold edge)."""
+    v, f = _cells(16, 16, drop=[(3, 3), (4, 4), (8, 2), (6, 9), (12, 12)])
+    flipped = rng.random(len(f)) < 0.02
+    f = f.copy()
+    f[flipped] = f[flipped][:, [0, 2, 1]]
+    f = np.vstack([f, f[100:101, [0, 2, 1]]])
+    topo = build_topology(len(v), f)
+    facing = np.where(np.r_[flipped, True], -1.0, 1.0)
+    cent = v[f].mean(axis=1)[:, :2]
+    cases = [np.arange(len(f) - 1), np.arange(len(f))]
+    for _ in range(200):
+        lo = rng.uniform(-1, 15, 2)
+        ids = np.flatnonzero(np.all((cent >= lo) & (cent <= lo + rng.uniform(1, 12, 2)), axis=1))
+        if ids.size:
+            cases.append(ids)
+    monkeypatch.setattr(regions, "_SMALL_PATCH", 0)
+    outs = {}
+    for native in ("1", "0"):
+        monkeypatch.setenv("PLANEMESH_NATIVE", native)
+        outs[native] = [
+            patch_topology(topo, 0, ids, facing=facing[ids] if k % 2 else None) for k, ids in enumerate(cases)
+        ]
+    kinds = set()
+    for a, b in zip(outs["1"], outs["0"]):
+        assert type(a) is type(b)
+        if isinstance(a, PatchProblem):
+            kinds.add(a.reason)
+            assert a.reason == b.reason and np.array_equal(a.bad_vertex_ids, b.bad_vertex_ids)
+        else:
+            kinds.add("ok")
+            assert len(a.loops) == len(b.loops) and all(np.array_equal(x, y) for x, y in zip(a.loops, b.loops))
+            np.testing.assert_array_equal(a.faces, b.faces)
+            np.testing.assert_array_equal(a.interior_vertex_ids, b.interior_vertex_ids)
+            np.testing.assert_array_equal(a.free_boundary, b.free_boundary)
+    assert "ok" in kinds and "non-manifold edge inside the patch" in kinds
+    assert "inconsistent face orientation inside the patch" in kinds

@@ -33,6 +33,7 @@ __all__ = [
     "face_components_kernel",
     "region_pinches_kernel",
     "mesh_edges_kernels",
+    "patch_counts_kernel",
     "native_enabled",
 ]
 
@@ -194,3 +195,10 @@ def mesh_edges_kernels():
     if edges is None:
         return None
     return edges, _function(_TOPOLOGY, "edge_adjacency", [ctypes.c_int64, ctypes.c_int64] + [i64] * 3)
+
+
+def patch_counts_kernel():
+    """The edge and vertex counts of a large patch in :func:`planemesh.regions.patch_topology`
+    (``patch_counts`` of topology.c), or None."""
+    i64 = _arg(np.int64)
+    return _function(_TOPOLOGY, "patch_counts", [ctypes.c_int64] * 3 + [i64] * 8)

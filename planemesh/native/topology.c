@@ -129,3 +129,75 @@ i64 edge_adjacency(i64 n, i64 ne, const i64 *edges, i64 *indptr, i64 *indices) {
     free(fill);
     return indptr[n];
 }
+
+static int cmp_i64(const void *a, const void *b) {
+    i64 x = *(const i64 *)a, y = *(const i64 *)b;
+    return (x > y) - (x < y);
+}
+
+/* The edges and vertices of a patch of k faces (k * 3 vertex ids in 0..n_vertices, edge ids fe in
+ * 0..n_edges), counted in arrays over all the mesh's edges and vertices (calloc'd: only the pages a patch
+ * touches cost).  Into bnd (room 2 * 3k): the start and end of each half-edge on an edge of no other patch
+ * face, in half-edge order; into odd (room 2 * 3k): both ends of each half-edge on an edge of three or more
+ * patch faces; into wrong (room 3k, sorted): the edges of two patch faces that both run them the same way
+ * (neither or both from the smaller vertex to the larger); into verts (room 3k, sorted) the patch's vertices
+ * and into in_patch their faces in the patch.  sizes: how many went into bnd (half-edges), odd (vertices),
+ * wrong and verts.  Returns 0, -1 for an index out of range, -2 when out of memory. */
+i64 patch_counts(i64 k, i64 n_edges, i64 n_vertices, const i64 *faces, const i64 *fe, i64 *bnd, i64 *odd,
+                 i64 *wrong, i64 *verts, i64 *in_patch, i64 *sizes) {
+    i64 n = 3 * k;
+    for (i64 p = 0; p < n; p++)
+        if (fe[p] < 0 || fe[p] >= n_edges || faces[p] < 0 || faces[p] >= n_vertices) return -1;
+    uint8_t *count = calloc((size_t)(n_edges > 0 ? n_edges : 1), 2); /* per edge: faces, forward runs */
+    int32_t *corners = calloc((size_t)(n_vertices > 0 ? n_vertices : 1), sizeof(int32_t));
+    if (!count || !corners) {
+        free(count);
+        free(corners);
+        return -2;
+    }
+    i64 nv = 0;
+    for (i64 p = 0; p < n; p++) {
+        uint8_t *c = count + 2 * fe[p];
+        i64 a = faces[p], b = faces[p % 3 == 2 ? p - 2 : p + 1];
+        if (c[0] < 255) c[0]++;
+        if (a < b && c[1] < 255) c[1]++;
+        if (corners[a]++ == 0) verts[nv++] = a;
+    }
+    i64 nb = 0, no = 0, m = 0;
+    for (i64 p = 0; p < n; p++) {
+        uint8_t *c = count + 2 * fe[p];
+        i64 a = faces[p], b = faces[p % 3 == 2 ? p - 2 : p + 1];
+        if (c[0] == 1) {
+            bnd[2 * nb] = a;
+            bnd[2 * nb + 1] = b;
+            nb++;
+        } else if (c[0] > 2) {
+            odd[no++] = a;
+            odd[no++] = b;
+        } else if (c[1] != 1) {
+            wrong[m++] = fe[p];
+            c[1] = 1; /* listed once */
+        }
+    }
+    qsort(wrong, (size_t)m, sizeof(i64), cmp_i64);
+    i64 lo = n_vertices, hi = -1;
+    for (i64 i = 0; i < nv; i++) {
+        if (verts[i] < lo) lo = verts[i];
+        if (verts[i] > hi) hi = verts[i];
+    }
+    if (hi - lo < 16 * nv) { /* a dense span: read the vertices off the counts in order */
+        i64 j = 0;
+        for (i64 x = lo; x <= hi; x++)
+            if (corners[x]) verts[j++] = x;
+    } else {
+        qsort(verts, (size_t)nv, sizeof(i64), cmp_i64);
+    }
+    for (i64 i = 0; i < nv; i++) in_patch[i] = corners[verts[i]];
+    sizes[0] = nb;
+    sizes[1] = no;
+    sizes[2] = m;
+    sizes[3] = nv;
+    free(count);
+    free(corners);
+    return 0;
+}

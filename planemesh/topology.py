@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .native import components_kernel, face_components_kernel, mesh_edges_kernels
+from .native import components_kernel, face_components_kernel, mesh_edges_kernels, normal_kernels, orientation_kernel
 
 __all__ = [
     "MeshTopology",
@@ -206,17 +206,45 @@ def vertex_normals(
     """
     n = len(vertices)
     fn = face_normals(vertices, faces) if face_normal is None else face_normal
-    out = np.zeros((n, 3))
-    flat = faces.ravel()
-    for c in range(3):
-        out[:, c] = np.bincount(flat, weights=np.repeat(fn[:, c], 3), minlength=n)
-    if smooth and adjacency is not None:
-        a = adjacency.astype(np.float64) + sp.identity(n, format="csr")
-        for _ in range(smooth):
-            out = a @ out
+    kernels = normal_kernels()
+    out = _native_normal_sums(kernels, n, faces, fn, adjacency, smooth) if kernels is not None else None
+    if out is None:
+        out = np.zeros((n, 3))
+        flat = faces.ravel()
+        for c in range(3):
+            out[:, c] = np.bincount(flat, weights=np.repeat(fn[:, c], 3), minlength=n)
+        if smooth and adjacency is not None:
+            a = adjacency.astype(np.float64) + sp.identity(n, format="csr")
+            for _ in range(smooth):
+                out = a @ out
     length = np.linalg.norm(out, axis=1)
     ok = length > 0
     out[ok] /= length[ok, None]
+    return out
+
+
+def _native_normal_sums(kernels, n, faces, fn, adjacency, smooth):
+    """:func:`vertex_normals`' sums before normalising, in the compiled kernels: the same values (the same
+    additions in the same order), or None where they do not apply (an adjacency that is not a sorted
+    boolean CSR without diagonal) or the input is out of range."""
+    sums, rings = kernels
+    smoothing = bool(smooth) and adjacency is not None
+    if smoothing and not (
+        sp.issparse(adjacency) and adjacency.format == "csr" and adjacency.dtype == bool and adjacency.has_sorted_indices
+    ):
+        return None
+    out = np.empty((n, 3))
+    fv = np.ascontiguousarray(faces, dtype=np.int64)
+    if sums(n, len(fv), fv, np.ascontiguousarray(fn, dtype=np.float64), out) != 0:
+        return None
+    if smoothing:
+        indptr = np.ascontiguousarray(adjacency.indptr, dtype=np.int64)
+        indices = np.ascontiguousarray(adjacency.indices, dtype=np.int64)
+        other = np.empty_like(out)
+        for _ in range(smooth):
+            if rings(n, indptr, indices, out, other) != 0:
+                return None
+            out, other = other, out
     return out
 
 
@@ -425,11 +453,18 @@ def orientation_conflict_mask(faces: np.ndarray, edge_ids: np.ndarray, edge_coun
 def consistently_oriented(topology: MeshTopology) -> bool:
     """Whether the mesh's faces agree in orientation (under 1% of its manifold edges disagree)."""
     faces = topology.faces
-    _, wrong = orientation_conflict_mask(
-        faces, topology.face_edges.ravel(), topology.edge_face_count, len(topology.edges)
-    )
     manifold = int((topology.edge_face_count == 2).sum())
-    return manifold > 0 and int(wrong.sum()) <= 0.01 * manifold
+    kernel = orientation_kernel()
+    wrong = -1
+    if kernel is not None:
+        fe = np.ascontiguousarray(topology.face_edges, dtype=np.int64)
+        wrong = kernel(len(faces), len(topology.edges), np.ascontiguousarray(faces), fe, topology.edge_face_count)
+    if wrong < 0:
+        _, conflict = orientation_conflict_mask(
+            faces, topology.face_edges.ravel(), topology.edge_face_count, len(topology.edges)
+        )
+        wrong = int(conflict.sum())
+    return manifold > 0 and wrong <= 0.01 * manifold
 
 
 def topology_summary(n_vertices: int, faces: np.ndarray) -> dict:

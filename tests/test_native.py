@@ -257,3 +257,37 @@ def test_mesh_edges_build_the_topology_numpy_builds(monkeypatch):
         monkeypatch.setenv("PLANEMESH_NATIVE", "1")
         with pytest.raises(ValueError):
             build_topology(3, np.array([[0, 1, 3]]))
+
+
+def test_vertex_normals_and_orientation_match_the_numpy_path(monkeypatch):
+    """vertex_normals (smoothed 0-3 rings) and consistently_oriented with the compiled sums against numpy's
+    bincount and sparse products: the same bits (the same additions in the same order), on random faces
+    with degenerate ones and unused vertices, and on a noisy grid with a few faces flipped."""
+    from planemesh.synth import grid_plane
+    from planemesh.topology import build_topology, consistently_oriented, vertex_normals
+
+    rng = np.random.default_rng(6)
+    v, f = grid_plane(30, 30, spacing=0.1)
+    v = v + rng.normal(0, 0.01, v.shape)
+    flip = rng.random(len(f)) < 0.02
+    f = f.copy()
+    f[flip] = f[flip][:, [0, 2, 1]]
+    cases = [(v, f), (v, f[~flip])]
+    for _ in range(30):
+        n = int(rng.integers(1, 60))
+        cases.append((rng.normal(size=(n, 3)), rng.integers(0, n, (int(rng.integers(0, 80)), 3))))
+    oriented = set()
+    for v, f in cases:
+        topo = build_topology(len(v), f)
+        for smooth in (0, 1, 3):
+            got = {}
+            for native in ("1", "0"):
+                monkeypatch.setenv("PLANEMESH_NATIVE", native)
+                got[native] = (
+                    vertex_normals(v, f, adjacency=topo.adjacency, smooth=smooth),
+                    consistently_oriented(topo),
+                )
+            np.testing.assert_array_equal(got["1"][0], got["0"][0])
+            assert got["1"][1] == got["0"][1]
+            oriented.add(got["1"][1])
+    assert oriented == {True, False}

@@ -34,6 +34,8 @@ __all__ = [
     "region_pinches_kernel",
     "mesh_edges_kernels",
     "patch_counts_kernel",
+    "orientation_kernel",
+    "normal_kernels",
     "native_enabled",
 ]
 
@@ -202,3 +204,20 @@ def patch_counts_kernel():
     (``patch_counts`` of topology.c), or None."""
     i64 = _arg(np.int64)
     return _function(_TOPOLOGY, "patch_counts", [ctypes.c_int64] * 3 + [i64] * 8)
+
+
+def orientation_kernel():
+    """The count of :func:`planemesh.topology.consistently_oriented` (``orientation_conflicts`` of topology.c),
+    or None."""
+    i64 = _arg(np.int64)
+    return _function(_TOPOLOGY, "orientation_conflicts", [ctypes.c_int64, ctypes.c_int64] + [i64] * 3)
+
+
+def normal_kernels():
+    """``(vertex_normal_sums, ring_sums)`` of topology.c, the sums of :func:`planemesh.topology.vertex_normals`,
+    or None."""
+    i64, f64 = _arg(np.int64), _arg(np.float64)
+    sums = _function(_TOPOLOGY, "vertex_normal_sums", [ctypes.c_int64, ctypes.c_int64, i64, f64, f64])
+    if sums is None:
+        return None
+    return sums, _function(_TOPOLOGY, "ring_sums", [ctypes.c_int64, i64, i64, f64, f64])

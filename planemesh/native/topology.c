@@ -201,3 +201,68 @@ i64 patch_counts(i64 k, i64 n_edges, i64 n_vertices, const i64 *faces, const i64
     free(corners);
     return 0;
 }
+
+/* The manifold edges (edge_face_count 2) whose two faces run them the same way (neither or both from the
+ * smaller vertex to the larger), of nf faces (nf * 3) with their edge ids (nf * 3, in 0..n_edges).  Returns
+ * their number, -1 for an edge id out of range, -2 when out of memory. */
+i64 orientation_conflicts(i64 nf, i64 n_edges, const i64 *faces, const i64 *face_edges, const i64 *edge_face_count) {
+    i64 n = 3 * nf;
+    for (i64 p = 0; p < n; p++)
+        if (face_edges[p] < 0 || face_edges[p] >= n_edges) return -1;
+    uint8_t *forward = calloc((size_t)(n_edges > 0 ? n_edges : 1), 1);
+    if (!forward) return -2;
+    for (i64 p = 0; p < n; p++)
+        if (faces[p] < faces[p % 3 == 2 ? p - 2 : p + 1] && forward[face_edges[p]] < 255) forward[face_edges[p]]++;
+    i64 count = 0;
+    for (i64 e = 0; e < n_edges; e++) count += edge_face_count[e] == 2 && forward[e] != 1;
+    free(forward);
+    return count;
+}
+
+/* out (n, 3) = the sum of the (nf, 3) face normals fn over each vertex's faces, added in face order (as
+ * np.bincount adds its weights).  Returns 0, -1 for a vertex id out of range. */
+i64 vertex_normal_sums(i64 n, i64 nf, const i64 *faces, const double *fn, double *out) {
+    for (i64 p = 0; p < 3 * nf; p++)
+        if (faces[p] < 0 || faces[p] >= n) return -1;
+    memset(out, 0, (size_t)n * 3 * sizeof(double));
+    for (i64 f = 0; f < nf; f++)
+        for (int j = 0; j < 3; j++) {
+            double *o = out + 3 * faces[3 * f + j];
+            o[0] += fn[3 * f];
+            o[1] += fn[3 * f + 1];
+            o[2] += fn[3 * f + 2];
+        }
+    return 0;
+}
+
+/* y (n, 3) = (A + I) x for the n x n adjacency A with unit entries given by its CSR rows (indptr, indices,
+ * each row sorted): row i adds x over its neighbours and i itself in column order, as scipy's sparse product
+ * with the canonical sum A + I does.  Returns 0, -1 where A holds a diagonal entry (not written for). */
+i64 ring_sums(i64 n, const i64 *indptr, const i64 *indices, const double *x, double *y) {
+    for (i64 i = 0; i < n; i++) {
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0;
+        int self = 0;
+        for (i64 q = indptr[i]; q < indptr[i + 1]; q++) {
+            i64 j = indices[q];
+            if (j == i) return -1;
+            if (!self && j > i) {
+                self = 1;
+                s0 += x[3 * i];
+                s1 += x[3 * i + 1];
+                s2 += x[3 * i + 2];
+            }
+            s0 += x[3 * j];
+            s1 += x[3 * j + 1];
+            s2 += x[3 * j + 2];
+        }
+        if (!self) {
+            s0 += x[3 * i];
+            s1 += x[3 * i + 1];
+            s2 += x[3 * i + 2];
+        }
+        y[3 * i] = s0;
+        y[3 * i + 1] = s1;
+        y[3 * i + 2] = s2;
+    }
+    return 0;
+}

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .native import graded_points_kernel
+
 __all__ = ["graded_points"]
 
 _MAX_LEVELS = 8
@@ -50,9 +52,14 @@ def graded_points(
     size0 = float(max(np.linalg.norm(da), np.linalg.norm(db)))
     p0, p1 = xy[seg[:, 0]], xy[seg[:, 1]]
     seglen = np.linalg.norm(p1 - p0, axis=1)
+    smallest = float(seglen[seglen > 0].min()) if np.any(seglen > 0) else size0
+    kernel = graded_points_kernel()
+    if kernel is not None:
+        found = _native(kernel, xy, seg, seglen, centres, da, db, size0, margin, rate, min_cell, smallest)
+        if found is not None:
+            return found
     lines = shapely.linestrings(np.stack([p0, p1], axis=1))
     tree = shapely.STRtree(lines)
-    smallest = float(seglen[seglen > 0].min()) if np.any(seglen > 0) else size0
     out = []
     f = 1.0
     for level in range(_MAX_LEVELS + 1):
@@ -86,3 +93,22 @@ def graded_points(
         centres = np.concatenate([c - qa - qb, c + qa - qb, c - qa + qb, c + qa + qb])
         f *= 0.5
     return np.vstack(out) if out else np.zeros((0, 2))
+
+
+def _native(kernel, xy, seg, seglen, centres, da, db, size0, margin, rate, min_cell, smallest):
+    """:func:`graded_points` in the compiled kernel (the same points in the same order), or None when it ran
+    out of memory."""
+    args = [np.ascontiguousarray(xy, dtype=np.float64), len(seg), np.ascontiguousarray(seg, dtype=np.int64)]
+    args += [np.ascontiguousarray(seglen), len(centres), np.ascontiguousarray(centres, dtype=np.float64)]
+    args += [np.ascontiguousarray(da, dtype=np.float64), np.ascontiguousarray(db, dtype=np.float64)]
+    args += [size0, margin, rate, min_cell, smallest, _TIE, _MAX_LEVELS]
+    room = 4 * len(centres) + 1024
+    for _ in range(2):
+        out = np.empty((room, 2))
+        n = kernel(*args, out, room)
+        if n < 0:
+            return None
+        if n <= room:
+            return out[:n].copy()
+        room = n
+    return None

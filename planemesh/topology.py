@@ -230,7 +230,10 @@ def _native_normal_sums(kernels, n, faces, fn, adjacency, smooth):
     sums, rings = kernels
     smoothing = bool(smooth) and adjacency is not None
     if smoothing and not (
-        sp.issparse(adjacency) and adjacency.format == "csr" and adjacency.dtype == bool and adjacency.has_sorted_indices
+        sp.issparse(adjacency)
+        and adjacency.format == "csr"
+        and adjacency.dtype == bool
+        and adjacency.has_sorted_indices
     ):
         return None
     out = np.empty((n, 3))

@@ -117,3 +117,34 @@ def test_regrade_of_a_pinched_plane_leaves_no_slivers():
     r = v[tris]
     area_in = 0.5 * np.cross(r[:, 1] - r[:, 0], r[:, 2] - r[:, 0])[:, 2].sum()
     assert np.all(cross > 0) and 0.5 * cross.sum() == pytest.approx(area_in, rel=1e-9)
+
+
+def test_compiled_graded_points_are_numpys(monkeypatch):
+    """graded_points in the compiled kernel against the shapely path: the same points in the same order (the
+    same bits), on dense jittered borders with and without a notch, rotated and shifted far off the origin,
+    with a hole, with borders along the grid's lines (the ties), with and without a smallest cell."""
+    cases = []
+    for notch in (True, False):
+        for jitter in (0.0, 0.3):
+            xy, seg, _ = _dense_polygon(n_side=60, notch=notch, jitter=jitter)
+            cases.append((xy, seg))
+    th = 0.37
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    cases.append((cases[1][0] @ rot.T + [1e4, -3e3], cases[1][1]))
+    cases = [(xy, seg, shapely.Polygon(xy)) for xy, seg in cases]
+    hole = 0.3 + 0.2 * np.array([[0, 0], [0, 1], [1, 1], [1, 0]], dtype=float)  # clockwise
+    xy, seg, _ = cases[2]
+    loops = np.vstack([seg, len(xy) + np.array([[0, 1], [1, 2], [2, 3], [3, 0]])])
+    cases.append((np.vstack([xy, hole]), loops, shapely.Polygon(xy, [hole])))
+    found = 0
+    for xy, seg, poly in cases:
+        rect = np.asarray(shapely.minimum_rotated_rectangle(shapely.MultiPoint(xy)).exterior.coords)[:4]
+        for spacing, min_cell in ((0.12, 0.0), (0.25, 0.02), (0.07, 0.0)):
+            got = {}
+            for native in ("1", "0"):
+                monkeypatch.setenv("PLANEMESH_NATIVE", native)
+                got[native] = graded_points(xy, seg, poly, rect, spacing, margin=0.5, rate=1.5, min_cell=min_cell)
+            assert got["1"].shape == got["0"].shape
+            np.testing.assert_array_equal(got["1"], got["0"])
+            found += len(got["1"])
+    assert found > 1000

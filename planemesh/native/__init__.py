@@ -36,6 +36,7 @@ __all__ = [
     "patch_counts_kernel",
     "orientation_kernel",
     "normal_kernels",
+    "graded_points_kernel",
     "native_enabled",
 ]
 
@@ -45,6 +46,7 @@ _FLAGS = ["-O2", "-std=c99", "-shared", "-fPIC"]
 _SOURCE = Path(__file__).with_name("collapse.c")
 _COMPONENTS = Path(__file__).with_name("components.c")
 _TOPOLOGY = Path(__file__).with_name("topology.c")
+_GRADING = Path(__file__).with_name("grading.c")
 _LOADED: dict = {}  # (source, the environment that picks the build) -> library or None
 
 
@@ -221,3 +223,10 @@ def normal_kernels():
     if sums is None:
         return None
     return sums, _function(_TOPOLOGY, "ring_sums", [ctypes.c_int64, i64, i64, f64, f64])
+
+
+def graded_points_kernel():
+    """The quadtree of :func:`planemesh.grading.graded_points` (``graded_points`` of grading.c), or None."""
+    i64, f64 = _arg(np.int64), _arg(np.float64)
+    args = [f64, ctypes.c_int64, i64, f64, ctypes.c_int64, f64, f64, f64] + [ctypes.c_double] * 6
+    return _function(_GRADING, "graded_points", args + [ctypes.c_int64, f64, ctypes.c_int64])

@@ -37,7 +37,10 @@ def island_planes(vertices, topology, label, surfaces, config, *, open_border: b
     comp_of = np.full(len(label), -1, dtype=np.int64)
     comp_of[ids] = comp
     e0, e1 = topology.edges[:, 0], topology.edges[:, 1]
-    # edges between an island vertex and an assigned vertex, both directions
+    # edges between an island vertex and an assigned vertex, both directions (only edges at an island
+    # vertex can be one: the others are not gathered)
+    at = np.flatnonzero(free[e0] | free[e1])
+    e0, e1 = e0[at], e1[at]
     c0, c1, l0, l1 = comp_of[e0], comp_of[e1], label[e0], label[e1]
     fwd, back = (c0 >= 0) & (l1 >= 0), (c1 >= 0) & (l0 >= 0)
     ca, lb = np.r_[c0[fwd], c1[back]], np.r_[l1[fwd], l0[back]]
@@ -68,8 +71,10 @@ def island_planes(vertices, topology, label, surfaces, config, *, open_border: b
     cand &= small
     if not cand.any():
         return none, none
-    vplane = plane[comp]
-    dist = surfaces.distance(vertices[ids], vplane)
+    # the farthest vertex of each candidate from its plane's surface (no other island is measured)
+    inner = cand[comp]
+    ids, comp = ids[inner], comp[inner]
+    dist = surfaces.distance(vertices[ids], plane[comp])
     worst = np.zeros(n_comp)
     np.maximum.at(worst, comp, dist)
     cand &= worst <= reach * tolerance[plane]

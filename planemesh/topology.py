@@ -5,6 +5,7 @@ All functions are vectorised numpy/scipy; nothing loops over vertices or faces.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,11 +70,12 @@ class MeshTopology:
     vertex_face_count: np.ndarray
     adjacency: sp.csr_matrix
 
-    @property
+    @functools.cached_property
     def open_vertex_mask(self) -> np.ndarray:
-        """(N,) bool: vertices on an open boundary edge of the mesh."""
+        """(N,) bool, read-only: vertices on an open boundary edge of the mesh (worked out once)."""
         mask = np.zeros(self.n_vertices, dtype=bool)
         mask[self.edges[self.edge_face_count == 1].ravel()] = True
+        mask.flags.writeable = False
         return mask
 
 

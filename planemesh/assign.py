@@ -46,6 +46,7 @@ from .drift import PlaneSurfaces, fit_drift
 from .fitting import robust_sigma
 from .forkpool import fork_available, fork_map, state
 from .islands import absorb_islands
+from .native import csr32, subset_components_kernel
 from .planes import PlaneSet
 from .regions import pinch_vertices
 from .slabs import SlabIndex
@@ -240,6 +241,16 @@ def _smooth_components(topology: MeshTopology, ids: np.ndarray, values: np.ndarr
     noise does not (a random jump is gone around).  Returns ``(ids, labels, n)``."""
     if ids.size == 0:
         return ids, np.zeros(0, dtype=np.int64), 0
+    kernel = subset_components_kernel()
+    rows = csr32(topology.adjacency) if kernel is not None else None
+    if rows is not None:
+        labels = np.empty(ids.size, dtype=np.int64)
+        vals = np.ascontiguousarray(values, dtype=np.float64)
+        n_comp = kernel(
+            topology.n_vertices, ids.size, np.ascontiguousarray(ids, dtype=np.int64), vals, step, *rows, labels
+        )
+        if n_comp >= 0:
+            return ids, labels, int(n_comp)
     local = np.full(topology.n_vertices, -1, dtype=np.int64)
     local[ids] = np.arange(ids.size)
     nb, src = gather_rows(topology.adjacency, ids)

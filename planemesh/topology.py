@@ -12,7 +12,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .native import components_kernel, face_components_kernel, mesh_edges_kernels, normal_kernels, orientation_kernel
+from .native import (
+    components_kernel,
+    csr32,
+    face_components_kernel,
+    mesh_edges_kernels,
+    normal_kernels,
+    orientation_kernel,
+)
 
 __all__ = [
     "MeshTopology",
@@ -242,9 +249,11 @@ def _native_normal_sums(kernels, n, faces, fn, adjacency, smooth):
     fv = np.ascontiguousarray(faces, dtype=np.int64)
     if sums(n, len(fv), fv, np.ascontiguousarray(fn, dtype=np.float64), out) != 0:
         return None
+    rows = csr32(adjacency) if smoothing else None
+    if smoothing and rows is None:
+        return None
     if smoothing:
-        indptr = np.ascontiguousarray(adjacency.indptr, dtype=np.int64)
-        indices = np.ascontiguousarray(adjacency.indices, dtype=np.int64)
+        indptr, indices = rows
         other = np.empty_like(out)
         for _ in range(smooth):
             if rings(n, indptr, indices, out, other) != 0:

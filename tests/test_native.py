@@ -291,3 +291,29 @@ def test_vertex_normals_and_orientation_match_the_numpy_path(monkeypatch):
             assert got["1"][1] == got["0"][1]
             oriented.add(got["1"][1])
     assert oriented == {True, False}
+
+
+def test_subset_components_match_the_numpy_path(monkeypatch):
+    """The smooth parts of a plane's candidate vertices (planemesh.assign) with the compiled union-find over
+    the adjacency rows against the numpy gather + edge_components: the same labels, on a noisy grid with a
+    step, random subsets and steps."""
+    from planemesh import assign
+    from planemesh.synth import grid_plane
+    from planemesh.topology import build_topology
+
+    rng = np.random.default_rng(7)
+    v, f = grid_plane(40, 30, spacing=0.1)
+    topo = build_topology(len(v), f)
+    height = rng.normal(0, 0.01, len(v)) + np.where(v[:, 0] > 2.0, 0.05, 0.0)
+    seen = set()
+    for _ in range(40):
+        ids = np.flatnonzero(rng.random(len(v)) < rng.uniform(0.05, 1.0))
+        step = float(rng.choice([0.0, 0.01, 0.03, 1.0]))
+        got = {}
+        for native in ("1", "0"):
+            monkeypatch.setenv("PLANEMESH_NATIVE", native)
+            got[native] = assign._smooth_components(topo, ids, height[ids], step)
+        assert got["1"][2] == got["0"][2]
+        np.testing.assert_array_equal(got["1"][1], got["0"][1])
+        seen.add(min(got["1"][2], 3))
+    assert seen >= {1, 3}

@@ -32,12 +32,14 @@ __all__ = [
     "components_kernel",
     "face_components_kernel",
     "region_pinches_kernel",
+    "subset_components_kernel",
     "mesh_edges_kernels",
     "patch_counts_kernel",
     "orientation_kernel",
     "normal_kernels",
     "graded_points_kernel",
     "native_enabled",
+    "csr32",
 ]
 
 log = logging.getLogger(__name__)
@@ -222,7 +224,8 @@ def normal_kernels():
     sums = _function(_TOPOLOGY, "vertex_normal_sums", [ctypes.c_int64, ctypes.c_int64, i64, f64, f64])
     if sums is None:
         return None
-    return sums, _function(_TOPOLOGY, "ring_sums", [ctypes.c_int64, i64, i64, f64, f64])
+    i32 = _arg(np.int32)
+    return sums, _function(_TOPOLOGY, "ring_sums", [ctypes.c_int64, i32, i32, f64, f64])
 
 
 def graded_points_kernel():
@@ -230,3 +233,23 @@ def graded_points_kernel():
     i64, f64 = _arg(np.int64), _arg(np.float64)
     args = [f64, ctypes.c_int64, i64, f64, ctypes.c_int64, f64, f64, f64] + [ctypes.c_double] * 6
     return _function(_GRADING, "graded_points", args + [ctypes.c_int64, f64, ctypes.c_int64])
+
+
+def subset_components_kernel():
+    """The components of :func:`planemesh.assign`'s smooth surface parts (``subset_components`` of
+    components.c), or None."""
+    i64, f64 = _arg(np.int64), _arg(np.float64)
+    i32 = _arg(np.int32)
+    args = [ctypes.c_int64, ctypes.c_int64, i64, f64, ctypes.c_double, i32, i32, i64]
+    return _function(_COMPONENTS, "subset_components", args)
+
+
+def csr32(matrix):
+    """``(indptr, indices)`` of a scipy CSR matrix as contiguous int32 arrays (the kernels' index type; no
+    copy where scipy keeps them so, as it does below 2**31 entries), or None where they do not fit."""
+    indptr, indices = matrix.indptr, matrix.indices
+    if indptr.dtype != np.int32 or indices.dtype != np.int32:
+        if len(indptr) and int(indptr[-1]) >= 2**31 - 1:
+            return None
+        indptr, indices = indptr.astype(np.int32), indices.astype(np.int32)
+    return np.ascontiguousarray(indptr), np.ascontiguousarray(indices)

@@ -9,6 +9,7 @@
  *
  * Plain C99, no Python headers: loaded with ctypes by planemesh/native.
  */
+#include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -136,4 +137,37 @@ i64 region_pinches(i64 n, i64 nf, i64 n_edges, const i64 *faces, const i64 *face
     free(count);
     free(starts);
     return m;
+}
+
+/* labels (m) of the components of the m vertices ids (in 0..n, no repeats) through the mesh edges of the
+ * adjacency rows (indptr, indices over n vertices, int32 as scipy keeps them) between two of them whose values (m, one per id) differ
+ * by at most step: what edge_components gives on those edges (numbered by smallest position in ids).
+ * Returns the number of components, -1 for an id out of range or repeated, -2 when out of memory. */
+i64 subset_components(i64 n, i64 m, const i64 *ids, const double *values, double step, const int32_t *indptr,
+                      const int32_t *indices, i64 *label) {
+    int32_t *local = calloc((size_t)(n > 0 ? n : 1), sizeof(int32_t)); /* position + 1, 0: not in ids */
+    i64 *parent = malloc((size_t)(m > 0 ? m : 1) * sizeof(i64));
+    if (!local || !parent || m >= INT32_MAX) {
+        free(local);
+        free(parent);
+        return -2;
+    }
+    for (i64 i = 0; i < m; i++) {
+        if (ids[i] < 0 || ids[i] >= n || local[ids[i]]) {
+            free(local);
+            free(parent);
+            return -1;
+        }
+        local[ids[i]] = (int32_t)(i + 1);
+        parent[i] = i;
+    }
+    for (i64 i = 0; i < m; i++)
+        for (i64 q = indptr[ids[i]]; q < indptr[ids[i] + 1]; q++) {
+            i64 j = (i64)local[indices[q]] - 1;
+            if (j > i && fabs(values[i] - values[j]) <= step) join(parent, i, j);
+        }
+    i64 count = number_roots(parent, m, label);
+    free(local);
+    free(parent);
+    return count;
 }

@@ -235,10 +235,10 @@ i64 vertex_normal_sums(i64 n, i64 nf, const i64 *faces, const double *fn, double
     return 0;
 }
 
-/* y (n, 3) = (A + I) x for the n x n adjacency A with unit entries given by its CSR rows (indptr, indices,
- * each row sorted): row i adds x over its neighbours and i itself in column order, as scipy's sparse product
+/* y (n, 3) = (A + I) x for the n x n adjacency A with unit entries given by its CSR rows (indptr, indices:
+ * int32 as scipy keeps them, each row sorted): row i adds x over its neighbours and i itself in column order, as scipy's sparse product
  * with the canonical sum A + I does.  Returns 0, -1 where A holds a diagonal entry (not written for). */
-i64 ring_sums(i64 n, const i64 *indptr, const i64 *indices, const double *x, double *y) {
+i64 ring_sums(i64 n, const int32_t *indptr, const int32_t *indices, const double *x, double *y) {
     for (i64 i = 0; i < n; i++) {
         double s0 = 0.0, s1 = 0.0, s2 = 0.0;
         int self = 0;

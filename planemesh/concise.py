@@ -74,6 +74,7 @@ class ConciseOptions:
     max_rounds: int = 60
     snap_creases: bool = True
     max_fan: int = 512  # a vertex with more faces neither goes nor takes a collapse (a hostile hub)
+    threads: int = 1  # the compiled kernel's evaluations in this many threads (the same collapses)
 
 
 def _reach(vertices, topology, vertex_plane, n_planes: int, rings: int):
@@ -548,7 +549,7 @@ def _rounds(v, reg: _Region, opts: ConciseOptions) -> int:
         as_u8 = [a.view(np.uint8) for a in (reg.frozen, reg.alive, reg.removable)]
         made = kernel(len(v), len(reg.faces), v, reg.origin, reg.cap, reg.member, reg.rank, as_u8[0], reg.faces,
                       reg.source, as_u8[1], as_u8[2], reg.err, opts.tolerance, opts.max_turn_deg,
-                      opts.min_angle_deg, reg.size, opts.max_fan)  # fmt: skip
+                      opts.min_angle_deg, reg.size, opts.max_fan, max(int(opts.threads), 1))  # fmt: skip
         if made < 0:
             raise MemoryError("concise seams: out of memory in the collapse kernel")
         return int(made)

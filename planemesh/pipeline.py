@@ -32,6 +32,7 @@ from .concise import ConciseOptions, concise_seams
 from .config import RefineConfig, RunOptions
 from .errors import PlanesSchemaError
 from .flips import flip_to_delaunay
+from .forkpool import cores
 from .guards import EdgeGuard, FlipGuard, PatchTracker
 from .io import as_mesh_arrays
 from .limits import check_limit
@@ -174,7 +175,8 @@ def refine(
 def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, delta, vertices, config, workers):
     """The seam thinning, the planes graded again from their thinned borders, the Delaunay flips:
     ``(stitched, attribute source, vertices removed)``."""
-    opts = _concise_options(config, assignment, results, delta)
+    # the kernel's threads share the cores; more than there are would only wait for each other
+    opts = dataclasses.replace(_concise_options(config, assignment, results, delta), threads=min(workers, cores()))
     stitched, attr, n_concise, _ = concise_seams(
         stitched, attr, planes, assignment.surfaces, opts, input_vertices=vertices
     )

@@ -87,6 +87,24 @@ def test_kernel_cache_of_allowed_collapses_changes_nothing(wavy_room, tmp_path, 
 
 
 @pytest.mark.skipif(not HAS_CC, reason="no C compiler")
+def test_kernel_threads_make_the_same_collapses(monkeypatch):
+    """The kernel's evaluations in 1, 2 and 5 threads (the patch queue's workers): the same mesh, on a wavy
+    room whose thinning depends on the re-evaluations into each collapse's fan (a helper thread that missed
+    the current collapse would change it)."""
+    from planemesh import RunOptions
+
+    monkeypatch.setenv("PLANEMESH_NATIVE", "1")
+    scene = room_scene("room", voxel=0.02, noise=0.02, seed=4)
+    planes = scene_planes(scene)
+    out = [refine((scene.vertices, scene.faces), planes, run=RunOptions(workers=k)) for k in (1, 2, 5)]
+    assert out[0].seam_vertices_removed > 100
+    for other in out[1:]:
+        assert other.seam_vertices_removed == out[0].seam_vertices_removed
+        np.testing.assert_array_equal(other.vertices, out[0].vertices)
+        np.testing.assert_array_equal(other.faces, out[0].faces)
+
+
+@pytest.mark.skipif(not HAS_CC, reason="no C compiler")
 def test_cache_others_may_write_to_is_not_used(tmp_path, monkeypatch):
     shared = tmp_path / "shared"
     shared.mkdir()

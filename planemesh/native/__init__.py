@@ -1,7 +1,7 @@
 """Compiled kernels: plain C (no Python headers) loaded with ctypes, built on first use.
 
 The C source ships inside the package.  The first process that needs it compiles it with the system's C
-compiler (``$CC``, else ``cc`` or ``gcc``: ``-O2 -shared -fPIC``, about a second) into a per-user cache
+compiler (``$CC``, else ``cc`` or ``gcc``: ``-O2 -pthread -shared -fPIC``, about a second) into a per-user cache
 (``$PLANEMESH_CACHE``, else ``$XDG_CACHE_HOME/planemesh``, else ``~/.cache/planemesh``), named by a hash of
 the source and the flags, written under a temporary name and renamed, so concurrent first runs do not
 clash and a half-written library is never loaded; builds of other sources unused for 30 days are removed
@@ -44,7 +44,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-_FLAGS = ["-O2", "-std=c99", "-shared", "-fPIC"]
+_FLAGS = ["-O2", "-std=c99", "-pthread", "-shared", "-fPIC"]
 _SOURCE = Path(__file__).with_name("collapse.c")
 _COMPONENTS = Path(__file__).with_name("components.c")
 _TOPOLOGY = Path(__file__).with_name("topology.c")
@@ -170,7 +170,7 @@ def collapse_kernel():
     """The greedy collapse of :mod:`planemesh.concise` (``concise_collapse`` of collapse.c), or None."""
     f64, i64, u8 = _arg(np.float64), _arg(np.int64), _arg(np.uint8)
     args = [ctypes.c_int64, ctypes.c_int64, f64, f64, f64, i64, i64, u8, i64, i64, u8, u8, f64]
-    return _function(_SOURCE, "concise_collapse", args + [ctypes.c_double] * 4 + [ctypes.c_int64])
+    return _function(_SOURCE, "concise_collapse", args + [ctypes.c_double] * 4 + [ctypes.c_int64] * 2)
 
 
 def components_kernel():

@@ -5,11 +5,16 @@
  * condition, open borders only along themselves), and is allowed when it flips no face, makes no sliver
  * worse than the fan had, no edge longer than u's cap, and keeps the bound on the distance to the input
  * within the tolerance.  Here the cheapest allowed collapse of the whole region goes first (ties by the
- * vertices' position rank), and only the vertices within two rings of it are evaluated again.
+ * vertices' position rank), and only the vertices within two rings of it are evaluated again: those
+ * evaluations (and the first one of every vertex) are independent of each other, and run in threads when
+ * asked; their results are queued in a fixed order, so the collapses do not depend on the thread count.
  *
  * Plain C99, no Python headers: loaded with ctypes by planemesh/native.py.
  */
+#define _POSIX_C_SOURCE 200809L
 #include <math.h>
+#include <pthread.h>
+#include <sched.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -137,21 +142,29 @@ static int grow(Ctx *c, i64 need_fan, i64 need_nb) {
     return 0;
 }
 
-/* the live faces around y into out (grown as needed: out is c->fan or c->fan2); dead corners unlinked */
+/* the live faces around y into out (grown as needed: out is c->fan or c->fan2); reads the lists only (the
+ * evaluations of a batch run in threads), dead corners are skipped (prune() drops them) */
 static i64 gather(Ctx *c, i64 y, int second) {
     i64 m = 0;
-    i64 *link = &c->head[y];
-    while (*link >= 0) {
-        i64 k = *link, f = k / 3;
-        if (!c->alive[f] || c->faces[k] != y) {
-            *link = c->next[k];
-            continue;
-        }
+    for (i64 k = c->head[y]; k >= 0; k = c->next[k]) {
+        i64 f = k / 3;
+        if (!c->alive[f] || c->faces[k] != y) continue;
         if (m >= c->cap_fan && grow(c, m + 1, 0)) return -1;
         (second ? c->fan2 : c->fan)[m++] = f;
-        link = &c->next[k];
     }
     return m;
+}
+
+/* drop the dead corners from y's list (only the vertices of a collapse's fan gain any) */
+static void prune(Ctx *c, i64 y) {
+    i64 *link = &c->head[y];
+    while (*link >= 0) {
+        i64 k = *link;
+        if (!c->alive[k / 3] || c->faces[k] != y)
+            *link = c->next[k];
+        else
+            link = &c->next[k];
+    }
 }
 
 /* the distinct neighbours of y over the faces fan[0..m) and the faces on each edge y-nb; side 0 or 1 keeps
@@ -483,11 +496,9 @@ static int touch(Ctx *c, i64 y) {
     return 0;
 }
 
-/* evaluate u and queue its cheapest collapse; with restrict_to > 0 only its candidates into the first
- * restrict_to touched vertices, kept where they are cheaper than the one u has */
-static int push(Ctx *c, Heap *h, i64 u, i64 restrict_to) {
-    i64 w;
-    double q = evaluate(c, u, &w, restrict_to);
+/* queue u's evaluated collapse (q into w; NAN: out of memory); with restrict_to > 0 (only its candidates
+ * into the first restrict_to touched vertices were evaluated) kept where cheaper than the one u has */
+static int commit(Ctx *c, Heap *h, i64 u, i64 restrict_to, double q, i64 w) {
     if (q != q) return -1;
     if (restrict_to > 0) {
         if (w < 0 || (c->target[u] >= 0 && !(q < c->cost[u]))) return 0;
@@ -502,12 +513,170 @@ static int push(Ctx *c, Heap *h, i64 u, i64 restrict_to) {
     return heap_push(h, e);
 }
 
+static int push(Ctx *c, Heap *h, i64 u, i64 restrict_to) {
+    i64 w;
+    double q = evaluate(c, u, &w, restrict_to);
+    return commit(c, h, u, restrict_to, q, w);
+}
+
+/* The evaluations of a batch (the vertices around one collapse, or a block of the first pass) share no
+ * state but what they read: with threads > 1 they run in helper threads that spin between batches, each
+ * with its own scratch (a copy of the context); the results are queued in batch order after, so the
+ * collapses do not depend on the thread count. */
+typedef struct Helper Helper;
+
+typedef struct {
+    int n;          /* threads, the calling one included */
+    Ctx *ctx;       /* one per helper */
+    Helper *helpers;
+    pthread_t *tid;
+    i64 gen, next, done, stop, tick;
+    const i64 *items, *modes;
+    i64 n_items, chunk;
+    double *q;
+    i64 *w;
+} Pool;
+
+struct Helper {
+    Pool *pool;
+    Ctx *ctx;
+};
+
+static void run_items(Pool *p, Ctx *c) {
+    for (;;) {
+        i64 i = __atomic_fetch_add(&p->next, p->chunk, __ATOMIC_RELAXED);
+        if (i >= p->n_items) return;
+        i64 end = i + p->chunk < p->n_items ? i + p->chunk : p->n_items;
+        for (; i < end; i++) p->q[i] = evaluate(c, p->items[i], &p->w[i], p->modes[i]);
+    }
+}
+
+static void *helper_main(void *arg) {
+    Helper *hp = arg;
+    Pool *p = hp->pool;
+    i64 seen = 0;
+    for (;;) {
+        int spins = 0;
+        i64 g;
+        while ((g = __atomic_load_n(&p->gen, __ATOMIC_ACQUIRE)) == seen)
+            if (++spins > 2048) sched_yield();
+        seen = g;
+        if (__atomic_load_n(&p->stop, __ATOMIC_ACQUIRE)) return NULL;
+        hp->ctx->tick = p->tick;
+        run_items(p, hp->ctx);
+        __atomic_fetch_add(&p->done, 1, __ATOMIC_RELEASE);
+    }
+}
+
+/* evaluate items[0..n) (restrict_to: modes) into q, w: in the pool's threads where it has them and the batch
+ * is worth handing out */
+static void evaluate_batch(Pool *p, Ctx *c, const i64 *items, const i64 *modes, i64 n, double *q, i64 *w) {
+    if (p->n <= 1 || n < 8) {
+        for (i64 i = 0; i < n; i++) q[i] = evaluate(c, items[i], &w[i], modes[i]);
+        return;
+    }
+    p->items = items;
+    p->modes = modes;
+    p->n_items = n;
+    p->q = q;
+    p->w = w;
+    p->chunk = n >= 4096 ? 64 : 2;
+    p->tick = c->tick;
+    __atomic_store_n(&p->next, 0, __ATOMIC_RELAXED);
+    __atomic_store_n(&p->done, 0, __ATOMIC_RELAXED);
+    __atomic_fetch_add(&p->gen, 1, __ATOMIC_RELEASE);
+    run_items(p, c);
+    for (int spins = 0; __atomic_load_n(&p->done, __ATOMIC_ACQUIRE) < p->n - 1;)
+        if (++spins > 2048) sched_yield();
+}
+
+static void free_scratch(Ctx *c) {
+    for (int j = 0; j < 2; j++) {
+        free(c->mark[j]);
+        free(c->slot[j]);
+    }
+    free(c->fan);
+    free(c->fan2);
+    free(c->nb);
+    free(c->nb2);
+    free(c->cnt);
+    free(c->cnt2);
+    free(c->n0);
+    free(c->l0);
+    free(c->a0);
+}
+
+/* a pool of threads - 1 helpers with their own scratch over c's shared state; p->n is 1 where none started */
+static void pool_start(Pool *p, Ctx *c, i64 n, int threads) {
+    memset(p, 0, sizeof *p);
+    p->n = 1;
+    if (threads <= 1) return;
+    Helper *hp = p->helpers = calloc((size_t)threads, sizeof(Helper));
+    p->ctx = calloc((size_t)threads, sizeof(Ctx));
+    p->tid = calloc((size_t)threads, sizeof(pthread_t));
+    if (!hp || !p->ctx || !p->tid) return;
+    size_t nn = (size_t)(n > 0 ? n : 1);
+    for (int t = 1; t < threads; t++) {
+        Ctx *x = &p->ctx[t];
+        *x = *c;
+        x->fan = x->fan2 = x->nb = x->nb2 = NULL;
+        x->cnt = x->cnt2 = NULL;
+        x->n0 = x->l0 = x->a0 = NULL;
+        x->cap_fan = x->cap_nb = 0;
+        x->token[0] = x->token[1] = 0;
+        int ok = 1;
+        for (int j = 0; j < 2; j++) {
+            x->mark[j] = calloc(nn, sizeof(i64));
+            x->slot[j] = malloc(nn * sizeof(int));
+            ok = ok && x->mark[j] && x->slot[j];
+        }
+        if (!ok || grow(x, 64, 64)) {
+            free_scratch(x);
+            break;
+        }
+        hp[t].pool = p;
+        hp[t].ctx = x;
+        if (pthread_create(&p->tid[t], NULL, helper_main, &hp[t]) != 0) {
+            free_scratch(x);
+            break;
+        }
+        p->n = t + 1;
+    }
+}
+
+static void pool_stop(Pool *p) {
+    if (p->n > 1) {
+        __atomic_store_n(&p->stop, 1, __ATOMIC_RELEASE);
+        __atomic_fetch_add(&p->gen, 1, __ATOMIC_RELEASE);
+        for (int t = 1; t < p->n; t++) {
+            pthread_join(p->tid[t], NULL);
+            free_scratch(&p->ctx[t]);
+        }
+    }
+    free(p->helpers);
+    free(p->ctx);
+    free(p->tid);
+}
+
+/* room for a batch of count evaluations */
+static int batch_room(i64 count, i64 *room, i64 **items, i64 **modes, double **q, i64 **w) {
+    if (count <= *room) return 0;
+    i64 k = 2 * count;
+    RESIZE(*items, k);
+    RESIZE(*modes, k);
+    RESIZE(*q, k);
+    RESIZE(*w, k);
+    *room = k;
+    return 0;
+}
+
 /* Returns the number of collapses made, -1 when out of memory.  Arrays are changed in place: faces (nf, 3),
- * alive (nf), source (nf, -1 for changed faces), removable (n), err (n). */
+ * alive (nf), source (nf, -1 for changed faces), removable (n), err (n).  threads > 1: the evaluations run in
+ * that many threads (the same collapses). */
 i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const double *cap, const i64 *member,
                      const i64 *rank, const uint8_t *frozen, i64 *faces, i64 *source, uint8_t *alive,
                      uint8_t *removable, double *err, double tol, double max_turn_deg, double min_angle_deg,
-                     double size, i64 max_fan) {
+                     double size, i64 max_fan, i64 threads) {
     Ctx c;
     memset(&c, 0, sizeof c);
     c.v = v;
@@ -529,6 +698,11 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.unit = 1e-9 * size;
     i64 made = -1;
     Heap h = {0, 0, 0};
+    Pool pool;
+    memset(&pool, 0, sizeof pool);
+    pool.n = 1;
+    i64 room = 0, *items = NULL, *modes = NULL, *bw = NULL;
+    double *bq = NULL;
     size_t nn = (size_t)(n > 0 ? n : 1);
     c.cost = malloc(nn * sizeof(double));
     c.target = malloc(nn * sizeof(i64));
@@ -572,8 +746,20 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
         c.cost[u] = INFINITY;
         c.target[u] = -1;
     }
-    for (i64 u = 0; u < n; u++)
-        if (removable[u] && !frozen[u] && push(&c, &h, u, 0)) goto oom;
+    pool_start(&pool, &c, n, (int)(threads < 64 ? threads : 64));
+    /* the first evaluation of every removable vertex, in blocks */
+    for (i64 u0 = 0; u0 < n; u0 += 8192) {
+        i64 nb = 0, end = u0 + 8192 < n ? u0 + 8192 : n;
+        if (batch_room(end - u0, &room, &items, &modes, &bq, &bw)) goto oom;
+        for (i64 u = u0; u < end; u++)
+            if (removable[u] && !frozen[u]) {
+                items[nb] = u;
+                modes[nb++] = 0;
+            }
+        evaluate_batch(&pool, &c, items, modes, nb, bq, bw);
+        for (i64 i = 0; i < nb; i++)
+            if (commit(&c, &h, items[i], 0, bq[i], bw[i])) goto oom;
+    }
     made = 0;
     while (h.size) {
         Entry e = heap_pop(&h);
@@ -614,7 +800,7 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
                 if (t[j] == u) t[j] = w;
             c.deg[w]++;
         }
-        /* u's corners go to w's list (the dead ones are dropped when next walked) */
+        /* u's corners go to w's list (the dead ones are pruned below) */
         if (c.head[u] >= 0) {
             i64 k = c.head[u];
             while (c.next[k] >= 0) k = c.next[k];
@@ -630,6 +816,7 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
         for (i64 i = 0; i < nc; i++) {
             i64 y = c.touched[i];
             if (y == u || c.deg[y] > c.max_fan) continue; /* a hub's neighbours keep their fans (see max_fan) */
+            prune(&c, y);
             i64 my = gather(&c, y, 1);
             if (my < 0) goto oom;
             for (i64 g = 0; g < my; g++)
@@ -637,24 +824,31 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
                     if (touch(&c, faces[3 * c.fan2[g] + j])) goto oom;
         }
         nt = c.n_touched;
+        if (batch_room(nt, &room, &items, &modes, &bq, &bw)) goto oom;
+        i64 nb = 0;
         for (i64 i = 0; i < nt; i++) {
             i64 y = c.touched[i];
             if (y == u || !removable[y] || frozen[y]) continue;
-            if (i < nc) {
-                if (push(&c, &h, y, 0)) goto oom;
-                continue;
-            }
             /* outside the fan: the geometry of y's other candidates is as it was, only the error they
              * absorbed may have grown (their cost can only rise), so only the candidates into the fan are
              * evaluated now; a vertex with a candidate before is evaluated in full when it comes up */
-            if (c.target[y] >= 0) c.dirty[y] = 1;
-            if (push(&c, &h, y, nc)) goto oom;
+            if (i >= nc && c.target[y] >= 0) c.dirty[y] = 1;
+            items[nb] = y;
+            modes[nb++] = i < nc ? 0 : nc;
         }
+        evaluate_batch(&pool, &c, items, modes, nb, bq, bw);
+        for (i64 i = 0; i < nb; i++)
+            if (commit(&c, &h, items[i], modes[i], bq[i], bw[i])) goto oom;
     }
     goto done;
 oom:
     made = -1;
 done:
+    pool_stop(&pool);
+    free(items);
+    free(modes);
+    free(bq);
+    free(bw);
     free(h.a);
     free(c.cost);
     free(c.target);

@@ -16,6 +16,7 @@ from .native import (
     components_kernel,
     csr32,
     face_components_kernel,
+    face_normals_kernel,
     mesh_edges_kernels,
     normal_kernels,
     orientation_kernel,
@@ -177,9 +178,23 @@ def _numpy_edges(n_vertices: int, faces: np.ndarray):
     return edges, inverse.reshape(-1, 3), edge_face_count, (adj.indptr, adj.indices)
 
 
+_NATIVE_NORMALS = 50_000  # from this many faces the compiled rows beat numpy's per-call set-up
+
+
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(M, 3) area-weighted face normals (length = 2 x area), not normalised."""
     faces = np.asarray(faces)
+    if len(faces) >= _NATIVE_NORMALS and faces.ndim == 2 and faces.shape[1] == 3:
+        kernel = face_normals_kernel()
+        if kernel is not None:
+            v = np.ascontiguousarray(vertices, dtype=np.float64)
+            out = np.empty((len(faces), 3))
+            if (
+                v.ndim == 2
+                and v.shape[1] == 3
+                and kernel(len(faces), len(v), v, np.ascontiguousarray(faces, dtype=np.int64), out) == 0
+            ):
+                return out
     # corner by corner and component by component: no (M, 3, 3) gather, no np.cross set-up
     p0 = vertices[faces[:, 0]]
     a = vertices[faces[:, 1]]

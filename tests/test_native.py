@@ -335,3 +335,22 @@ def test_subset_components_match_the_numpy_path(monkeypatch):
         np.testing.assert_array_equal(got["1"][1], got["0"][1])
         seen.add(min(got["1"][2], 3))
     assert seen >= {1, 3}
+
+
+def test_face_normals_of_a_large_mesh_match_numpy(monkeypatch):
+    """face_normals from the compiled rows (50,000 faces and more) against numpy's: the same bits, on
+    coordinates of very different scales; a face index outside the vertices still raises."""
+    from planemesh.topology import face_normals
+
+    rng = np.random.default_rng(9)
+    v = rng.normal(size=(2000, 3)) * rng.choice([1e-6, 1.0, 1e6], size=(2000, 1))
+    f = rng.integers(0, len(v), (60_000, 3))
+    got = {}
+    for native in ("1", "0"):
+        monkeypatch.setenv("PLANEMESH_NATIVE", native)
+        got[native] = face_normals(v, f)
+    np.testing.assert_array_equal(got["1"], got["0"])
+    f[7, 2] = len(v)
+    monkeypatch.setenv("PLANEMESH_NATIVE", "1")
+    with pytest.raises(IndexError):
+        face_normals(v, f)

@@ -38,6 +38,7 @@ __all__ = [
     "orientation_kernel",
     "normal_kernels",
     "graded_points_kernel",
+    "face_normals_kernel",
     "native_enabled",
     "csr32",
 ]
@@ -253,3 +254,10 @@ def csr32(matrix):
             return None
         indptr, indices = indptr.astype(np.int32), indices.astype(np.int32)
     return np.ascontiguousarray(indptr), np.ascontiguousarray(indices)
+
+
+def face_normals_kernel():
+    """The rows of :func:`planemesh.topology.face_normals` for a large mesh (``face_normal_rows`` of
+    topology.c), or None."""
+    i64, f64 = _arg(np.int64), _arg(np.float64)
+    return _function(_TOPOLOGY, "face_normal_rows", [ctypes.c_int64, ctypes.c_int64, f64, i64, f64])

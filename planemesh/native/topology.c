@@ -266,3 +266,21 @@ i64 ring_sums(i64 n, const int32_t *indptr, const int32_t *indices, const double
     }
     return 0;
 }
+
+/* out (nf, 3): the area-weighted normals (v1 - v0) x (v2 - v0) of the nf faces (nf * 3 ids into the nv
+ * vertices v), operation for operation as planemesh.topology.face_normals computes them.  Returns 0, -1 for
+ * a vertex id out of range (out not written). */
+i64 face_normal_rows(i64 nf, i64 nv, const double *v, const i64 *faces, double *out) {
+    for (i64 p = 0; p < 3 * nf; p++)
+        if (faces[p] < 0 || faces[p] >= nv) return -1;
+    for (i64 f = 0; f < nf; f++) {
+        const double *p0 = v + 3 * faces[3 * f], *p1 = v + 3 * faces[3 * f + 1], *p2 = v + 3 * faces[3 * f + 2];
+        double a0 = p1[0] - p0[0], a1 = p1[1] - p0[1], a2 = p1[2] - p0[2];
+        double b0 = p2[0] - p0[0], b1 = p2[1] - p0[1], b2 = p2[2] - p0[2];
+        double *o = out + 3 * f;
+        o[0] = a1 * b2 - a2 * b1;
+        o[1] = a2 * b0 - a0 * b2;
+        o[2] = a0 * b1 - a1 * b0;
+    }
+    return 0;
+}

@@ -20,6 +20,7 @@ from .native import (
     mesh_edges_kernels,
     normal_kernels,
     orientation_kernel,
+    subset_components_kernel,
 )
 
 __all__ = [
@@ -374,6 +375,14 @@ def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.nd
     ids = np.flatnonzero(mask) if mask.dtype == bool else mask.astype(np.int64, copy=False)
     if ids.size == 0:
         return ids, np.zeros(0, dtype=np.int64), 0
+    kernel = subset_components_kernel()
+    rows = csr32(topology.adjacency) if kernel is not None else None
+    if rows is not None:  # the compiled union-find over the rows: the same labels
+        labels = np.empty(ids.size, dtype=np.int64)
+        ids = np.ascontiguousarray(ids, dtype=np.int64)
+        n_comp = kernel(topology.n_vertices, ids.size, ids, np.zeros(ids.size), np.inf, *rows, labels)
+        if n_comp >= 0:
+            return ids, labels, int(n_comp)
     local = topology.__dict__.get("_local")
     if local is None:  # scratch global -> local map, put back to -1 after each use
         local = np.full(topology.n_vertices, -1, dtype=np.int64)

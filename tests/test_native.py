@@ -312,12 +312,12 @@ def test_vertex_normals_and_orientation_match_the_numpy_path(monkeypatch):
 
 
 def test_subset_components_match_the_numpy_path(monkeypatch):
-    """The smooth parts of a plane's candidate vertices (planemesh.assign) with the compiled union-find over
-    the adjacency rows against the numpy gather + edge_components: the same labels, on a noisy grid with a
-    step, random subsets and steps."""
+    """The smooth parts of a plane's candidate vertices (planemesh.assign) and subgraph_components with the
+    compiled union-find over the adjacency rows against the numpy gather + edge_components: the same
+    labels, on a noisy grid with a step, random subsets and steps."""
     from planemesh import assign
     from planemesh.synth import grid_plane
-    from planemesh.topology import build_topology
+    from planemesh.topology import build_topology, subgraph_components
 
     rng = np.random.default_rng(7)
     v, f = grid_plane(40, 30, spacing=0.1)
@@ -334,6 +334,13 @@ def test_subset_components_match_the_numpy_path(monkeypatch):
         assert got["1"][2] == got["0"][2]
         np.testing.assert_array_equal(got["1"][1], got["0"][1])
         seen.add(min(got["1"][2], 3))
+        for native in ("1", "0"):  # the plain induced subgraph, by ids and by mask
+            monkeypatch.setenv("PLANEMESH_NATIVE", native)
+            got[native] = (subgraph_components(topo, ids), subgraph_components(topo, np.isin(np.arange(len(v)), ids)))
+        for a, b in zip(got["1"], got["0"]):
+            assert a[2] == b[2]
+            np.testing.assert_array_equal(a[0], b[0])
+            np.testing.assert_array_equal(a[1], b[1])
     assert seen >= {1, 3}
 
 

@@ -145,16 +145,25 @@ i64 region_pinches(i64 n, i64 nf, i64 n_edges, const i64 *faces, const i64 *face
  * Returns the number of components, -1 for an id out of range or repeated, -2 when out of memory. */
 i64 subset_components(i64 n, i64 m, const i64 *ids, const double *values, double step, const int32_t *indptr,
                       const int32_t *indices, i64 *label) {
-    int32_t *local = calloc((size_t)(n > 0 ? n : 1), sizeof(int32_t)); /* position + 1, 0: not in ids */
+    /* position + 1 of each vertex in ids, 0: not in ids; kept zeroed from call to call by each thread (a
+     * fresh array would fault in every page the ids touch again) */
+    static __thread int32_t *local_buf;
+    static __thread i64 local_n;
+    if (n > local_n || !local_buf) {
+        free(local_buf);
+        local_n = n > 0 ? n : 1;
+        local_buf = calloc((size_t)local_n, sizeof(int32_t));
+        if (!local_buf) local_n = 0;
+    }
+    int32_t *local = local_buf;
     i64 *parent = malloc((size_t)(m > 0 ? m : 1) * sizeof(i64));
     if (!local || !parent || m >= INT32_MAX) {
-        free(local);
         free(parent);
         return -2;
     }
     for (i64 i = 0; i < m; i++) {
         if (ids[i] < 0 || ids[i] >= n || local[ids[i]]) {
-            free(local);
+            for (i64 j = 0; j < i; j++) local[ids[j]] = 0;
             free(parent);
             return -1;
         }
@@ -167,7 +176,7 @@ i64 subset_components(i64 n, i64 m, const i64 *ids, const double *values, double
             if (j > i && fabs(values[i] - values[j]) <= step) join(parent, i, j);
         }
     i64 count = number_roots(parent, m, label);
-    free(local);
+    for (i64 i = 0; i < m; i++) local[ids[i]] = 0;
     free(parent);
     return count;
 }

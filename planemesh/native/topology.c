@@ -135,9 +135,39 @@ static int cmp_i64(const void *a, const void *b) {
     return (x > y) - (x < y);
 }
 
+/* Zeroed arrays over a mesh's edges (2 bytes each) and vertices (an int32 each), kept by each thread from
+ * call to call and given back zeroed by the caller (a patch touches a few pages of them: allocating them
+ * afresh each time would fault every page in again).  Returns 0, -1 when out of memory. */
+static __thread uint8_t *scratch_edges;
+static __thread int32_t *scratch_vertices;
+static __thread i64 scratch_ne, scratch_nv;
+
+static int scratch(i64 n_edges, i64 n_vertices, uint8_t **edges, int32_t **vertices) {
+    if (n_edges > scratch_ne || !scratch_edges) {
+        free(scratch_edges);
+        scratch_ne = n_edges > 0 ? n_edges : 1;
+        scratch_edges = calloc((size_t)scratch_ne, 2);
+    }
+    if (n_vertices > scratch_nv || !scratch_vertices) {
+        free(scratch_vertices);
+        scratch_nv = n_vertices > 0 ? n_vertices : 1;
+        scratch_vertices = calloc((size_t)scratch_nv, sizeof(int32_t));
+    }
+    if (!scratch_edges || !scratch_vertices) {
+        free(scratch_edges);
+        free(scratch_vertices);
+        scratch_edges = NULL;
+        scratch_vertices = NULL;
+        scratch_ne = scratch_nv = 0;
+        return -1;
+    }
+    *edges = scratch_edges;
+    *vertices = scratch_vertices;
+    return 0;
+}
+
 /* The edges and vertices of a patch of k faces (k * 3 vertex ids in 0..n_vertices, edge ids fe in
- * 0..n_edges), counted in arrays over all the mesh's edges and vertices (calloc'd: only the pages a patch
- * touches cost).  Into bnd (room 2 * 3k): the start and end of each half-edge on an edge of no other patch
+ * 0..n_edges), counted in arrays over all the mesh's edges and vertices (scratch()).  Into bnd (room 2 * 3k): the start and end of each half-edge on an edge of no other patch
  * face, in half-edge order; into odd (room 2 * 3k): both ends of each half-edge on an edge of three or more
  * patch faces; into wrong (room 3k, sorted): the edges of two patch faces that both run them the same way
  * (neither or both from the smaller vertex to the larger); into verts (room 3k, sorted) the patch's vertices
@@ -148,13 +178,9 @@ i64 patch_counts(i64 k, i64 n_edges, i64 n_vertices, const i64 *faces, const i64
     i64 n = 3 * k;
     for (i64 p = 0; p < n; p++)
         if (fe[p] < 0 || fe[p] >= n_edges || faces[p] < 0 || faces[p] >= n_vertices) return -1;
-    uint8_t *count = calloc((size_t)(n_edges > 0 ? n_edges : 1), 2); /* per edge: faces, forward runs */
-    int32_t *corners = calloc((size_t)(n_vertices > 0 ? n_vertices : 1), sizeof(int32_t));
-    if (!count || !corners) {
-        free(count);
-        free(corners);
-        return -2;
-    }
+    uint8_t *count; /* per edge: faces, forward runs */
+    int32_t *corners;
+    if (scratch(n_edges, n_vertices, &count, &corners)) return -2;
     i64 nv = 0;
     for (i64 p = 0; p < n; p++) {
         uint8_t *c = count + 2 * fe[p];
@@ -197,8 +223,10 @@ i64 patch_counts(i64 k, i64 n_edges, i64 n_vertices, const i64 *faces, const i64
     sizes[1] = no;
     sizes[2] = m;
     sizes[3] = nv;
-    free(count);
-    free(corners);
+    for (i64 p = 0; p < n; p++) { /* the scratch back to zeros, where this patch wrote */
+        count[2 * fe[p]] = count[2 * fe[p] + 1] = 0;
+        corners[faces[p]] = 0;
+    }
     return 0;
 }
 

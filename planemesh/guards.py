@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .native import corner_counts_kernel
 from .stitch import spliced_faces
 from .topology import face_normals, half_edges
 
@@ -36,7 +37,14 @@ def rows_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def corner_count(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) how many of each face's three vertices are in ``mask``."""
+    """(F,) int8: how many of each face's three vertices are in ``mask`` (bool)."""
+    if len(faces) >= 50_000 and mask.dtype == bool and faces.dtype == np.int64:
+        kernel = corner_counts_kernel()
+        if kernel is not None:
+            out = np.empty(len(faces), dtype=np.int8)
+            m = np.ascontiguousarray(mask).view(np.uint8)
+            if kernel(len(faces), len(mask), np.ascontiguousarray(faces), m, out) == 0:
+                return out
     return mask[faces[:, 0]].astype(np.int8) + mask[faces[:, 1]] + mask[faces[:, 2]]
 
 

@@ -361,3 +361,20 @@ def test_face_normals_of_a_large_mesh_match_numpy(monkeypatch):
     monkeypatch.setenv("PLANEMESH_NATIVE", "1")
     with pytest.raises(IndexError):
         face_normals(v, f)
+
+
+def test_corner_counts_of_many_faces_match_numpy(monkeypatch):
+    """corner_count from the compiled loop (50,000 faces and more) against numpy's gathers: the same int8
+    counts, on a random mask and on a strided view of the faces."""
+    from planemesh.guards import corner_count
+
+    rng = np.random.default_rng(10)
+    mask = rng.random(20_000) < 0.4
+    faces = rng.integers(0, mask.size, (150_000, 3))
+    for f in (faces, faces[::2]):
+        got = {}
+        for native in ("1", "0"):
+            monkeypatch.setenv("PLANEMESH_NATIVE", native)
+            got[native] = corner_count(mask, f)
+        assert got["1"].dtype == got["0"].dtype == np.int8
+        np.testing.assert_array_equal(got["1"], got["0"])

@@ -39,6 +39,7 @@ __all__ = [
     "normal_kernels",
     "graded_points_kernel",
     "face_normals_kernel",
+    "corner_counts_kernel",
     "native_enabled",
     "csr32",
 ]
@@ -261,3 +262,10 @@ def face_normals_kernel():
     topology.c), or None."""
     i64, f64 = _arg(np.int64), _arg(np.float64)
     return _function(_TOPOLOGY, "face_normal_rows", [ctypes.c_int64, ctypes.c_int64, f64, i64, f64])
+
+
+def corner_counts_kernel():
+    """The count of :func:`planemesh.guards.corner_count` for many faces (``corner_counts`` of topology.c),
+    or None."""
+    i64, u8, i8 = _arg(np.int64), _arg(np.uint8), _arg(np.int8)
+    return _function(_TOPOLOGY, "corner_counts", [ctypes.c_int64, ctypes.c_int64, i64, u8, i8])

@@ -312,3 +312,15 @@ i64 face_normal_rows(i64 nf, i64 nv, const double *v, const i64 *faces, double *
     }
     return 0;
 }
+
+/* out (nf): how many of each face's three vertices (nf * 3 ids into n) are set in mask (n bytes).  Returns
+ * 0, -1 for a vertex id out of range. */
+i64 corner_counts(i64 nf, i64 n, const i64 *faces, const uint8_t *mask, int8_t *out) {
+    for (i64 p = 0; p < 3 * nf; p++)
+        if (faces[p] < 0 || faces[p] >= n) return -1;
+    for (i64 f = 0; f < nf; f++) {
+        const i64 *t = faces + 3 * f;
+        out[f] = (int8_t)((mask[t[0]] != 0) + (mask[t[1]] != 0) + (mask[t[2]] != 0));
+    }
+    return 0;
+}

@@ -175,8 +175,9 @@ def refine(
 def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, delta, vertices, config, workers):
     """The seam thinning, the planes graded again from their thinned borders, the Delaunay flips:
     ``(stitched, attribute source, vertices removed)``."""
-    # the kernel's threads share the cores; more than there are would only wait for each other
-    opts = dataclasses.replace(_concise_options(config, assignment, results, delta), threads=min(workers, cores()))
+    # the kernel's threads share the cores; more than there are would only wait for each other, and a batch
+    # (the ~40 vertices around one collapse) splits usefully among a few threads, not many
+    opts = dataclasses.replace(_concise_options(config, assignment, results, delta), threads=min(workers, cores(), 4))
     stitched, attr, n_concise, _ = concise_seams(
         stitched, attr, planes, assignment.surfaces, opts, input_vertices=vertices
     )

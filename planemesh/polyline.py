@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from .native import douglas_peucker_kernel
+
 __all__ = ["loop_starts", "loop_areas", "simplify_open_boundary"]
 
 
@@ -71,12 +73,13 @@ def simplify_open_boundary(xy: np.ndarray, sizes: np.ndarray, free: np.ndarray, 
         nxt = np.r_[pos[1:], 0]
         first_pos = pos[np.r_[True, lp[1:] != lp[:-1]]]
         nxt[last] = first_pos + sizes[lp[last]]
-        if int((nxt - pos).sum()) <= _SMALL_RUNS:
-            _douglas_peucker_small(
-                xy, keep, starts[lp].tolist(), sizes[lp].tolist(), pos.tolist(), nxt.tolist(), tolerance
-            )
-        else:
-            _douglas_peucker(xy, keep, starts[lp], sizes[lp], pos, nxt, tolerance)
+        if not _native_douglas_peucker(xy, keep, starts[lp], sizes[lp], pos, nxt, tolerance):
+            if int((nxt - pos).sum()) <= _SMALL_RUNS:
+                _douglas_peucker_small(
+                    xy, keep, starts[lp].tolist(), sizes[lp].tolist(), pos.tolist(), nxt.tolist(), tolerance
+                )
+            else:
+                _douglas_peucker(xy, keep, starts[lp], sizes[lp], pos, nxt, tolerance)
     # a sliver within the tolerance of its chord: keep its farthest point too
     n_kept = np.add.reduceat(keep.astype(np.int64), starts) if len(sizes) else n_kept
     for lp in np.flatnonzero(n_kept < 3).tolist():
@@ -89,6 +92,17 @@ def simplify_open_boundary(xy: np.ndarray, sizes: np.ndarray, free: np.ndarray, 
         off[k] = -1
         k[int(np.argmax(off))] = True
     return keep
+
+
+def _native_douglas_peucker(xy, keep, s0, n, lo, hi, tolerance) -> bool:
+    """:func:`_douglas_peucker` in the compiled kernel (the same vertices kept, the same arithmetic);
+    False where it did not run."""
+    kernel = douglas_peucker_kernel()
+    if kernel is None or keep.dtype != bool or not keep.flags["C_CONTIGUOUS"]:
+        return False
+    runs = [np.ascontiguousarray(a, dtype=np.int64) for a in (s0, n, lo, hi)]
+    flags = keep.view(np.uint8)  # a view: the kernel marks the kept vertices in place
+    return kernel(len(lo), np.ascontiguousarray(xy, dtype=np.float64), *runs, float(tolerance), flags) == 0
 
 
 _SMALL_RUNS = 256  # up to this many run vertices in all, plain Python beats numpy's per-call cost

@@ -171,9 +171,13 @@ def _reference_simplify(xy, sizes, free, tol):
     return keep
 
 
-@pytest.mark.parametrize("small_runs", [-1, 10**9], ids=["numpy rounds", "plain python"])
-def test_batched_douglas_peucker_matches_the_recursive_rule(rng, monkeypatch, small_runs):
-    # both implementations: the numpy rounds for long runs, the plain-Python one for a few vertices
+@pytest.mark.parametrize(
+    "small_runs, native", [(-1, "0"), (10**9, "0"), (-1, "1")], ids=["numpy rounds", "plain python", "compiled"]
+)
+def test_batched_douglas_peucker_matches_the_recursive_rule(rng, monkeypatch, small_runs, native):
+    # every implementation: the numpy rounds for long runs, the plain-Python one for a few vertices, the
+    # compiled kernel (where there is a compiler; else the numpy rounds again)
+    monkeypatch.setenv("PLANEMESH_NATIVE", native)
     monkeypatch.setattr(polyline, "_SMALL_RUNS", small_runs)
     dropped = 0
     for trial in range(30):

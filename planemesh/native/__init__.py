@@ -40,6 +40,7 @@ __all__ = [
     "graded_points_kernel",
     "face_normals_kernel",
     "corner_counts_kernel",
+    "douglas_peucker_kernel",
     "native_enabled",
     "csr32",
 ]
@@ -269,3 +270,10 @@ def corner_counts_kernel():
     or None."""
     i64, u8, i8 = _arg(np.int64), _arg(np.uint8), _arg(np.int8)
     return _function(_TOPOLOGY, "corner_counts", [ctypes.c_int64, ctypes.c_int64, i64, u8, i8])
+
+
+def douglas_peucker_kernel():
+    """The straightening of :func:`planemesh.polyline.simplify_open_boundary` (``douglas_peucker`` of
+    topology.c), or None."""
+    i64, f64, u8 = _arg(np.int64), _arg(np.float64), _arg(np.uint8)
+    return _function(_TOPOLOGY, "douglas_peucker", [ctypes.c_int64, f64, i64, i64, i64, i64, ctypes.c_double, u8])

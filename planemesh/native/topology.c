@@ -9,6 +9,7 @@
  *
  * Plain C99, no Python headers: loaded with ctypes by planemesh/native.
  */
+#include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -322,5 +323,64 @@ i64 corner_counts(i64 nf, i64 n, const i64 *faces, const uint8_t *mask, int8_t *
         const i64 *t = faces + 3 * f;
         out[f] = (int8_t)((mask[t[0]] != 0) + (mask[t[1]] != 0) + (mask[t[2]] != 0));
     }
+    return 0;
+}
+
+/* Douglas-Peucker on runs of loop vertices (planemesh.polyline.simplify_open_boundary): run r goes from loop
+ * position lo[r] to hi[r] (hi may pass the loop's end and wrap) of the loop of n[r] vertices starting at
+ * s0[r] of xy (B, 2); both ends are kept already.  A run is split at its farthest inner vertex (the first
+ * among equals) while that lies beyond tolerance from the chord, which keep[] then marks; the distances
+ * are the numpy path's, operation for operation.  Returns 0, -1 when out of memory. */
+i64 douglas_peucker(i64 runs, const double *xy, const i64 *s0, const i64 *n, const i64 *lo, const i64 *hi,
+                    double tolerance, uint8_t *keep) {
+    i64 cap = 64, top = 0;
+    i64 *stack = malloc((size_t)cap * 4 * sizeof(i64));
+    if (!stack) return -1;
+    for (i64 r = 0; r < runs; r++) {
+        stack[4 * top] = s0[r];
+        stack[4 * top + 1] = n[r];
+        stack[4 * top + 2] = lo[r];
+        stack[4 * top + 3] = hi[r];
+        top++;
+        while (top > 0) {
+            top--;
+            i64 s = stack[4 * top], m = stack[4 * top + 1], a = stack[4 * top + 2], b = stack[4 * top + 3];
+            if (b - a < 2) continue;
+            const double *p = xy + 2 * (s + a % m), *q = xy + 2 * (s + b % m);
+            double dx = q[0] - p[0], dy = q[1] - p[1];
+            double l2 = dx * dx + dy * dy, best = -1.0;
+            i64 at = -1;
+            for (i64 k = a + 1; k < b; k++) {
+                const double *x = xy + 2 * (s + k % m);
+                double rx = x[0] - p[0], ry = x[1] - p[1], t = 0.0;
+                if (l2 > 0) {
+                    t = (rx * dx + ry * dy) / l2;
+                    t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+                }
+                double ex = rx - t * dx, ey = ry - t * dy;
+                double d = sqrt(ex * ex + ey * ey);
+                if (d > best) {
+                    best = d;
+                    at = k;
+                }
+            }
+            if (!(best > tolerance)) continue;
+            keep[s + at % m] = 1;
+            if (top + 2 > cap) {
+                cap *= 2;
+                i64 *grown = realloc(stack, (size_t)cap * 4 * sizeof(i64));
+                if (!grown) {
+                    free(stack);
+                    return -1;
+                }
+                stack = grown;
+            }
+            i64 *e = stack + 4 * top;
+            e[0] = s, e[1] = m, e[2] = a, e[3] = at;
+            e[4] = s, e[5] = m, e[6] = at, e[7] = b;
+            top += 2;
+        }
+    }
+    free(stack);
     return 0;
 }

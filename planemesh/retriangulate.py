@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .grading import graded_points
+from .native import grid_keep_kernel
 from .planes import Plane
 from .polyline import loop_areas, loop_starts, simplify_open_boundary
 from .regions import PatchProblem, PatchTopology
@@ -396,17 +397,25 @@ def _interior_points(xy, seg, poly, spacing: float, margin: float, grading: floa
         grid = grid_in_rectangle(rect, spacing)
     except ValueError as exc:
         return PatchProblem(str(exc), np.zeros(0, dtype=np.int64))
+    if len(grid) == 0:
+        return grid
+    # distance to the boundary: nearest sample on the densified loops
+    step = max(margin * spacing / 4.0, 1e-12 * spacing)
+    p0, p1 = xy[seg[:, 0]], xy[seg[:, 1]]
+    seglen = np.linalg.norm(p1 - p0, axis=1)
+    nsub = np.maximum(np.ceil(seglen / step).astype(np.int64), 1)
+    owner = np.repeat(np.arange(len(seg)), nsub)
+    t = (np.arange(nsub.sum()) - np.repeat(np.cumsum(nsub) - nsub, nsub)) / nsub[owner]
+    samples = p0[owner] + t[:, None] * (p1 - p0)[owner]
+    kernel = grid_keep_kernel()
+    if kernel is not None:  # inside and clear of the samples, in one compiled pass: the same points
+        keep = np.empty(len(grid), dtype=np.uint8)
+        args = (np.ascontiguousarray(xy, dtype=np.float64), len(seg), np.ascontiguousarray(seg, dtype=np.int64))
+        grid = np.ascontiguousarray(grid, dtype=np.float64)
+        if kernel(*args, len(grid), grid, len(samples), samples, margin * spacing, keep) == 0:
+            return grid[keep.view(bool)]
+    grid = grid[shapely.contains_xy(poly, grid[:, 0], grid[:, 1])]
     if len(grid):
-        grid = grid[shapely.contains_xy(poly, grid[:, 0], grid[:, 1])]
-    if len(grid):
-        # distance to the boundary: nearest sample on the densified loops
-        step = max(margin * spacing / 4.0, 1e-12 * spacing)
-        p0, p1 = xy[seg[:, 0]], xy[seg[:, 1]]
-        seglen = np.linalg.norm(p1 - p0, axis=1)
-        nsub = np.maximum(np.ceil(seglen / step).astype(np.int64), 1)
-        owner = np.repeat(np.arange(len(seg)), nsub)
-        t = (np.arange(nsub.sum()) - np.repeat(np.cumsum(nsub) - nsub, nsub)) / nsub[owner]
-        samples = p0[owner] + t[:, None] * (p1 - p0)[owner]
         d, _ = cKDTree(samples).query(grid, k=1)
         grid = grid[d >= margin * spacing]
     return grid

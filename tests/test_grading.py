@@ -148,3 +148,29 @@ def test_compiled_graded_points_are_numpys(monkeypatch):
             np.testing.assert_array_equal(got["1"], got["0"])
             found += len(got["1"])
     assert found > 1000
+
+
+def test_compiled_plain_grid_is_numpys(monkeypatch):
+    """The plain grid's points inside the loops and clear of them (retriangulate's containment and kd-tree
+    margin) from the compiled pass against shapely + cKDTree: the same points, on the dense borders of the
+    graded test (notch, jitter, a hole), at several spacings and margins."""
+    from planemesh.retriangulate import _interior_points
+
+    hole = 0.3 + 0.2 * np.array([[0, 0], [0, 1], [1, 1], [1, 0]], dtype=float)
+    found = 0
+    for notch in (True, False):
+        xy, seg, poly = _dense_polygon(n_side=60, notch=notch, jitter=0.3)
+        cases = [(xy, seg, poly)]
+        if not notch:
+            loops = np.vstack([seg, len(xy) + np.array([[0, 1], [1, 2], [2, 3], [3, 0]])])
+            cases.append((np.vstack([xy, hole]), loops, shapely.Polygon(xy, [hole])))
+        for xy_, seg_, poly_ in cases:
+            for spacing, margin in ((0.05, 0.5), (0.1, 0.25), (0.021, 1.0)):
+                got = {}
+                for native in ("1", "0"):
+                    monkeypatch.setenv("PLANEMESH_NATIVE", native)
+                    got[native] = _interior_points(xy_, seg_, poly_, spacing, margin, 0.0)
+                assert got["1"].shape == got["0"].shape
+                np.testing.assert_array_equal(got["1"], got["0"])
+                found += len(got["1"])
+    assert found > 1000

@@ -38,6 +38,7 @@ __all__ = [
     "orientation_kernel",
     "normal_kernels",
     "graded_points_kernel",
+    "grid_keep_kernel",
     "face_normals_kernel",
     "corner_counts_kernel",
     "douglas_peucker_kernel",
@@ -277,3 +278,11 @@ def douglas_peucker_kernel():
     topology.c), or None."""
     i64, f64, u8 = _arg(np.int64), _arg(np.float64), _arg(np.uint8)
     return _function(_TOPOLOGY, "douglas_peucker", [ctypes.c_int64, f64, i64, i64, i64, i64, ctypes.c_double, u8])
+
+
+def grid_keep_kernel():
+    """The containment and margin test of a plain grid in :mod:`planemesh.retriangulate` (``grid_keep`` of
+    grading.c), or None."""
+    i64, f64, u8 = _arg(np.int64), _arg(np.float64), _arg(np.uint8)
+    args = [f64, ctypes.c_int64, i64, ctypes.c_int64, f64, ctypes.c_int64, f64, ctypes.c_double, u8]
+    return _function(_GRADING, "grid_keep", args)

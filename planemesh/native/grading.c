@@ -251,3 +251,71 @@ done:
     free(split);
     return total;
 }
+
+/* The grid points (n_grid * 2) that lie inside the loops (seg into xy, as graded_points) and at least radius
+ * from every one of the samples (n_samples * 2, the loops densified): keep (n_grid) 1 or 0.  The distance is
+ * the kd-tree's, sqrt(dx * dx + dy * dy); inside, the even-odd rule (a point that far from the loops is where
+ * shapely puts it).  Returns 0, -2 when out of memory. */
+i64 grid_keep(const double *xy, i64 n_seg, const i64 *seg, i64 n_grid, const double *grid, i64 n_samples,
+              const double *samples, double radius, uint8_t *keep) {
+    Grid g;
+    memset(&g, 0, sizeof g);
+    i64 status = -2, *start = NULL, *items = NULL, *fill = NULL;
+    if (grid_build(&g, xy, seg, n_seg, radius) != 0) goto done;
+    /* the samples bucketed in cells of the radius: a sample nearer than it lies in the 3 x 3 cells around */
+    double x0 = INFINITY, y0 = INFINITY, x1 = -INFINITY, y1 = -INFINITY;
+    for (i64 i = 0; i < n_samples; i++) {
+        const double *p = samples + 2 * i;
+        if (p[0] < x0) x0 = p[0];
+        if (p[0] > x1) x1 = p[0];
+        if (p[1] < y0) y0 = p[1];
+        if (p[1] > y1) y1 = p[1];
+    }
+    double w = x1 - x0 > y1 - y0 ? x1 - x0 : y1 - y0;
+    double h = radius > w / 1024.0 ? radius : w / 1024.0;
+    if (!(h > 0.0)) h = 1.0;
+    i64 nx = n_samples ? (i64)((x1 - x0) / h) + 1 : 1, ny = n_samples ? (i64)((y1 - y0) / h) + 1 : 1;
+    start = calloc((size_t)(nx * ny + 1), sizeof(i64));
+    items = malloc((size_t)(n_samples > 0 ? n_samples : 1) * sizeof(i64));
+    fill = calloc((size_t)(nx * ny), sizeof(i64));
+    if (!start || !items || !fill) goto done;
+    for (i64 i = 0; i < n_samples; i++) {
+        const double *p = samples + 2 * i;
+        start[clampi((p[1] - y0) / h, ny) * nx + clampi((p[0] - x0) / h, nx) + 1]++;
+    }
+    for (i64 c = 0; c < nx * ny; c++) start[c + 1] += start[c];
+    for (i64 i = 0; i < n_samples; i++) {
+        const double *p = samples + 2 * i;
+        i64 c = clampi((p[1] - y0) / h, ny) * nx + clampi((p[0] - x0) / h, nx);
+        items[start[c] + fill[c]++] = i;
+    }
+    for (i64 k = 0; k < n_grid; k++) {
+        double px = grid[2 * k], py = grid[2 * k + 1];
+        int ok = inside(&g, px, py);
+        if (ok && n_samples) {
+            double fx = (px - x0) / h, fy = (py - y0) / h;
+            i64 i0 = clampi(fx - 1.0, nx), i1 = clampi(fx + 1.0, nx), j0 = clampi(fy - 1.0, ny), j1 = clampi(fy + 1.0, ny);
+            if (fx + 1.0 < 0.0 || fy + 1.0 < 0.0 || fx - 1.0 >= (double)nx || fy - 1.0 >= (double)ny) i1 = i0 - 1;
+            for (i64 j = j0; ok && j <= j1; j++)
+                for (i64 i = i0; ok && i <= i1; i++) {
+                    i64 c = j * nx + i;
+                    for (i64 q = start[c]; q < start[c + 1]; q++) {
+                        const double *s = samples + 2 * items[q];
+                        double dx = px - s[0], dy = py - s[1];
+                        if (sqrt(dx * dx + dy * dy) < radius) {
+                            ok = 0;
+                            break;
+                        }
+                    }
+                }
+        }
+        keep[k] = (uint8_t)ok;
+    }
+    status = 0;
+done:
+    grid_free(&g);
+    free(start);
+    free(items);
+    free(fill);
+    return status;
+}

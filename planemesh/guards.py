@@ -10,11 +10,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from .native import corner_counts_kernel
+from .native import corner_counts_kernel, select_faces_kernel
 from .stitch import spliced_faces
 from .topology import face_normals, half_edges
 
-__all__ = ["PatchTracker", "FlipGuard", "EdgeGuard", "spoiled_faces", "rows_differ", "corner_count"]
+__all__ = [
+    "PatchTracker",
+    "FlipGuard",
+    "EdgeGuard",
+    "spoiled_faces",
+    "rows_differ",
+    "corner_count",
+    "faces_with_corners",
+]
 
 
 def spoiled_faces(before: np.ndarray, after: np.ndarray, faces: np.ndarray, scale2: float, n_old=None) -> np.ndarray:
@@ -46,6 +54,27 @@ def corner_count(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
             if kernel(len(faces), len(mask), np.ascontiguousarray(faces), m, out) == 0:
                 return out
     return mask[faces[:, 0]].astype(np.int8) + mask[faces[:, 1]] + mask[faces[:, 2]]
+
+
+def faces_with_corners(faces: np.ndarray, mask: np.ndarray, at_least: int, skip=None, also=None) -> np.ndarray:
+    """Ids of the faces with at least ``at_least`` of their vertices in ``mask`` (or marked in ``also``),
+    less those marked in ``skip`` (both (F,) bool or None): one compiled pass over a large mesh."""
+    if len(faces) >= 50_000 and mask.dtype == bool and faces.dtype == np.int64:
+        kernel = select_faces_kernel()
+        if kernel is not None:
+            out = np.empty(len(faces), dtype=np.int64)
+            flags = [None if a is None else np.ascontiguousarray(a, dtype=bool) for a in (skip, also)]
+            ptrs = [None if a is None else a.ctypes.data for a in flags]
+            m = np.ascontiguousarray(mask).view(np.uint8)
+            count = kernel(len(faces), len(mask), np.ascontiguousarray(faces), m, at_least, *ptrs, out)
+            if count >= 0:
+                return out[:count].copy()
+    pick = corner_count(mask, faces) >= at_least
+    if also is not None:
+        pick |= also
+    if skip is not None:
+        pick &= ~skip
+    return np.flatnonzero(pick)
 
 
 class PatchTracker:
@@ -111,7 +140,7 @@ class FlipGuard:
         at = np.flatnonzero(changed)
         self.pos[at] = np.where(moved[at, None], self.proj[at], vertices[at])
         removed = self.track.removed
-        cand = np.flatnonzero(~removed & ((corner_count(changed, faces) > 0) | self.track.returned))
+        cand = faces_with_corners(faces, changed, 1, skip=removed, also=self.track.returned)
         cand = cand[corner_count(moved, faces[cand]) > 0]
         if cand.size == 0:
             return {}
@@ -165,7 +194,7 @@ class EdgeGuard:
         in_b[: int(n)] = hot
         take_new = corner_count(in_b, new_f) >= 2
         new_f, new_owner = new_f[take_new], new_owner[take_new].astype(np.int64)
-        old_f = faces[~removed & (corner_count(hot, faces) >= 2)]
+        old_f = faces[faces_with_corners(faces, hot, 2, skip=removed)]
         all_f = np.vstack([old_f, new_f])
         is_new = np.r_[np.zeros(len(old_f), bool), np.ones(len(new_f), bool)]
         he = half_edges(all_f)

@@ -364,17 +364,22 @@ def test_face_normals_of_a_large_mesh_match_numpy(monkeypatch):
 
 
 def test_corner_counts_of_many_faces_match_numpy(monkeypatch):
-    """corner_count from the compiled loop (50,000 faces and more) against numpy's gathers: the same int8
-    counts, on a random mask and on a strided view of the faces."""
-    from planemesh.guards import corner_count
+    """corner_count and faces_with_corners from the compiled loops (50,000 faces and more) against numpy's
+    gathers: the same int8 counts and face ids, on a random mask and on a strided view of the faces."""
+    from planemesh.guards import corner_count, faces_with_corners
 
     rng = np.random.default_rng(10)
     mask = rng.random(20_000) < 0.4
     faces = rng.integers(0, mask.size, (150_000, 3))
+    skip, also = rng.random(len(faces)) < 0.3, rng.random(len(faces)) < 0.05
     for f in (faces, faces[::2]):
         got = {}
         for native in ("1", "0"):
             monkeypatch.setenv("PLANEMESH_NATIVE", native)
-            got[native] = corner_count(mask, f)
-        assert got["1"].dtype == got["0"].dtype == np.int8
-        np.testing.assert_array_equal(got["1"], got["0"])
+            sel = [
+                faces_with_corners(f, mask, k, skip=skip[: len(f)], also=a) for k, a in ((1, also[: len(f)]), (2, None))
+            ]
+            got[native] = (corner_count(mask, f), *sel)
+        assert got["1"][0].dtype == got["0"][0].dtype == np.int8
+        for a, b in zip(got["1"], got["0"]):
+            np.testing.assert_array_equal(a, b)

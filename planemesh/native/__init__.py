@@ -41,6 +41,7 @@ __all__ = [
     "grid_keep_kernel",
     "face_normals_kernel",
     "corner_counts_kernel",
+    "select_faces_kernel",
     "douglas_peucker_kernel",
     "native_enabled",
     "csr32",
@@ -286,3 +287,11 @@ def grid_keep_kernel():
     i64, f64, u8 = _arg(np.int64), _arg(np.float64), _arg(np.uint8)
     args = [f64, ctypes.c_int64, i64, ctypes.c_int64, f64, ctypes.c_int64, f64, ctypes.c_double, u8]
     return _function(_GRADING, "grid_keep", args)
+
+
+def select_faces_kernel():
+    """The face selection of :func:`planemesh.guards.faces_with_corners` (``select_faces`` of topology.c),
+    or None."""
+    i64, u8 = _arg(np.int64), _arg(np.uint8)
+    args = [ctypes.c_int64, ctypes.c_int64, i64, u8, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, i64]
+    return _function(_TOPOLOGY, "select_faces", args)

@@ -384,3 +384,19 @@ i64 douglas_peucker(i64 runs, const double *xy, const i64 *s0, const i64 *n, con
     free(stack);
     return 0;
 }
+
+/* Into out (room nf): the faces f, in order, with !skip[f] and (at least at_least of their three vertices
+ * in mask, or also[f]); skip and also may be NULL.  Returns how many, -1 for a vertex id out of range. */
+i64 select_faces(i64 nf, i64 n, const i64 *faces, const uint8_t *mask, i64 at_least, const uint8_t *skip,
+                 const uint8_t *also, i64 *out) {
+    for (i64 p = 0; p < 3 * nf; p++)
+        if (faces[p] < 0 || faces[p] >= n) return -1;
+    i64 m = 0;
+    for (i64 f = 0; f < nf; f++) {
+        if (skip && skip[f]) continue;
+        const i64 *t = faces + 3 * f;
+        i64 c = (mask[t[0]] != 0) + (mask[t[1]] != 0) + (mask[t[2]] != 0);
+        if (c >= at_least || (also && also[f])) out[m++] = f;
+    }
+    return m;
+}

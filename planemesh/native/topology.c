@@ -298,11 +298,11 @@ i64 ring_sums(i64 n, const int32_t *indptr, const int32_t *indices, const double
 
 /* out (nf, 3): the area-weighted normals (v1 - v0) x (v2 - v0) of the nf faces (nf * 3 ids into the nv
  * vertices v), operation for operation as planemesh.topology.face_normals computes them.  Returns 0, -1 for
- * a vertex id out of range (out not written). */
+ * a vertex id out of range (out then partly written). */
 i64 face_normal_rows(i64 nf, i64 nv, const double *v, const i64 *faces, double *out) {
-    for (i64 p = 0; p < 3 * nf; p++)
-        if (faces[p] < 0 || faces[p] >= nv) return -1;
     for (i64 f = 0; f < nf; f++) {
+        const i64 *t = faces + 3 * f;
+        if ((uint64_t)t[0] >= (uint64_t)nv || (uint64_t)t[1] >= (uint64_t)nv || (uint64_t)t[2] >= (uint64_t)nv) return -1;
         const double *p0 = v + 3 * faces[3 * f], *p1 = v + 3 * faces[3 * f + 1], *p2 = v + 3 * faces[3 * f + 2];
         double a0 = p1[0] - p0[0], a1 = p1[1] - p0[1], a2 = p1[2] - p0[2];
         double b0 = p2[0] - p0[0], b1 = p2[1] - p0[1], b2 = p2[2] - p0[2];
@@ -317,10 +317,9 @@ i64 face_normal_rows(i64 nf, i64 nv, const double *v, const i64 *faces, double *
 /* out (nf): how many of each face's three vertices (nf * 3 ids into n) are set in mask (n bytes).  Returns
  * 0, -1 for a vertex id out of range. */
 i64 corner_counts(i64 nf, i64 n, const i64 *faces, const uint8_t *mask, int8_t *out) {
-    for (i64 p = 0; p < 3 * nf; p++)
-        if (faces[p] < 0 || faces[p] >= n) return -1;
     for (i64 f = 0; f < nf; f++) {
         const i64 *t = faces + 3 * f;
+        if ((uint64_t)t[0] >= (uint64_t)n || (uint64_t)t[1] >= (uint64_t)n || (uint64_t)t[2] >= (uint64_t)n) return -1;
         out[f] = (int8_t)((mask[t[0]] != 0) + (mask[t[1]] != 0) + (mask[t[2]] != 0));
     }
     return 0;
@@ -389,12 +388,11 @@ i64 douglas_peucker(i64 runs, const double *xy, const i64 *s0, const i64 *n, con
  * in mask, or also[f]); skip and also may be NULL.  Returns how many, -1 for a vertex id out of range. */
 i64 select_faces(i64 nf, i64 n, const i64 *faces, const uint8_t *mask, i64 at_least, const uint8_t *skip,
                  const uint8_t *also, i64 *out) {
-    for (i64 p = 0; p < 3 * nf; p++)
-        if (faces[p] < 0 || faces[p] >= n) return -1;
     i64 m = 0;
     for (i64 f = 0; f < nf; f++) {
-        if (skip && skip[f]) continue;
         const i64 *t = faces + 3 * f;
+        if ((uint64_t)t[0] >= (uint64_t)n || (uint64_t)t[1] >= (uint64_t)n || (uint64_t)t[2] >= (uint64_t)n) return -1;
+        if (skip && skip[f]) continue;
         i64 c = (mask[t[0]] != 0) + (mask[t[1]] != 0) + (mask[t[2]] != 0);
         if (c >= at_least || (also && also[f])) out[m++] = f;
     }

@@ -229,7 +229,8 @@ def attribute_source(vertices, stitched, results) -> np.ndarray:
     for patch, tri, *_ in results:  # grid vertices are appended in the order of `results`
         if len(tri.grid_points):
             ids = np.r_[patch.boundary_vertex_ids, patch.interior_vertex_ids]
-            _, j = cKDTree(vertices[ids]).query(tri.grid_points, k=1)
+            # a tree built once for a few queries: the unbalanced build is twice as fast (the same nearest)
+            _, j = cKDTree(vertices[ids], balanced_tree=False, compact_nodes=False).query(tri.grid_points, k=1)
             donors.append(ids[j])
     if donors:
         attr[new] = np.concatenate(donors)

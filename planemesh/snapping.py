@@ -18,7 +18,7 @@ import numpy as np
 from .guards import corner_count, rows_differ, spoiled_faces
 from .islands import island_planes
 from .stitch import moved_positions
-from .topology import build_topology, gather_rows
+from .topology import build_topology, face_normals, gather_rows
 
 __all__ = ["onto_planes", "snap_leftovers", "leftover_targets", "crease_targets", "crease_points", "snap_crease_rows"]
 
@@ -62,15 +62,21 @@ def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, 
     in_cand = np.zeros(len(vertices), dtype=bool)
     in_cand[cand] = True
     touch = kept[corner_count(in_cand, kept) > 0]
+    # the trials move only the candidates, and only the faces around them are measured: on their own
+    # vertices (every candidate is one of them), with the faces' normals before worked out once
+    tv = np.unique(touch)
+    touch_l, cand_l = np.searchsorted(tv, touch), np.searchsorted(tv, cand)
+    v_l, pos_l = vertices[tv], pos[tv]
+    n_old = face_normals(v_l, touch_l)
     ids, where, plane = [], [], []
     left = np.ones(cand.size, dtype=bool)
     for frac in (1.0, 0.5, 0.25):
         goal = vertices[cand] + frac * (target - vertices[cand])
         active = left.copy()
         for _ in range(rounds):
-            trial = pos.copy()
-            trial[cand[active]] = goal[active]
-            bad = spoiled_faces(vertices, trial, touch, scale2)
+            trial = pos_l.copy()
+            trial[cand_l[active]] = goal[active]
+            bad = spoiled_faces(v_l, trial, touch_l, scale2, n_old=n_old)
             if not bad.any():
                 break
             offenders = np.isin(cand, touch[bad].ravel())
@@ -81,7 +87,7 @@ def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, 
         else:
             active[:] = False
         if active.any():
-            pos[cand[active]] = goal[active]
+            pos_l[cand_l[active]] = goal[active]
             ids.append(cand[active])
             where.append(goal[active])
             plane.append(k[active] if frac == 1.0 else np.full(int(active.sum()), -1, dtype=np.int64))

@@ -1,6 +1,7 @@
 """Mesh connectivity computed once and shared by every stage.
 
-All functions are vectorised numpy/scipy; nothing loops over vertices or faces.
+All functions are vectorised numpy/scipy; nothing loops over vertices or faces in Python.  The heaviest run
+in the compiled kernels of :mod:`planemesh.native` where they are built (the same results, bit for bit).
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ from .native import (
     csr32,
     face_components_kernel,
     face_normals_kernel,
-    mesh_edges_kernels,
-    normal_kernels,
+    native_mesh_edges,
+    native_normal_sums,
     orientation_kernel,
     subset_components_kernel,
 )
@@ -115,8 +116,7 @@ def edge_keys(faces: np.ndarray, n_vertices: int) -> np.ndarray:
 def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
     """Build :class:`MeshTopology` for ``faces`` over ``n_vertices`` vertices."""
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    kernels = mesh_edges_kernels()
-    built = _native_edges(kernels, n_vertices, faces) if kernels is not None else None
+    built = native_mesh_edges(n_vertices, faces)
     if built is None:
         built = _numpy_edges(n_vertices, faces)
     edges, face_edges, edge_face_count, (indptr, indices) = built
@@ -125,29 +125,6 @@ def build_topology(n_vertices: int, faces: np.ndarray) -> MeshTopology:
     adj = sp.csr_matrix((np.ones(indices.size, dtype=bool), indices, indptr), shape=shape)
     adj.has_sorted_indices = True
     return MeshTopology(n_vertices, faces, edges, face_edges, edge_face_count, vertex_face_count, adj)
-
-
-def _native_edges(kernels, n_vertices: int, faces: np.ndarray):
-    """:func:`_numpy_edges` in the compiled kernels (a counting sort, no sort of all half-edges): the same
-    arrays, or None where the kernel could not run (out of memory)."""
-    mesh_edges, edge_adjacency = kernels
-    faces = np.ascontiguousarray(faces)
-    m = faces.size
-    face_edges = np.empty(m, dtype=np.int64)
-    edges = np.empty((max(m, 1), 2), dtype=np.int64)
-    count = np.empty(max(m, 1), dtype=np.int64)
-    n_edges = mesh_edges(n_vertices, len(faces), faces, face_edges, edges, count)
-    if n_edges == -2:
-        raise ValueError(f"build_topology: a face index outside 0..{n_vertices - 1}")
-    if n_edges < 0:
-        return None
-    edges, count = edges[:n_edges].copy(), count[:n_edges].copy()
-    indptr = np.empty(n_vertices + 1, dtype=np.int64)
-    indices = np.empty(max(2 * n_edges, 1), dtype=np.int64)
-    nnz = edge_adjacency(n_vertices, n_edges, edges, indptr, indices)
-    if nnz < 0:
-        return None
-    return edges, face_edges.reshape(-1, 3), count, (indptr, indices[:nnz].copy())
 
 
 def _numpy_edges(n_vertices: int, faces: np.ndarray):
@@ -231,8 +208,7 @@ def vertex_normals(
     """
     n = len(vertices)
     fn = face_normals(vertices, faces) if face_normal is None else face_normal
-    kernels = normal_kernels()
-    out = _native_normal_sums(kernels, n, faces, fn, adjacency, smooth) if kernels is not None else None
+    out = native_normal_sums(n, faces, fn, adjacency, smooth)
     if out is None:
         out = np.zeros((n, 3))
         flat = faces.ravel()
@@ -245,36 +221,6 @@ def vertex_normals(
     length = np.linalg.norm(out, axis=1)
     ok = length > 0
     out[ok] /= length[ok, None]
-    return out
-
-
-def _native_normal_sums(kernels, n, faces, fn, adjacency, smooth):
-    """:func:`vertex_normals`' sums before normalising, in the compiled kernels: the same values (the same
-    additions in the same order), or None where they do not apply (an adjacency that is not a sorted
-    boolean CSR without diagonal) or the input is out of range."""
-    sums, rings = kernels
-    smoothing = bool(smooth) and adjacency is not None
-    if smoothing and not (
-        sp.issparse(adjacency)
-        and adjacency.format == "csr"
-        and adjacency.dtype == bool
-        and adjacency.has_sorted_indices
-    ):
-        return None
-    out = np.empty((n, 3))
-    fv = np.ascontiguousarray(faces, dtype=np.int64)
-    if sums(n, len(fv), fv, np.ascontiguousarray(fn, dtype=np.float64), out) != 0:
-        return None
-    rows = csr32(adjacency) if smoothing else None
-    if smoothing and rows is None:
-        return None
-    if smoothing:
-        indptr, indices = rows
-        other = np.empty_like(out)
-        for _ in range(smooth):
-            if rings(n, indptr, indices, out, other) != 0:
-                return None
-            out, other = other, out
     return out
 
 

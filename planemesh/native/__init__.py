@@ -45,6 +45,8 @@ __all__ = [
     "douglas_peucker_kernel",
     "native_enabled",
     "csr32",
+    "native_mesh_edges",
+    "native_normal_sums",
 ]
 
 log = logging.getLogger(__name__)
@@ -295,3 +297,60 @@ def select_faces_kernel():
     i64, u8 = _arg(np.int64), _arg(np.uint8)
     args = [ctypes.c_int64, ctypes.c_int64, i64, u8, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, i64]
     return _function(_TOPOLOGY, "select_faces", args)
+
+
+def native_mesh_edges(n_vertices: int, faces: np.ndarray):
+    """``(edges, face_edges, edge_face_count, (indptr, indices))`` of :func:`planemesh.topology.build_topology`
+    in the compiled kernels (a counting sort, no sort of all half-edges): the same arrays as its numpy path,
+    or None where there is no kernel or it could not run (out of memory)."""
+    kernels = mesh_edges_kernels()
+    if kernels is None:
+        return None
+    mesh_edges, edge_adjacency = kernels
+    faces = np.ascontiguousarray(faces)
+    m = faces.size
+    face_edges = np.empty(m, dtype=np.int64)
+    edges = np.empty((max(m, 1), 2), dtype=np.int64)
+    count = np.empty(max(m, 1), dtype=np.int64)
+    n_edges = mesh_edges(n_vertices, len(faces), faces, face_edges, edges, count)
+    if n_edges == -2:
+        raise ValueError(f"build_topology: a face index outside 0..{n_vertices - 1}")
+    if n_edges < 0:
+        return None
+    edges, count = edges[:n_edges].copy(), count[:n_edges].copy()
+    indptr = np.empty(n_vertices + 1, dtype=np.int64)
+    indices = np.empty(max(2 * n_edges, 1), dtype=np.int64)
+    nnz = edge_adjacency(n_vertices, n_edges, edges, indptr, indices)
+    if nnz < 0:
+        return None
+    return edges, face_edges.reshape(-1, 3), count, (indptr, indices[:nnz].copy())
+
+
+def native_normal_sums(n, faces, fn, adjacency, smooth):
+    """:func:`planemesh.topology.vertex_normals`' sums before normalising, in the compiled kernels: the same
+    values (the same additions in the same order), or None where there is no kernel, they do not apply (an
+    adjacency that is not a sorted boolean CSR without diagonal) or the input is out of range."""
+    kernels = normal_kernels()
+    if kernels is None:
+        return None
+    sums, rings = kernels
+    smoothing = bool(smooth) and adjacency is not None
+    if smoothing and not (
+        getattr(adjacency, "format", None) == "csr" and adjacency.dtype == bool and adjacency.has_sorted_indices
+    ):
+        return None
+    out = np.empty((n, 3))
+    fv = np.ascontiguousarray(faces, dtype=np.int64)
+    if sums(n, len(fv), fv, np.ascontiguousarray(fn, dtype=np.float64), out) != 0:
+        return None
+    rows = csr32(adjacency) if smoothing else None
+    if smoothing and rows is None:
+        return None
+    if smoothing:
+        indptr, indices = rows
+        other = np.empty_like(out)
+        for _ in range(smooth):
+            if rings(n, indptr, indices, out, other) != 0:
+                return None
+            out, other = other, out
+    return out

@@ -512,7 +512,8 @@ def ring_min(adj, m):
 def grow_rings(adj, mask, rings: int):
     """``mask`` (vertices) grown by ``rings`` rings over the sparse adjacency ``adj``."""
     for _ in range(rings):
-        mask = mask | (adj @ mask.astype(np.int8) > 0)
+        # counted in int32: an int8 count wraps at 128 masked neighbours (a hub then did not grow)
+        mask = mask | (adj @ mask.astype(np.int32) > 0)
     return mask
 
 

@@ -255,3 +255,20 @@ def test_compiled_patch_counts_match_the_numpy_path(rng, monkeypatch):
             np.testing.assert_array_equal(a.free_boundary, b.free_boundary)
     assert "ok" in kinds and "non-manifold edge inside the patch" in kinds
     assert "inconsistent face orientation inside the patch" in kinds
+
+
+def test_rings_grow_around_a_hub_of_hundreds_of_neighbours():
+    """grow_rings reaches a vertex from any number of masked neighbours: 127, 128, 256 and 300 of them (an
+    8-bit count wrapped at 128 and left a hub out)."""
+    from planemesh.topology import grow_rings
+
+    n = 302
+    ring = np.arange(1, n)
+    faces = np.stack([np.zeros(n - 1, dtype=np.int64), ring, np.r_[ring[1:], 1]], axis=1)
+    topo = build_topology(n, faces)
+    for k in (127, 128, 256, 300):
+        mask = np.zeros(n, dtype=bool)
+        mask[1 : k + 1] = True
+        grown = grow_rings(topo.adjacency, mask, 1)
+        assert grown[0], k
+        assert grown[1 : k + 1].all()

@@ -59,7 +59,8 @@ def corner_count(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def faces_with_corners(faces: np.ndarray, mask: np.ndarray, at_least: int, skip=None, also=None) -> np.ndarray:
     """Ids of the faces with at least ``at_least`` of their vertices in ``mask`` (or marked in ``also``),
     less those marked in ``skip`` (both (F,) bool or None): one compiled pass over a large mesh."""
-    if len(faces) >= 50_000 and mask.dtype == bool and faces.dtype == np.int64:
+    sizes_ok = all(a is None or len(a) == len(faces) for a in (skip, also))
+    if len(faces) >= 50_000 and mask.dtype == bool and faces.dtype == np.int64 and sizes_ok:
         kernel = select_faces_kernel()
         if kernel is not None:
             out = np.empty(len(faces), dtype=np.int64)

@@ -70,6 +70,7 @@ static int grid_build(Grid *g, const double *xy, const i64 *seg, i64 n_seg, doub
             if (p[1] < y0) y0 = p[1];
             if (p[1] > y1) y1 = p[1];
         }
+    if (n_seg == 0) x0 = y0 = x1 = y1 = 0.0; /* no loops: one empty cell */
     double w = x1 - x0 > y1 - y0 ? x1 - x0 : y1 - y0;
     double h = cell > w / 256.0 ? cell : w / 256.0; /* at most 257 x 257 cells */
     if (!(h > 0.0)) h = 1.0;
@@ -271,6 +272,7 @@ i64 grid_keep(const double *xy, i64 n_seg, const i64 *seg, i64 n_grid, const dou
         if (p[1] < y0) y0 = p[1];
         if (p[1] > y1) y1 = p[1];
     }
+    if (n_samples == 0) x0 = y0 = x1 = y1 = 0.0;
     double w = x1 - x0 > y1 - y0 ? x1 - x0 : y1 - y0;
     double h = radius > w / 1024.0 ? radius : w / 1024.0;
     if (!(h > 0.0)) h = 1.0;

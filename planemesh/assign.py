@@ -46,7 +46,6 @@ from .drift import PlaneSurfaces, fit_drift
 from .fitting import robust_sigma
 from .forkpool import fork_available, fork_map, state
 from .islands import absorb_islands
-from .native import csr32, subset_components_kernel
 from .planes import PlaneSet
 from .regions import pinch_vertices
 from .slabs import SlabIndex
@@ -235,33 +234,6 @@ def _seed_candidates(w: _Work, plane, eq_row, point_seeds: np.ndarray) -> np.nda
     return seeds
 
 
-def _smooth_components(topology: MeshTopology, ids: np.ndarray, values: np.ndarray, step: float):
-    """Connected components of the sorted vertex ``ids`` through mesh edges across which ``values``
-    (distances to the plane) change by at most ``step``: a step in the surface (a plateau's edge) cuts,
-    noise does not (a random jump is gone around).  Returns ``(ids, labels, n)``."""
-    if ids.size == 0:
-        return ids, np.zeros(0, dtype=np.int64), 0
-    kernel = subset_components_kernel()
-    rows = csr32(topology.adjacency) if kernel is not None else None
-    if rows is not None:
-        labels = np.empty(ids.size, dtype=np.int64)
-        vals = np.ascontiguousarray(values, dtype=np.float64)
-        n_comp = kernel(
-            topology.n_vertices, ids.size, np.ascontiguousarray(ids, dtype=np.int64), vals, step, *rows, labels
-        )
-        if n_comp >= 0:
-            return ids, labels, int(n_comp)
-    local = np.full(topology.n_vertices, -1, dtype=np.int64)
-    local[ids] = np.arange(ids.size)
-    nb, src = gather_rows(topology.adjacency, ids)
-    lk = local[nb]
-    keep = lk >= 0
-    src, lk = src[keep], lk[keep]
-    keep = np.abs(values[src] - values[lk]) <= step
-    n_comp, labels = edge_components(ids.size, src[keep], lk[keep])
-    return ids, labels, n_comp
-
-
 def _component_medians(comp: np.ndarray, values: np.ndarray, n_comp: int) -> np.ndarray:
     """(C,) median of ``values`` within each component."""
     if n_comp == 0:
@@ -296,7 +268,9 @@ def _plane_surface(w: _Work, k: int, plane, eq_row, seeds: np.ndarray, open_mask
     ok = (open_mask[cand] | np.isin(cand, seeds)) & _agrees(w, cand, eq_row[:3], _side(w, seeds, eq_row[:3]))
     cand, dist = cand[ok], dist[ok] + offset
     tol0 = _tolerance(d_seed - offset, delta, cfg)
-    ids, comp, n_comp = _smooth_components(w.topology, cand, dist, tol0)
+    # parts through edges across which the distance changes by at most τ0: a step in the surface (a
+    # plateau's edge) cuts, noise does not (a random jump is gone around)
+    ids, comp, n_comp = subgraph_components(w.topology, cand, values=dist, step=tol0)
     d_all = dist
     if n_comp == 0:
         return seeds[:0], ids, np.zeros(0), tol0, None

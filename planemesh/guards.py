@@ -44,9 +44,12 @@ def rows_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a[:, 0] != b[:, 0]) | (a[:, 1] != b[:, 1]) | (a[:, 2] != b[:, 2])
 
 
+_NATIVE_FACES = 50_000  # from this many faces the compiled loops beat numpy's gathers and their set-up
+
+
 def corner_count(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) int8: how many of each face's three vertices are in ``mask`` (bool)."""
-    if len(faces) >= 50_000 and mask.dtype == bool and faces.dtype == np.int64:
+    if len(faces) >= _NATIVE_FACES and mask.dtype == bool and faces.dtype == np.int64:
         kernel = corner_counts_kernel()
         if kernel is not None:
             out = np.empty(len(faces), dtype=np.int8)
@@ -60,7 +63,7 @@ def faces_with_corners(faces: np.ndarray, mask: np.ndarray, at_least: int, skip=
     """Ids of the faces with at least ``at_least`` of their vertices in ``mask`` (or marked in ``also``),
     less those marked in ``skip`` (both (F,) bool or None): one compiled pass over a large mesh."""
     sizes_ok = all(a is None or len(a) == len(faces) for a in (skip, also))
-    if len(faces) >= 50_000 and mask.dtype == bool and faces.dtype == np.int64 and sizes_ok:
+    if len(faces) >= _NATIVE_FACES and mask.dtype == bool and faces.dtype == np.int64 and sizes_ok:
         kernel = select_faces_kernel()
         if kernel is not None:
             out = np.empty(len(faces), dtype=np.int64)

@@ -297,7 +297,9 @@ def face_components(face_edges: np.ndarray, n_edges: int, labels=None) -> tuple[
     return edge_components(len(fe), a, b)
 
 
-def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def subgraph_components(
+    topology: MeshTopology, mask: np.ndarray, *, values: np.ndarray | None = None, step: float = np.inf
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Connected components of the graph induced by the vertices in ``mask``.
 
     Only the adjacency rows of the masked vertices are read, so the cost follows the
@@ -308,6 +310,9 @@ def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.nd
     topology : MeshTopology
     mask : (N,) bool, or (K,) int64 distinct vertex ids in ascending order (then nothing of size N
         is allocated)
+    values, step : (K,) float64 and float, optional
+        Only the edges across which ``values`` (one per vertex of the mask) change by at most ``step``
+        join (a step in a surface cuts, noise does not).
 
     Returns
     -------
@@ -321,12 +326,13 @@ def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.nd
     ids = np.flatnonzero(mask) if mask.dtype == bool else mask.astype(np.int64, copy=False)
     if ids.size == 0:
         return ids, np.zeros(0, dtype=np.int64), 0
+    vals = np.zeros(ids.size) if values is None else np.ascontiguousarray(values, dtype=np.float64)
     kernel = subset_components_kernel()
     rows = csr32(topology.adjacency) if kernel is not None else None
     if rows is not None:  # the compiled union-find over the rows: the same labels
         labels = np.empty(ids.size, dtype=np.int64)
         ids = np.ascontiguousarray(ids, dtype=np.int64)
-        n_comp = kernel(topology.n_vertices, ids.size, ids, np.zeros(ids.size), np.inf, *rows, labels)
+        n_comp = kernel(topology.n_vertices, ids.size, ids, vals, float(step), *rows, labels)
         if n_comp >= 0:
             return ids, labels, int(n_comp)
     local = topology.__dict__.get("_local")
@@ -340,7 +346,11 @@ def subgraph_components(topology: MeshTopology, mask: np.ndarray) -> tuple[np.nd
     finally:
         local[ids] = -1
     keep = lk >= 0
-    n_comp, labels = edge_components(ids.size, src[keep], lk[keep])
+    src, lk = src[keep], lk[keep]
+    if values is not None:
+        keep = np.abs(vals[src] - vals[lk]) <= step
+        src, lk = src[keep], lk[keep]
+    n_comp, labels = edge_components(ids.size, src, lk)
     return ids, labels, n_comp
 
 

@@ -312,10 +312,9 @@ def test_vertex_normals_and_orientation_match_the_numpy_path(monkeypatch):
 
 
 def test_subset_components_match_the_numpy_path(monkeypatch):
-    """The smooth parts of a plane's candidate vertices (planemesh.assign) and subgraph_components with the
-    compiled union-find over the adjacency rows against the numpy gather + edge_components: the same
-    labels, on a noisy grid with a step, random subsets and steps."""
-    from planemesh import assign
+    """subgraph_components with a value step (the smooth parts of a plane's candidate vertices) and without,
+    in the compiled union-find over the adjacency rows against the numpy gather + edge_components: the
+    same labels, on a noisy grid with a step, random subsets and steps."""
     from planemesh.synth import grid_plane
     from planemesh.topology import build_topology, subgraph_components
 
@@ -330,7 +329,7 @@ def test_subset_components_match_the_numpy_path(monkeypatch):
         got = {}
         for native in ("1", "0"):
             monkeypatch.setenv("PLANEMESH_NATIVE", native)
-            got[native] = assign._smooth_components(topo, ids, height[ids], step)
+            got[native] = subgraph_components(topo, ids, values=height[ids], step=step)
         assert got["1"][2] == got["0"][2]
         np.testing.assert_array_equal(got["1"][1], got["0"][1])
         seen.add(min(got["1"][2], 3))

@@ -186,6 +186,25 @@ def test_small_segment_sets_intersect_like_shapely(rng):
         assert set(zip(i.tolist(), j.tolist())) == set(zip(a[keep].tolist(), b[keep].tolist())), trial
 
 
+def _same_outcomes(xs, ys, faces=False) -> set:
+    """Assert two lists of patch_topology outcomes agree (the same problem, or the same loops, interior
+    vertices, free border and, with ``faces``, faces); returns the kinds seen ("ok" or the reasons)."""
+    kinds = set()
+    for a, b in zip(xs, ys):
+        assert type(a) is type(b)
+        if isinstance(a, PatchProblem):
+            kinds.add(a.reason)
+            assert a.reason == b.reason and np.array_equal(a.bad_vertex_ids, b.bad_vertex_ids)
+        else:
+            kinds.add("ok")
+            assert len(a.loops) == len(b.loops) and all(np.array_equal(x, y) for x, y in zip(a.loops, b.loops))
+            if faces:
+                np.testing.assert_array_equal(a.faces, b.faces)
+            np.testing.assert_array_equal(a.interior_vertex_ids, b.interior_vertex_ids)
+            np.testing.assert_array_equal(a.free_boundary, b.free_boundary)
+    return kinds
+
+
 def test_small_patch_path_matches_the_general_one(rng, monkeypatch):
     # holes, pinches, shared vertices and open borders in small pieces of a grid
     v, f = _cells(12, 12, drop=[(3, 3), (4, 4), (8, 2), (6, 9)])
@@ -201,17 +220,7 @@ def test_small_patch_path_matches_the_general_one(rng, monkeypatch):
     for limit in (regions._SMALL_PATCH, 0):
         monkeypatch.setattr(regions, "_SMALL_PATCH", limit)
         outs[limit] = [patch_topology(topo, 0, ids) for ids in cases]
-    kinds = set()
-    for a, b in zip(*outs.values()):
-        assert type(a) is type(b)
-        if isinstance(a, PatchProblem):
-            kinds.add(a.reason)
-            assert a.reason == b.reason and np.array_equal(a.bad_vertex_ids, b.bad_vertex_ids)
-        else:
-            kinds.add("ok")
-            assert len(a.loops) == len(b.loops) and all(np.array_equal(x, y) for x, y in zip(a.loops, b.loops))
-            assert np.array_equal(a.interior_vertex_ids, b.interior_vertex_ids)
-            assert np.array_equal(a.free_boundary, b.free_boundary)
+    kinds = _same_outcomes(*outs.values())
     assert "ok" in kinds and len(kinds) >= 2
 
 
@@ -241,18 +250,7 @@ def test_compiled_patch_counts_match_the_numpy_path(rng, monkeypatch):
         outs[native] = [
             patch_topology(topo, 0, ids, facing=facing[ids] if k % 2 else None) for k, ids in enumerate(cases)
         ]
-    kinds = set()
-    for a, b in zip(outs["1"], outs["0"]):
-        assert type(a) is type(b)
-        if isinstance(a, PatchProblem):
-            kinds.add(a.reason)
-            assert a.reason == b.reason and np.array_equal(a.bad_vertex_ids, b.bad_vertex_ids)
-        else:
-            kinds.add("ok")
-            assert len(a.loops) == len(b.loops) and all(np.array_equal(x, y) for x, y in zip(a.loops, b.loops))
-            np.testing.assert_array_equal(a.faces, b.faces)
-            np.testing.assert_array_equal(a.interior_vertex_ids, b.interior_vertex_ids)
-            np.testing.assert_array_equal(a.free_boundary, b.free_boundary)
+    kinds = _same_outcomes(outs["1"], outs["0"], faces=True)
     assert "ok" in kinds and "non-manifold edge inside the patch" in kinds
     assert "inconsistent face orientation inside the patch" in kinds
 

@@ -243,8 +243,8 @@ def graded_points_kernel():
 
 
 def subset_components_kernel():
-    """The components of :func:`planemesh.assign`'s smooth surface parts (``subset_components`` of
-    components.c), or None."""
+    """The union-find of :func:`planemesh.topology.subgraph_components` (``subset_components`` of
+    components.c: the components induced by a vertex subset, optionally cut where values step), or None."""
     i64, f64 = _arg(np.int64), _arg(np.float64)
     i32 = _arg(np.int32)
     args = [ctypes.c_int64, ctypes.c_int64, i64, f64, ctypes.c_double, i32, i32, i64]

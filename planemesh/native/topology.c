@@ -296,14 +296,24 @@ i64 ring_sums(i64 n, const int32_t *indptr, const int32_t *indices, const double
     return 0;
 }
 
+/* Whether a face's three vertex ids t[0..2] are not all in 0..n-1. */
+static inline int outside(const i64 *t, i64 n) {
+    return (uint64_t)t[0] >= (uint64_t)n || (uint64_t)t[1] >= (uint64_t)n || (uint64_t)t[2] >= (uint64_t)n;
+}
+
+/* How many of a face's three vertices are set in mask. */
+static inline int corners_in(const i64 *t, const uint8_t *mask) {
+    return (mask[t[0]] != 0) + (mask[t[1]] != 0) + (mask[t[2]] != 0);
+}
+
 /* out (nf, 3): the area-weighted normals (v1 - v0) x (v2 - v0) of the nf faces (nf * 3 ids into the nv
  * vertices v), operation for operation as planemesh.topology.face_normals computes them.  Returns 0, -1 for
  * a vertex id out of range (out then partly written). */
 i64 face_normal_rows(i64 nf, i64 nv, const double *v, const i64 *faces, double *out) {
     for (i64 f = 0; f < nf; f++) {
         const i64 *t = faces + 3 * f;
-        if ((uint64_t)t[0] >= (uint64_t)nv || (uint64_t)t[1] >= (uint64_t)nv || (uint64_t)t[2] >= (uint64_t)nv) return -1;
-        const double *p0 = v + 3 * faces[3 * f], *p1 = v + 3 * faces[3 * f + 1], *p2 = v + 3 * faces[3 * f + 2];
+        if (outside(t, nv)) return -1;
+        const double *p0 = v + 3 * t[0], *p1 = v + 3 * t[1], *p2 = v + 3 * t[2];
         double a0 = p1[0] - p0[0], a1 = p1[1] - p0[1], a2 = p1[2] - p0[2];
         double b0 = p2[0] - p0[0], b1 = p2[1] - p0[1], b2 = p2[2] - p0[2];
         double *o = out + 3 * f;
@@ -319,8 +329,8 @@ i64 face_normal_rows(i64 nf, i64 nv, const double *v, const i64 *faces, double *
 i64 corner_counts(i64 nf, i64 n, const i64 *faces, const uint8_t *mask, int8_t *out) {
     for (i64 f = 0; f < nf; f++) {
         const i64 *t = faces + 3 * f;
-        if ((uint64_t)t[0] >= (uint64_t)n || (uint64_t)t[1] >= (uint64_t)n || (uint64_t)t[2] >= (uint64_t)n) return -1;
-        out[f] = (int8_t)((mask[t[0]] != 0) + (mask[t[1]] != 0) + (mask[t[2]] != 0));
+        if (outside(t, n)) return -1;
+        out[f] = (int8_t)corners_in(t, mask);
     }
     return 0;
 }
@@ -391,10 +401,9 @@ i64 select_faces(i64 nf, i64 n, const i64 *faces, const uint8_t *mask, i64 at_le
     i64 m = 0;
     for (i64 f = 0; f < nf; f++) {
         const i64 *t = faces + 3 * f;
-        if ((uint64_t)t[0] >= (uint64_t)n || (uint64_t)t[1] >= (uint64_t)n || (uint64_t)t[2] >= (uint64_t)n) return -1;
+        if (outside(t, n)) return -1;
         if (skip && skip[f]) continue;
-        i64 c = (mask[t[0]] != 0) + (mask[t[1]] != 0) + (mask[t[2]] != 0);
-        if (c >= at_least || (also && also[f])) out[m++] = f;
+        if (corners_in(t, mask) >= at_least || (also && also[f])) out[m++] = f;
     }
     return m;
 }

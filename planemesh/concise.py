@@ -545,7 +545,7 @@ def _rounds(v, reg: _Region, opts: ConciseOptions) -> int:
     else in rounds of independent vertices (:func:`_collapse_round`)."""
     kernel = collapse_kernel()
     if kernel is not None:
-        # views, not copies: the kernel writes alive and removable in place (ctypes refuses a strided array)
+        # views, not copies: the kernel writes alive and removable in place (it refuses a strided array)
         as_u8 = [a.view(np.uint8) for a in (reg.frozen, reg.alive, reg.removable)]
         made = kernel(len(v), len(reg.faces), v, reg.origin, reg.cap, reg.member, reg.rank, as_u8[0], reg.faces,
                       reg.source, as_u8[1], as_u8[2], reg.err, opts.tolerance, opts.max_turn_deg,

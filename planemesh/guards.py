@@ -68,7 +68,7 @@ def faces_with_corners(faces: np.ndarray, mask: np.ndarray, at_least: int, skip=
         if kernel is not None:
             out = np.empty(len(faces), dtype=np.int64)
             flags = [None if a is None else np.ascontiguousarray(a, dtype=bool) for a in (skip, also)]
-            ptrs = [None if a is None else a.ctypes.data for a in flags]
+            ptrs = [None if a is None else a.view(np.uint8) for a in flags]
             m = np.ascontiguousarray(mask).view(np.uint8)
             count = kernel(len(faces), len(mask), np.ascontiguousarray(faces), m, at_least, *ptrs, out)
             if count >= 0:

@@ -283,7 +283,7 @@ def face_components(face_edges: np.ndarray, n_edges: int, labels=None) -> tuple[
     kernel = face_components_kernel()
     if kernel is not None:
         out = np.empty(len(fe), dtype=np.int64)
-        count = kernel(len(fe), int(n_edges), fe, None if lab is None else lab.ctypes.data, out)
+        count = kernel(len(fe), int(n_edges), fe, lab, out)
         if count == -1:
             raise ValueError(f"face_components: an edge id outside 0..{int(n_edges) - 1}")
         if count >= 0:

@@ -1,8 +1,6 @@
-"""The compiled collapse kernel of the seam thinning (planemesh.native) against its numpy rounds."""
+"""The compiled kernels (planemesh.native) against their numpy paths, and the extension's own checks."""
 
-import os
-import shutil
-import stat
+import logging
 
 import numpy as np
 import pytest
@@ -11,11 +9,11 @@ from checks import check_refinement
 from planemesh import Plane, PlaneSet, RefineConfig, StitchedMesh, refine
 from planemesh.concise import ConciseOptions, concise_seams
 from planemesh.drift import PlaneSurfaces
-from planemesh.native import collapse_kernel
+from planemesh.native import collapse_kernel, kernels_available
 from planemesh.synth import room_scene, scene_planes
 from planemesh.testing import hausdorff_distance, orientation_conflicts
 
-HAS_CC = any(shutil.which(c) for c in (os.environ.get("CC") or "cc", "cc", "gcc"))
+HAS_KERNELS = kernels_available()
 
 
 @pytest.fixture(scope="module")
@@ -26,11 +24,11 @@ def wavy_room():
 
 def _refine(scene, monkeypatch, native: bool):
     monkeypatch.setenv("PLANEMESH_NATIVE", "1" if native else "0")
-    assert (collapse_kernel() is not None) == (native and HAS_CC)
+    assert (collapse_kernel() is not None) == (native and HAS_KERNELS)
     return refine((scene.vertices, scene.faces), scene_planes(scene))
 
 
-@pytest.mark.skipif(not HAS_CC, reason="no C compiler")
+@pytest.mark.skipif(not HAS_KERNELS, reason="compiled kernels not installed")
 def test_kernel_and_rounds_keep_the_same_guarantees(wavy_room, monkeypatch):
     planes = scene_planes(wavy_room)
     mesh, voxel = (wavy_room.vertices, wavy_room.faces), wavy_room.voxel_size
@@ -50,7 +48,7 @@ def test_kernel_and_rounds_keep_the_same_guarantees(wavy_room, monkeypatch):
     assert q_fast["min_angle_p5_deg"] >= q_slow["min_angle_p5_deg"] - 2.0
 
 
-@pytest.mark.skipif(not HAS_CC, reason="no C compiler")
+@pytest.mark.skipif(not HAS_KERNELS, reason="compiled kernels not installed")
 def test_kernel_result_does_not_depend_on_the_numbering(wavy_room, monkeypatch):
     monkeypatch.setenv("PLANEMESH_NATIVE", "1")
     planes = scene_planes(wavy_room)
@@ -66,27 +64,31 @@ def test_kernel_result_does_not_depend_on_the_numbering(wavy_room, monkeypatch):
     np.testing.assert_array_equal(key(a.vertices), key(b.vertices))
 
 
-@pytest.mark.skipif(not HAS_CC, reason="no C compiler")
-def test_kernel_cache_of_allowed_collapses_changes_nothing(wavy_room, tmp_path, monkeypatch):
+@pytest.mark.skipif(not HAS_KERNELS, reason="compiled kernels not installed")
+def test_kernel_cache_of_allowed_collapses_changes_nothing(wavy_room, monkeypatch):
     """The kernel keeps each vertex's allowed collapses (their distance bound, reused while the absorbed
     error leaves it as it was, and their topology while the target's fan stays) until its fan changes;
-    built without that cache it makes the same mesh."""
+    run without that cache it makes the same mesh."""
     import planemesh.native as native
 
     monkeypatch.setenv("PLANEMESH_NATIVE", "1")
-    monkeypatch.setenv("PLANEMESH_CACHE", str(tmp_path))
     planes = scene_planes(wavy_room)
-    out = []
-    for extra in ([], ["-DPLANEMESH_NO_CACHE"]):
-        monkeypatch.setattr(native, "_FLAGS", [*native._FLAGS, *extra])
-        monkeypatch.setattr(native, "_LOADED", {})
+    out, calls = [], []
+    compiled = native.collapse_kernel()
+    for cache in (True, False):
+
+        def kernel(*args, cache=cache):
+            calls.append(cache)
+            return compiled(*args, use_cache=cache)
+
+        monkeypatch.setattr("planemesh.refine.concise.collapse_kernel", lambda kernel=kernel: kernel)
         out.append(refine((wavy_room.vertices, wavy_room.faces), planes))
-    assert out[0].seam_vertices_removed > 0 and len(list(tmp_path.glob("collapse-*.so"))) == 2
+    assert out[0].seam_vertices_removed > 0 and True in calls and False in calls
     np.testing.assert_array_equal(out[0].vertices, out[1].vertices)
     np.testing.assert_array_equal(out[0].faces, out[1].faces)
 
 
-@pytest.mark.skipif(not HAS_CC, reason="no C compiler")
+@pytest.mark.skipif(not HAS_KERNELS, reason="compiled kernels not installed")
 def test_kernel_threads_make_the_same_collapses(monkeypatch):
     """The kernel's evaluations in 1, 2 and 5 threads (the patch queue's workers): the same mesh, on a wavy
     room whose thinning depends on the re-evaluations into each collapse's fan (a helper thread that missed
@@ -104,39 +106,54 @@ def test_kernel_threads_make_the_same_collapses(monkeypatch):
         np.testing.assert_array_equal(other.faces, out[0].faces)
 
 
-@pytest.mark.skipif(not HAS_CC, reason="no C compiler")
-def test_cache_others_may_write_to_is_not_used(tmp_path, monkeypatch):
-    shared = tmp_path / "shared"
-    shared.mkdir()
-    shared.chmod(0o777)
-    monkeypatch.setenv("PLANEMESH_CACHE", str(shared))
-    assert collapse_kernel() is not None  # built in a private temporary directory instead
-    assert not list(shared.iterdir())
-    own = tmp_path / "own"
-    own.mkdir(mode=0o700)
-    stale, recent, other = (own / f"collapse-{d}.so" for d in ("0123456789abcdef", "fedcba9876543210", "notes"))
-    for path in (stale, recent, other):
-        path.write_bytes(b"an older build")
-    os.utime(stale, (1e9, 1e9))  # unused since 2001
-    monkeypatch.setenv("PLANEMESH_CACHE", str(own))
-    assert collapse_kernel() is not None
-    built = sorted(p for p in own.iterdir() if p not in (recent, other))
-    assert len(built) == 1 and built[0].suffix == ".so" and built[0] != stale  # the long unused build removed
-    assert recent.exists() and other.exists()
-    assert not own.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+@pytest.mark.skipif(not HAS_KERNELS, reason="compiled kernels not installed")
+def test_the_wrappers_refuse_arrays_the_kernel_would_misread():
+    """The extension checks each array before the call: element kind and size, C order, writable where the
+    kernel writes, None only where the C side takes none."""
+    from planemesh.native import _kernels
+
+    label = np.zeros(4, dtype=np.int64)
+    a, b = np.array([0, 1]), np.array([1, 2])
+    assert _kernels.edge_components(4, 2, a, b, label) == 3
+    np.testing.assert_array_equal(label, [0, 0, 0, 3])
+    read_only = np.zeros(4, dtype=np.int64)
+    read_only.flags.writeable = False
+    bad = {
+        "int32 where int64 is read": (a.astype(np.int32), b, label),
+        "float64 where int64 is read": (a.astype(np.float64), b, label),
+        "a strided view": (np.arange(4)[::2], b, label),
+        "a read-only output": (a, b, read_only),
+        "None for an array": (None, b, label),
+    }
+    for why, (x, y, out) in bad.items():
+        with pytest.raises((TypeError, BufferError, ValueError)):
+            _kernels.edge_components(4, 2, x, y, out)
+            pytest.fail(why)
+    faces = np.array([[0, 1, 2]], dtype=np.int64)
+    out = np.empty(1, dtype=np.int64)
+    mask = np.ones(3, dtype=np.uint8)
+    assert _kernels.select_faces(1, 3, faces, mask, 3, None, None, out) == 1  # optional flags may be None
+    with pytest.raises(TypeError):
+        _kernels.select_faces(1, 3, faces, mask.astype(bool), 3, None, None, out)  # bool is not uint8
 
 
-def test_a_failed_build_falls_back_to_numpy(tmp_path, monkeypatch, small_scene):
-    broken = tmp_path / "broken-cc"
-    broken.write_text("#!/bin/sh\necho 'broken compiler' >&2\nexit 1\n")
-    broken.chmod(0o755)
-    monkeypatch.setenv("CC", str(broken))
-    monkeypatch.setenv("PLANEMESH_CACHE", str(tmp_path / "cache"))
-    assert collapse_kernel() is None
-    assert not [p for p in (tmp_path / "cache").iterdir()]  # no half-written library left
-    res = refine((small_scene.vertices, small_scene.faces), scene_planes(small_scene), config=RefineConfig())
+def test_without_the_extension_one_warning_names_the_numpy_path(monkeypatch, caplog, small_scene):
+    """An install without the compiled part (an sdist built with no compiler) refines on the numpy path, with
+    one WARNING however many kernels are asked for."""
+    import planemesh.native as native
+
+    monkeypatch.setattr(native, "_kernels", None)
+    monkeypatch.setattr(native, "_IMPORT_ERROR", "No module named 'planemesh.native._kernels'")
+    monkeypatch.setattr(native, "_WARNED", False)
+    monkeypatch.setenv("PLANEMESH_NATIVE", "1")
+    with caplog.at_level(logging.WARNING, logger="planemesh.native"):
+        res = refine((small_scene.vertices, small_scene.faces), scene_planes(small_scene), config=RefineConfig())
+        assert collapse_kernel() is None and native.components_kernel() is None
     check_refinement(small_scene.vertices, small_scene.faces, scene_planes(small_scene), res)
     assert res.seam_vertices_removed > 0
+    warned = [r for r in caplog.records if r.levelno == logging.WARNING and r.name == "planemesh.native"]
+    assert len(warned) == 1 and "numpy path" in warned[0].getMessage()
+    assert "not installed" in native.kernels_status()
 
 
 @pytest.mark.parametrize("native", [True, False])
@@ -176,7 +193,7 @@ def test_edge_components_number_components_as_scipy_does(native, monkeypatch):
     from planemesh.topology import edge_components
 
     monkeypatch.setenv("PLANEMESH_NATIVE", "1" if native else "0")
-    assert (components_kernel() is not None) == (native and HAS_CC)
+    assert (components_kernel() is not None) == (native and HAS_KERNELS)
     rng = np.random.default_rng(3)
     for n, m in ((0, 0), (1, 0), (5, 0), (7, 3), (200, 150), (5000, 4000), (5000, 12000)):
         a = rng.integers(0, max(n, 1), m)
@@ -261,7 +278,7 @@ def test_mesh_edges_build_the_topology_numpy_builds(monkeypatch):
         built = {}
         for native in ("1", "0"):
             monkeypatch.setenv("PLANEMESH_NATIVE", native)
-            assert (mesh_edges_kernels() is not None) == (native == "1" and HAS_CC)
+            assert (mesh_edges_kernels() is not None) == (native == "1" and HAS_KERNELS)
             built[native] = build_topology(n, faces)
         a, b = built["1"], built["0"]
         for name in ("edges", "face_edges", "edge_face_count", "vertex_face_count"):
@@ -271,7 +288,7 @@ def test_mesh_edges_build_the_topology_numpy_builds(monkeypatch):
         assert a.adjacency.has_sorted_indices and (a.adjacency != b.adjacency).nnz == 0
         np.testing.assert_array_equal(a.adjacency.indptr, b.adjacency.indptr)
         np.testing.assert_array_equal(a.adjacency.indices, b.adjacency.indices)
-    if HAS_CC:
+    if HAS_KERNELS:
         monkeypatch.setenv("PLANEMESH_NATIVE", "1")
         with pytest.raises(ValueError):
             build_topology(3, np.array([[0, 1, 3]]))

@@ -9,13 +9,15 @@
  * evaluations (and the first one of every vertex) are independent of each other, and run in threads when
  * asked; their results are queued in a fixed order, so the collapses do not depend on the thread count.
  *
- * Plain C99, no Python headers: loaded with ctypes by planemesh/native.py.
+ * Plain C99, no Python headers: compiled into planemesh.native._kernels at install time (kernels.h).
  */
 #define _POSIX_C_SOURCE 200809L
 #include <math.h>
 #include <pthread.h>
 #include <sched.h>
 #include <stdint.h>
+
+#include "kernels.h"
 #include <stdlib.h>
 #include <string.h>
 
@@ -51,6 +53,7 @@ typedef struct {
     /* a vertex with more faces is neither removed nor a target, and its ring is not walked after a collapse
      * next to it: a hub of a million faces must not make every collapse around it cost a million */
     i64 max_fan;
+    int use_cache; /* 0: no cache of allowed collapses (tests) */
     /* per vertex: its queued collapse, whether it must be evaluated again first, whether it is in the
      * fan of the last collapse (in_fan == tick) */
     i64 *target, *in_fan;
@@ -383,11 +386,8 @@ static double evaluate(Ctx *c, i64 u, i64 *best_w, i64 restrict_to) {
     i64 best_rank = 0;
     int same_fan = c->refused_at[u] == c->fan_version[u];
     uint64_t refused = same_fan ? c->refused[u] : 0;
-#ifdef PLANEMESH_NO_CACHE /* tests: the same collapses without the cache */
-    double *known = NULL;
-#else
-    double *known = c->slot_of[u] >= 0 ? c->near + SLOTS * c->slot_of[u] : NULL;
-#endif
+    /* use_cache 0 (tests): the same collapses without the cache */
+    double *known = c->use_cache && c->slot_of[u] >= 0 ? c->near + SLOTS * c->slot_of[u] : NULL;
     i64 *known_w = known ? c->near_w + SLOTS * c->slot_of[u] : NULL;
     if (known && !same_fan)
         for (int j = 0; j < SLOTS; j++) known_w[j] = -1;
@@ -676,7 +676,7 @@ static int batch_room(i64 count, i64 *room, i64 **items, i64 **modes, double **q
 i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const double *cap, const i64 *member,
                      const i64 *rank, const uint8_t *frozen, i64 *faces, i64 *source, uint8_t *alive,
                      uint8_t *removable, double *err, double tol, double max_turn_deg, double min_angle_deg,
-                     double size, i64 max_fan, i64 threads) {
+                     double size, i64 max_fan, i64 threads, i64 use_cache) {
     Ctx c;
     memset(&c, 0, sizeof c);
     c.v = v;
@@ -694,6 +694,7 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.min_cot = 1.0 / tan(min_angle_deg * PI / 180.0);
     c.size = size;
     c.max_fan = max_fan;
+    c.use_cache = use_cache != 0;
     c.tiny = 1e-14 * size * size;
     c.unit = 1e-9 * size;
     i64 made = -1;

@@ -7,10 +7,12 @@
  * built: on a million-face mesh the coo -> csr conversion and scipy's validation cost more than the
  * search itself.
  *
- * Plain C99, no Python headers: loaded with ctypes by planemesh/native.
+ * Plain C99, no Python headers: compiled into planemesh.native._kernels at install time (kernels.h).
  */
 #include <math.h>
 #include <stdint.h>
+
+#include "kernels.h"
 #include <stdlib.h>
 #include <string.h>
 

@@ -8,10 +8,12 @@
  * GEOS's point-to-segment formula, operation for operation (the same bits as shapely.distance); inside is
  * the even-odd rule of a ray along +x, which agrees with shapely wherever a point is that far from the loops.
  *
- * Plain C99, no Python headers: loaded with ctypes by planemesh/native.
+ * Plain C99, no Python headers: compiled into planemesh.native._kernels at install time (kernels.h).
  */
 #include <math.h>
 #include <stdint.h>
+
+#include "kernels.h"
 #include <stdlib.h>
 #include <string.h>
 

@@ -7,10 +7,12 @@
  * lo * N + hi that the numpy path sorts.  The adjacency's rows come out sorted too: row v holds first its
  * neighbours below v (edges (a, v), met in order of a) and then those above (edges (v, b), in order of b).
  *
- * Plain C99, no Python headers: loaded with ctypes by planemesh/native.
+ * Plain C99, no Python headers: compiled into planemesh.native._kernels at install time (kernels.h).
  */
 #include <math.h>
 #include <stdint.h>
+
+#include "kernels.h"
 #include <stdlib.h>
 #include <string.h>
 

@@ -1,9 +1,9 @@
-"""Seam thinning and a light whole mesh: refine, ``--keep-borders`` and ``--simplify-rest`` against the peers.
+"""Seam thinning and a light whole mesh: refine, ``--no-concise-seams`` and ``--simplify-rest`` against the peers.
 
     python bench/concise_bench.py [--scenes small:0] [--ratios 0.3,0.15] [--real kinect_table_mug.ply] [--grid-grading R]
 
 For each generated room (and each shipped real scan named) planes are detected once, then
-planemesh refine runs without seam thinning (``--keep-borders``), as it ships (thinned, graded), and with the
+planemesh refine runs without seam thinning (``--no-concise-seams``), as it ships (thinned, graded), and with the
 quadric decimation of the rest at each ratio; fast_simplification and pymeshlab's quadric edge collapse run
 alone to the vertex count of the lightest planemesh result (within 2%).  Every row: vertices (and
 % of the input's), planar vertices (% of the input's vertices and of its planar ones), F-score at 2 cm against the GT mesh (the input itself for a
@@ -26,7 +26,7 @@ sys.path.insert(0, str(HERE))
 from run_bench import REPO, make_scene, match_faces, quality_row, references, timed  # noqa: E402
 
 from planemesh import detect_planes, load_mesh, read_planes, write_planes  # noqa: E402
-from planemesh.concise import min_angles  # noqa: E402
+from planemesh.refine.concise import min_angles  # noqa: E402
 
 
 def on_plane_angles(v, f, planes, tol) -> tuple[float, float]:
@@ -53,11 +53,11 @@ def bench_scene(name, mesh_path, work: Path, ratios, gt=None, log=print, grading
     n_in = len(mesh.vertices)
     tol = 1e-9 * float(np.ptp(mesh.vertices, axis=0).max())
     rows = [quality_row("input", (mesh.vertices, mesh.faces), refs, gt_mesh)]
-    variants = [("refine --keep-borders", ["--keep-borders"]), ("refine", [])]
+    variants = [("refine --no-concise-seams", ["--no-concise-seams"]), ("refine", [])]
     if grading is not None:
         g = ["--grid-grading", grading]
         variants += [
-            (f"refine --keep-borders --grid-grading {grading:g}", ["--keep-borders", *g]),
+            (f"refine --no-concise-seams --grid-grading {grading:g}", ["--no-concise-seams", *g]),
             (f"refine --grid-grading {grading:g}", g),
         ]
     variants += [(f"refine --simplify-rest {r:g}", ["--simplify-rest", r]) for r in ratios]

@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO))
 
 from planemesh import RunOptions, load_mesh, read_planes, refine, save_mesh  # noqa: E402
 from planemesh.metrics import mesh_quality, planar_reference, scene_metrics  # noqa: E402
-from planemesh.regions import planar_face_labels  # noqa: E402
+from planemesh.refine.regions import planar_face_labels  # noqa: E402
 from planemesh.topology import build_topology, face_adjacency_pairs, face_normals  # noqa: E402
 
 

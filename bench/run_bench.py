@@ -61,7 +61,7 @@ from planemesh import (  # noqa: E402
     write_planes,
 )
 from planemesh.metrics import mesh_quality, planar_reference, scene_metrics  # noqa: E402
-from planemesh.regions import planar_face_labels  # noqa: E402
+from planemesh.refine.regions import planar_face_labels  # noqa: E402
 from planemesh.synth import build_scene, random_room, scene_preset  # noqa: E402
 
 

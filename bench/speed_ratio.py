@@ -1,6 +1,6 @@
 """Whole-process speed: ``planemesh refine`` against fast_simplification at the same vertex count.
 
-    python bench/speed_ratio.py MESH PLANES [--runs 3] [-- extra refine options, e.g. --keep-borders]
+    python bench/speed_ratio.py MESH PLANES [--runs 3] [-- extra refine options, e.g. --no-concise-seams]
 
 Each run is one fresh process per tool, timed from its start to its exit (interpreter start, imports,
 reading the PLY, the work and writing the PLY all included), alternating refine and the peer so that

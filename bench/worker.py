@@ -1,6 +1,6 @@
 """One timed run of one tool, in its own process (for honest peak memory).
 
-    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json [--workers N] [--keep-borders] [--simplify-rest R] [--grid-grading R]
+    python bench/worker.py planemesh IN.ply OUT.ply --planes P.json [--workers N] [--no-concise-seams] [--simplify-rest R] [--grid-grading R]
     python bench/worker.py fast_simplification IN.ply OUT.ply --faces F
     python bench/worker.py pymeshlab IN.ply OUT.ply --faces F
 
@@ -40,7 +40,7 @@ def main() -> None:
     ap.add_argument("--planes")
     ap.add_argument("--faces", type=int)
     ap.add_argument("--workers", type=int, help="planemesh: worker processes (default: RunOptions' auto)")
-    ap.add_argument("--keep-borders", action="store_true", help="planemesh: RefineConfig(concise_seams=False)")
+    ap.add_argument("--no-concise-seams", action="store_true", help="planemesh: RefineConfig(concise_seams=False)")
     ap.add_argument("--simplify-rest", type=float, help="planemesh: then simplify_rest(result, RATIO)")
     ap.add_argument(
         "--grid-grading",
@@ -54,14 +54,14 @@ def main() -> None:
     workers = 1
     t0 = time.perf_counter()
     if a.tool == "planemesh":
-        from planemesh.patch_queue import default_workers
+        from planemesh.refine.patch_queue import default_workers
 
         workers = a.workers or default_workers(len(mesh.faces))
         grading = {} if a.grid_grading is None else {"grid_grading": a.grid_grading}
-        config = RefineConfig(concise_seams=not a.keep_borders, **grading)
+        config = RefineConfig(concise_seams=not a.no_concise_seams, **grading)
         res = refine(mesh, planes, config=config, run=RunOptions(workers=a.workers))
         if a.simplify_rest:
-            from planemesh.simplify import simplify_rest
+            from planemesh.refine.simplify import simplify_rest
 
             res = simplify_rest(res, a.simplify_rest)
         v, f = res.vertices, res.faces

@@ -53,7 +53,7 @@ def _add_refine(sub) -> None:
     )
     r.add_argument("-o", "--output", help="output mesh (default: <mesh>_refined<suffix>)")
     r.add_argument(
-        "--voxel",
+        "--voxel-size",
         type=positive,
         metavar="D",
         help="voxel size δ of the assignment rule (default: planes.json voxel_size, else the median edge length)",
@@ -74,7 +74,7 @@ def _add_refine(sub) -> None:
         "the paper's)",
     )
     r.add_argument(
-        "--open-boundary-tolerance",
+        "--open-boundary-tolerance-factor",
         type=non_negative,
         metavar="F",
         default=default_of(RefineConfig, "open_boundary_tolerance_factor"),
@@ -93,19 +93,17 @@ def _add_refine(sub) -> None:
         metavar="N",
         help="processes for the patches (default: one per core, at most 8, for meshes of 1M faces or more)",
     )
-    r.add_argument(
-        "--keep-borders",
-        action="store_true",
-        help="keep every vertex where planes meet each other or the rest (default: thinned, creases onto the "
-        "planes' line, borders collapsed within one voxel of the input; keeping them is about 1.2-1.8x faster)",
+    _add_switch(
+        r,
+        "concise_seams",
+        "thin the vertices where planes meet each other or the rest: creases onto the planes' line, borders "
+        "collapsed within one voxel of the input (--no-concise-seams keeps every one of them, and runs faster)",
     )
-    r.add_argument(
-        "--keep-seams",
-        action="store_true",
-        help="keep every seam vertex: --keep-borders, and where refined patches of one plane meet (tiles, "
-        "repaired parts)",
+    _add_switch(
+        r,
+        "merge_seams",
+        "merge the seams where refined patches of one plane meet (tiles, repaired parts)",
     )
-    r.add_argument("--thin-seams", action="store_true", help=argparse.SUPPRESS)  # the default since 2026-12-17
     r.add_argument(
         "--simplify-rest",
         type=fraction,
@@ -118,21 +116,29 @@ def _add_refine(sub) -> None:
         action="store_true",
         help="with --simplify-rest: leave the open borders of the rest (the scan's edge, holes) as they are",
     )
-    r.add_argument(
-        "--soft-creases",
-        action="store_true",
-        help="leave vertices between two planes where they are (default: onto the planes' common line)",
-    )
-    r.add_argument(
-        "--keep-flaps",
-        action="store_true",
-        help="leave the curled flaps along open borders next to a plane where they are (default: onto the plane)",
+    _add_switch(r, "snap_creases", "move the vertices between two planes onto the planes' common line")
+    _add_switch(
+        r, "snap_flaps", "move the small curled flaps along open borders next to a plane (a scan's ragged edge) onto it"
     )
     r.add_argument("--report", metavar="JSON", help="write a per-patch report")
     r.add_argument("--png", metavar="PNG", help="write a before/after picture (planes coloured, wireframe)")
     r.add_argument("--save-planes", metavar="JSON", help="with detection: also write the detected planes.json")
     r.add_argument("--strict", action="store_true", help="fail if any patch cannot be refined")
     add_common_options(r)
+
+
+def _add_switch(parser, field: str, help: str) -> None:
+    """``--FIELD`` / ``--no-FIELD`` for the boolean ``RefineConfig`` field ``field``, its default from the
+    dataclass."""
+    from planemesh import RefineConfig
+
+    default = default_of(RefineConfig, field)
+    parser.add_argument(
+        "--" + field.replace("_", "-"),
+        action=argparse.BooleanOptionalAction,
+        default=default,
+        help=f"{help} (default: {'on' if default else 'off'})",
+    )
 
 
 def _add_detect(sub) -> None:
@@ -147,7 +153,7 @@ def _add_detect(sub) -> None:
     d.add_argument("mesh", help="input mesh (PLY, OBJ, OFF, GLB, STL)")
     d.add_argument("-o", "--output", help="planes.json to write (default: <mesh>.planes.json)")
     d.add_argument(
-        "--angle",
+        "--angle-deg",
         type=positive,
         default=default_of(DetectConfig, "angle_deg"),
         metavar="DEG",
@@ -239,7 +245,7 @@ def _add_support_correct(sub) -> None:
         "rectangle; it only grows across open edges and object contacts (default: %(default)s)",
     )
     s.add_argument("--grid-spacing", type=non_negative, metavar="S", help="grid spacing of the completed planes")
-    s.add_argument("--voxel", type=positive, metavar="D", help="voxel size δ (as for refine)")
+    s.add_argument("--voxel-size", type=positive, metavar="D", help="voxel size δ (as for refine)")
     s.add_argument(
         "--up", type=float, nargs=3, metavar=("X", "Y", "Z"), help="gravity up for auto mode (default: inferred)"
     )
@@ -328,22 +334,22 @@ def _cmd_refine(args) -> int:
         if planes_path is None and not args.quiet:
             print(f"detected {len(planes)} planes ({sum(p.supportive for p in planes)} supportive)")
         config = planemesh.RefineConfig(
-            voxel_size=args.voxel,
+            voxel_size=args.voxel_size,
             grid_spacing=args.grid_spacing,
             grid_grading=args.grid_grading,
             max_distance=args.max_distance,
-            open_boundary_tolerance_factor=args.open_boundary_tolerance,
-            merge_seams=not args.keep_seams,
-            concise_seams=not (args.keep_borders or args.keep_seams),
-            snap_creases=not args.soft_creases,
-            snap_flaps=not args.keep_flaps,
+            open_boundary_tolerance_factor=args.open_boundary_tolerance_factor,
+            merge_seams=args.merge_seams,
+            concise_seams=args.concise_seams,
+            snap_creases=args.snap_creases,
+            snap_flaps=args.snap_flaps,
         )
         run = planemesh.RunOptions(workers=args.workers, strict=args.strict, progress=not args.quiet)
         result = planemesh.refine(mesh, planes, config=config, run=run)
         if args.simplify_rest:
-            from planemesh.simplify import simplify_rest
+            from planemesh.refine.simplify import simplify_rest
 
-            result = simplify_rest(result, args.simplify_rest, preserve_boundary=args.keep_open_borders)
+            result = simplify_rest(result, args.simplify_rest, keep_open_borders=args.keep_open_borders)
         colors = None if mesh.vertex_colors is None else mesh.vertex_colors[result.attribute_source]
         planemesh.save_mesh(staged[out_path], result.vertices, result.faces, vertex_colors=colors)
         if args.save_planes:
@@ -397,7 +403,7 @@ def _cmd_detect(args) -> int:
         staged = {p: outs.path(p) for p in outputs}
         mesh = planemesh.load_mesh(mesh_path)
         config = planemesh.DetectConfig(
-            angle_deg=args.angle,
+            angle_deg=args.angle_deg,
             max_distance=args.max_distance,
             min_area=args.min_area,
             up=up,
@@ -504,7 +510,7 @@ def _cmd_support_correct(args) -> int:
     mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
     config = SupportConfig(
         extent=args.extent,
-        refine=planemesh.RefineConfig(voxel_size=args.voxel, grid_spacing=args.grid_spacing, concise_seams=False),
+        refine=planemesh.RefineConfig(voxel_size=args.voxel_size, grid_spacing=args.grid_spacing, concise_seams=False),
         up=up,
     )
     where = planes_path or mesh_path

@@ -352,16 +352,3 @@ def load_dataset(path: str | Path, *, depth_scale: float | None = None) -> Datas
     from .colmap import read_colmap
 
     return read_colmap(path, depth_scale=depth_scale)
-
-
-_MOVED = {"read_colmap": "colmap", "read_transforms": "transforms"}
-
-
-def __getattr__(name: str):
-    """The readers of before the split (``from gsplane_train.data import read_colmap``) live in their own
-    modules now; they are imported on first use (they import this module)."""
-    if name in _MOVED:
-        import importlib
-
-        return getattr(importlib.import_module(f".{_MOVED[name]}", __package__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -290,7 +290,7 @@ def lift_planes(
     Args:
         points: ``[N, 3]`` scene points (SfM points or back-projected depth).
         views: the posed views (``gsplane_train.data.View``), one per mask.
-        masks: per-view plane instances (``priors.planar_masks``).
+        masks: per-view plane instances (``masks.planar_masks``).
         depths: optional per-view depth maps (``[H, W]`` metres or None) for the occlusion test.
         config: options.
         voxel_size: δ written into the planes document, when known.

@@ -20,7 +20,6 @@ from planemesh.io import StagedFolder
 from planemesh.planes import write_planes
 from planemesh.progress import progress_bar
 
-from . import masks as _masks
 from .data import Dataset, find_map, scene_depth
 from .errors import DatasetError
 from .lift import LiftConfig, LiftResult, instance_labels, lift_from_labels
@@ -39,14 +38,6 @@ from .stereo import StereoConfig, plane_points, segment_planes, stereo_maps
 __all__ = ["PriorsResult", "compute_priors", "write_priors"]
 
 log = logging.getLogger(__name__)
-
-
-def __getattr__(name: str):
-    """Before the split this module held the per-view mask stage too (now :mod:`.masks`): its public
-    names still resolve here, for scripts written against it."""
-    if not name.startswith("_") and name in getattr(_masks, "__all__", ()):
-        return getattr(_masks, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(eq=False)

@@ -9,18 +9,27 @@ The Mesh Layout Refinement of GSPlane (ICLR 2026) as a standalone toolkit::
     planemesh.save_mesh("scan_refined.ply", result.vertices, result.faces)
 """
 
-from .assign import Assignment, assign_vertices_to_planes
+from . import refine  # the package of the refine stages; calling it refines (planemesh.refine(mesh, planes))
 from .camera import Camera, PosedCamera
 from .config import RefineConfig, RunOptions
 from .detect import DetectConfig, DetectedPlane, DetectResult, detect_planes
 from .errors import InvalidMeshError, MissingDependencyError, PatchError, PlaneMeshError, PlanesSchemaError
 from .io import MeshData, load_mesh, save_mesh
-from .pipeline import refine
 from .planes import Plane, PlaneSet, read_planes, write_planes
-from .regions import PatchProblem, PatchTopology, patch_topology, split_patches
-from .result import PatchReport, RefineResult
-from .retriangulate import PatchTriangulation, retriangulate_patch
-from .stitch import StitchedMesh, stitch_patches
+from .refine import (
+    Assignment,
+    PatchProblem,
+    PatchReport,
+    PatchTopology,
+    PatchTriangulation,
+    RefineResult,
+    StitchedMesh,
+    assign_vertices_to_planes,
+    patch_topology,
+    retriangulate_patch,
+    split_patches,
+    stitch_patches,
+)
 from .support import NoSupportivePlaneError, SupportConfig, SupportObject, SupportResult, support_correct
 from .topology import MeshTopology, build_topology
 

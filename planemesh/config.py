@@ -38,7 +38,7 @@ class RefineConfig:
         Upper bound of the automatic τ, in δ.
     follow_drift : bool
         Measure vertices against each plane's *surface*: the plane plus a smooth offset fitted to the
-        mesh around it (:mod:`planemesh.drift`), so a reconstruction that sits off its plane or bows
+        mesh around it (:mod:`planemesh.refine.drift`), so a reconstruction that sits off its plane or bows
         away from it over metres stays one region; τ is then the noise around that surface.  False:
         against the plane itself (a band of ±τ).
     max_drift_factor : float
@@ -85,7 +85,7 @@ class RefineConfig:
     grid_grading : float
         > 0: graded points between a patch's boundary and its grid, the grid's cells quartered
         near the boundary to ``local boundary spacing + grid_grading * distance``
-        (:mod:`planemesh.grading`; cells no smaller than 2δ): well-shaped triangles instead of fans of
+        (:mod:`planemesh.refine.grading`; cells no smaller than 2δ): well-shaped triangles instead of fans of
         slivers from a dense border to the coarse grid, for some more vertices; after the seam thinning
         the planes are graded again from their thinned borders.  0: the plain grid (the paper's).
     open_boundary_tolerance_factor : float
@@ -132,7 +132,7 @@ class RefineConfig:
         those faces re-triangulated, without moving anything.
     concise_seams : bool
         After that, thin the seams where planes meet each other or the rest of the mesh
-        (:mod:`planemesh.concise`): vertices of plane borders, creases and the band of unassigned
+        (:mod:`planemesh.refine.concise`): vertices of plane borders, creases and the band of unassigned
         vertices next to a plane are removed by collapses into a neighbour (nothing moves, planar
         vertices stay on their planes, a crease vertex only slides along its line), each within
         ``seam_tolerance_factor * δ`` of the refined surface, and the rows of two planes that meet go onto

@@ -115,7 +115,7 @@ def _two_sheets(gap: float, bridge: bool):
 def test_slab_band_follows_connectivity_not_just_the_plane():
     """The band of a plane cut down to the cells linked to given vertices drops a coplanar sheet
     the mesh does not join, and keeps it when one long edge (longer than a grid cell) joins it."""
-    from planemesh.slabs import SlabIndex
+    from planemesh.refine.slabs import SlabIndex
 
     eq = np.array([0.0, 0.0, 1.0, 0.0])
     for bridge in (False, True):
@@ -134,7 +134,7 @@ def test_slab_band_follows_connectivity_not_just_the_plane():
 def test_connected_band_gives_the_same_assignment(room):
     """Two copies of a room side by side with their planes (coplanar twins): assignment with the
     connectivity-cut bands equals the one that measures whole slabs."""
-    from planemesh import assign as assign_mod
+    from planemesh.refine import assign as assign_mod
 
     ext = np.ptp(room.vertices, axis=0)
     shift = np.array([ext[0] + 0.5, 0.0, 0.0])

@@ -55,7 +55,7 @@ def test_options_reach_the_library(tmp_path, inputs):
     a, b = tmp_path / "a.ply", tmp_path / "b.ply"
     assert main(["refine", str(mesh), str(planes), "-o", str(a), "-q", "--grid-spacing", "0"]) == 0
     assert (
-        main(["refine", str(mesh), str(planes), "-o", str(b), "-q", "--grid-spacing", "0.08", "--voxel", "0.04"]) == 0
+        main(["refine", str(mesh), str(planes), "-o", str(b), "-q", "--grid-spacing", "0.08", "--voxel-size", "0.04"]) == 0
     )
     assert len(load_mesh(a).vertices) < len(load_mesh(b).vertices)
 
@@ -73,10 +73,20 @@ def test_seam_and_crease_options_reach_the_library(tmp_path, inputs, monkeypatch
     monkeypatch.setattr(planemesh, "refine", spy)
     mesh, planes = inputs
     assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "a.ply"), "-q"]) == 0
-    argv = ["refine", str(mesh), str(planes), "-o", str(tmp_path / "b.ply"), "-q", "--keep-seams", "--soft-creases"]
-    assert main(argv + ["--keep-flaps"]) == 0
-    assert (seen[0].merge_seams, seen[0].snap_creases, seen[0].snap_flaps) == (True, True, True)
-    assert (seen[1].merge_seams, seen[1].snap_creases, seen[1].snap_flaps) == (False, False, False)
+    argv = ["refine", str(mesh), str(planes), "-o", str(tmp_path / "b.ply"), "-q", "--no-merge-seams", "--no-snap-creases"]
+    assert main(argv + ["--no-snap-flaps", "--no-concise-seams"]) == 0
+    fields = ("merge_seams", "snap_creases", "snap_flaps", "concise_seams")
+    assert [getattr(seen[0], k) for k in fields] == [True] * 4
+    assert [getattr(seen[1], k) for k in fields] == [False] * 4
+    # every switch is named after its field, both ways; the old names are gone
+    for k in fields:
+        flag = k.replace("_", "-")
+        assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / f"{k}.ply"), "-q", f"--{flag}"]) == 0
+        assert getattr(seen[-1], k) is True
+    for old in ("--thin-seams", "--keep-borders", "--keep-seams", "--soft-creases", "--keep-flaps"):
+        with pytest.raises(SystemExit) as exc:
+            main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "x.ply"), "-q", old])
+        assert exc.value.code == 2
 
 
 def _bad(capsys, argv, match, tmp_path):
@@ -153,7 +163,7 @@ def test_no_planes(tmp_path, inputs, capsys):
 def test_bad_option_value(tmp_path, inputs, capsys):
     mesh, planes = inputs
     with pytest.raises(SystemExit) as exc:
-        main(["refine", str(mesh), str(planes), "--voxel", "-1"])
+        main(["refine", str(mesh), str(planes), "--voxel-size", "-1"])
     assert exc.value.code == 2
 
 
@@ -246,11 +256,11 @@ def test_refine_without_planes_on_a_curved_mesh(tmp_path, capsys):
     _bad(capsys, ["refine", str(mesh), "-o", str(tmp_path / "o.ply")], "no planes detected", tmp_path)
 
 
-def test_keep_borders_option_and_triangle_quality_in_the_report(tmp_path, inputs):
+def test_no_concise_seams_option_and_triangle_quality_in_the_report(tmp_path, inputs):
     mesh, planes = inputs
     a, b = tmp_path / "a.ply", tmp_path / "b.ply"
     ra, rb = tmp_path / "a.json", tmp_path / "b.json"
-    assert main(["refine", str(mesh), str(planes), "-o", str(a), "--report", str(ra), "-q", "--keep-borders"]) == 0
+    assert main(["refine", str(mesh), str(planes), "-o", str(a), "--report", str(ra), "-q", "--no-concise-seams"]) == 0
     assert main(["refine", str(mesh), str(planes), "-o", str(b), "--report", str(rb), "-q"]) == 0
     sa, sb = json.loads(ra.read_text())["summary"], json.loads(rb.read_text())["summary"]
     assert sb["vertices_after"] == len(load_mesh(b).vertices) < sa["vertices_after"]

@@ -6,7 +6,7 @@ from checks import check_refinement, refine_bound, transform_planes
 from scipy.spatial.transform import Rotation
 
 from planemesh import Plane, PlaneSet, RefineConfig, refine
-from planemesh.concise import min_angles, point_triangle_distance
+from planemesh.refine.concise import min_angles, point_triangle_distance
 from planemesh.synth import scene_planes
 
 THIN = RefineConfig(concise_seams=True)
@@ -95,7 +95,7 @@ def test_thin_seams_are_the_same_on_a_rotated_copy(small_scene):
 
 
 def test_delaunay_flips_remove_slivers_without_moving_anything():
-    from planemesh.flips import flip_to_delaunay
+    from planemesh.refine.flips import flip_to_delaunay
     from planemesh.testing import orientation_conflicts, surface_area
 
     # a row of points on y=0 and a row on y=1 with a shifted spacing, fanned badly: every face of the strip
@@ -125,7 +125,7 @@ def test_delaunay_flips_keep_candidates_across_rounds_as_a_fresh_search_would():
     """The flips carry each round's candidates over to the next, searching again only around the faces
     that flipped: the same faces as rounds that each search the whole mesh (one round per call), on a
     jittered grid with random diagonals that takes several rounds, two planes side by side."""
-    from planemesh.flips import flip_to_delaunay
+    from planemesh.refine.flips import flip_to_delaunay
 
     rng = np.random.default_rng(7)
     n = 30

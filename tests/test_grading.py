@@ -7,10 +7,10 @@ from checks import check_refinement, refine_bound
 shapely = pytest.importorskip("shapely")
 
 from planemesh import RefineConfig, refine  # noqa: E402
-from planemesh.concise import min_angles  # noqa: E402
-from planemesh.grading import graded_points  # noqa: E402
-from planemesh.regions import patch_topology  # noqa: E402
-from planemesh.retriangulate import triangulate_polygon  # noqa: E402
+from planemesh.refine.concise import min_angles  # noqa: E402
+from planemesh.refine.grading import graded_points  # noqa: E402
+from planemesh.refine.regions import patch_topology  # noqa: E402
+from planemesh.refine.retriangulate import triangulate_polygon  # noqa: E402
 from planemesh.synth import scene_planes  # noqa: E402
 from planemesh.topology import build_topology  # noqa: E402
 
@@ -90,8 +90,8 @@ def test_regrade_of_a_pinched_plane_leaves_no_slivers():
     big plane): the plane is re-graded (no slivers left), its border vertices stay, the area it
     covers does not change and no face flips."""
     from planemesh import Plane, PlaneSet
-    from planemesh.seams import regrade_planes
-    from planemesh.stitch import StitchedMesh
+    from planemesh.refine.seams import regrade_planes
+    from planemesh.refine.stitch import StitchedMesh
 
     xy, seg, poly = _dense_polygon(n_side=80, notch=False, jitter=0.0)
     grid, tris = triangulate_polygon(xy, seg, poly, spacing=0.25)  # plain grid: fans of slivers at the border
@@ -154,7 +154,7 @@ def test_compiled_plain_grid_is_numpys(monkeypatch):
     """The plain grid's points inside the loops and clear of them (retriangulate's containment and kd-tree
     margin) from the compiled pass against shapely + cKDTree: the same points, on the dense borders of the
     graded test (notch, jitter, a hole), at several spacings and margins."""
-    from planemesh.retriangulate import _interior_points
+    from planemesh.refine.retriangulate import _interior_points
 
     hole = 0.3 + 0.2 * np.array([[0, 0], [0, 1], [1, 1], [1, 0]], dtype=float)
     found = 0

@@ -407,10 +407,10 @@ def test_no_pickle_loading_anywhere_in_the_packages():
 
 def test_out_of_range_options_are_bad_input(tmp_path, sheet):
     mesh, _, _ = sheet
-    rc, _, err = cli("detect", mesh, "-o", tmp_path / "d.json", "--angle", "1e9", "-q")
+    rc, _, err = cli("detect", mesh, "-o", tmp_path / "d.json", "--angle-deg", "1e9", "-q")
     refused(rc, err, "angle_deg")
     from planemesh.errors import ConfigError
-    from planemesh.patch_queue import PatchRunner
+    from planemesh.refine.patch_queue import PatchRunner
 
     with pytest.raises(ConfigError):
         __import__("planemesh").DetectConfig(up=(0, 0, 0))
@@ -418,7 +418,7 @@ def test_out_of_range_options_are_bad_input(tmp_path, sheet):
     topo = __import__("planemesh").build_topology(len(v), f)
     runner = PatchRunner(v, topo, PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0.0)]), None, 1.0, workers=100_000)
     assert runner.workers <= 2 * (os.cpu_count() or 1)  # a typo must not fork a hundred thousand processes
-    from planemesh.forkpool import fork_map, open_pool
+    from planemesh.refine.forkpool import fork_map, open_pool
 
     pool = open_pool(100_000, None)  # the assignment's per-plane pool too
     try:

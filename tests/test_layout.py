@@ -24,10 +24,11 @@ def test_readme_layout_names_every_module_in_data_flow_order():
     named = set(re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)/?`", layout))
     missing = [str(p.relative_to(ROOT)) for p in SOURCES if p.stem != "__init__" and p.stem not in named]
     assert not missing, f"README layout does not name: {missing}"
-    for pkg in ("support", "synth"):
+    for pkg in ("refine", "support", "synth", "native"):
         assert f"`{pkg}/`" in layout
     # refine's stages in the order data flows through them
-    stages = ["assign", "regions", "patch_queue", "retriangulate", "guards", "snapping", "stitch", "seams", "pipeline"]
+    stages = ["assign", "regions", "patch_queue", "retriangulate", "guards", "snapping", "stitch", "seams", "concise"]
+    stages += ["flips", "result", "pipeline"]
     where = [layout.index(f"`{m}`") for m in stages]
     assert where == sorted(where), "the layout lists refine's stages out of order"
 
@@ -53,7 +54,10 @@ def test_no_private_names_across_modules(path):
         ours = node.level > 0 or module.split(".")[0] in ("planemesh", "gsplane_train", "gsplane_cli")
         if not ours:
             continue
+        own_private_module = path.name == "__init__.py" and node.level == 1 and node.module is None
         for alias in node.names:
+            if own_private_module:  # a package's own private module (planemesh.native's compiled _kernels)
+                continue
             assert not (alias.name.startswith("_") and not alias.name.startswith("__")), (
                 f"{path.name}: from {'.' * node.level}{module} import {alias.name}"
             )

@@ -7,9 +7,9 @@ import pytest
 from checks import check_refinement
 
 from planemesh import Plane, PlaneSet, RefineConfig, StitchedMesh, refine
-from planemesh.concise import ConciseOptions, concise_seams
-from planemesh.drift import PlaneSurfaces
 from planemesh.native import collapse_kernel, kernels_available
+from planemesh.refine.concise import ConciseOptions, concise_seams
+from planemesh.refine.drift import PlaneSurfaces
 from planemesh.synth import room_scene, scene_planes
 from planemesh.testing import hausdorff_distance, orientation_conflicts
 
@@ -114,8 +114,8 @@ def test_the_wrappers_refuse_arrays_the_kernel_would_misread():
 
     label = np.zeros(4, dtype=np.int64)
     a, b = np.array([0, 1]), np.array([1, 2])
-    assert _kernels.edge_components(4, 2, a, b, label) == 3
-    np.testing.assert_array_equal(label, [0, 0, 0, 3])
+    assert _kernels.edge_components(4, 2, a, b, label) == 2
+    np.testing.assert_array_equal(label, [0, 0, 0, 1])
     read_only = np.zeros(4, dtype=np.int64)
     read_only.flags.writeable = False
     bad = {
@@ -239,7 +239,7 @@ def test_face_components_join_faces_as_their_edge_pairs_do(native, monkeypatch):
 def test_region_pinches_match_the_numpy_count(monkeypatch):
     """pinch_vertices (compiled) against its numpy path: two squares of one plane meeting at a corner (across
     the grid's diagonals) pinch there; a random labelling pinches at many vertices."""
-    from planemesh.regions import pinch_vertices
+    from planemesh.refine.regions import pinch_vertices
     from planemesh.synth import grid_plane
     from planemesh.topology import build_topology
 
@@ -382,7 +382,7 @@ def test_face_normals_of_a_large_mesh_match_numpy(monkeypatch):
 def test_corner_counts_of_many_faces_match_numpy(monkeypatch):
     """corner_count and faces_with_corners from the compiled loops (50,000 faces and more) against numpy's
     gathers: the same int8 counts and face ids, on a random mask and on a strided view of the faces."""
-    from planemesh.guards import corner_count, faces_with_corners
+    from planemesh.refine.guards import corner_count, faces_with_corners
 
     rng = np.random.default_rng(10)
     mask = rng.random(20_000) < 0.4

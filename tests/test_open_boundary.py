@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from checks import check_refinement
 
-from planemesh import Plane, PlaneSet, RefineConfig, RunOptions, polyline, refine
-from planemesh.retriangulate import simplify_open_boundary
+from planemesh import Plane, PlaneSet, RefineConfig, RunOptions, refine
+from planemesh.refine import polyline
+from planemesh.refine.retriangulate import simplify_open_boundary
 from planemesh.synth import grid_plane, scene_planes
 from planemesh.testing import edge_stats, hausdorff_distance, surface_area
 

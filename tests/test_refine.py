@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from planemesh import InvalidMeshError, PatchError, Plane, PlaneSet, RefineConfig, RunOptions, build_topology, refine
-from planemesh.regions import planar_face_labels
+from planemesh.refine.regions import planar_face_labels
 from planemesh.synth import grid_plane, scene_planes
 from planemesh.testing import surface_area
 

@@ -1,7 +1,8 @@
 import numpy as np
 
-from planemesh import Plane, build_topology, regions, retriangulate
-from planemesh.regions import (
+from planemesh import Plane, build_topology
+from planemesh.refine import regions, retriangulate
+from planemesh.refine.regions import (
     PatchProblem,
     PatchTopology,
     patch_topology,
@@ -9,7 +10,7 @@ from planemesh.regions import (
     plane_patches,
     split_patches,
 )
-from planemesh.retriangulate import grid_in_rectangle, retriangulate_patch
+from planemesh.refine.retriangulate import grid_in_rectangle, retriangulate_patch
 from planemesh.synth import grid_plane
 
 FLOOR = Plane(id=0, normal=[0, 0, 1], offset=0.0)
@@ -172,7 +173,7 @@ def test_boundary_walk_matches_vectorised_ranking(rng):
 def test_small_segment_sets_intersect_like_shapely(rng):
     import shapely
 
-    from planemesh.retriangulate import _intersecting_pairs
+    from planemesh.refine.retriangulate import _intersecting_pairs
 
     for trial in range(40):
         n = int(rng.integers(4, retriangulate._SMALL_SEGMENTS + 1))

@@ -132,7 +132,7 @@ def test_shipped_scene_detect_refine_evaluate():
     assert qa["normal_consistency"] > qb["normal_consistency"] and qa["normal_consistency"] > 0.995
     # against the planes it was refined with, the refined mesh is flat
     from planemesh.metrics import mesh_quality, planar_reference
-    from planemesh.regions import planar_face_labels
+    from planemesh.refine.regions import planar_face_labels
 
     ref = planar_reference(
         recon.vertices,

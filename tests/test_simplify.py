@@ -6,7 +6,7 @@ from checks import check_refinement, refine_bound
 
 from planemesh import RefineConfig, refine
 from planemesh.errors import ConfigError
-from planemesh.simplify import rest_faces, simplify_rest
+from planemesh.refine.simplify import rest_faces, simplify_rest
 from planemesh.synth import scene_planes
 from planemesh.testing import (
     degenerate_face_count,
@@ -69,7 +69,7 @@ def test_rest_gets_lighter_and_the_planes_do_not_move(room, refined, ratio):
 
 def test_kept_borders_keep_every_open_edge(room, refined):
     planes, res = refined
-    out = simplify_rest(res, 0.3, preserve_boundary=True)
+    out = simplify_rest(res, 0.3, keep_open_borders=True)
     _check_common(room, planes, res, out, 0.3)
     check_refinement(room.vertices, room.faces, planes, out)  # every open edge by vertex identity
     assert edge_stats(len(out.vertices), out.faces)["open"] == edge_stats(len(res.vertices), res.faces)["open"]

@@ -10,7 +10,7 @@ from conftest import real_path, scene
 
 from gsplane_cli.planemesh_cmd import main
 from planemesh import load_mesh, save_mesh, write_planes
-from planemesh.regions import patch_topology, split_patches
+from planemesh.refine.regions import patch_topology, split_patches
 from planemesh.support import NoSupportivePlaneError, SupportConfig, support_correct
 from planemesh.synth import grid_plane, scene_planes
 from planemesh.testing import degenerate_face_count, edge_stats, orientation_conflicts

@@ -6,7 +6,7 @@ are filled; the footprints of objects welded to the plane's side join the outlin
 to the requested extent (convex hull, minimum rectangle) across open edges and object contacts only;
 and the new polygon is triangulated with every edge shared with the rest of the scene kept as a
 constraint edge with its vertex ids, so nothing that stays is cracked.  Failures are
-:class:`~planemesh.regions.PatchProblem` s, as in the refinement.
+:class:`~planemesh.refine.regions.PatchProblem` s, as in the refinement.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from scipy.spatial import cKDTree
 
 from ..config import RefineConfig
 from ..fitting import robust_sigma
-from ..regions import PatchProblem, PatchTopology, patch_topology, shrink_patch, split_patches
-from ..retriangulate import signed_area
+from ..refine.regions import PatchProblem, PatchTopology, patch_topology, shrink_patch, split_patches
+from ..refine.retriangulate import signed_area
 from ..topology import build_topology, face_normals
 from .objects import (
     PlaneSide,

@@ -9,9 +9,9 @@ import numpy as np
 from ..config import RefineConfig, RunOptions
 from ..errors import PlanesSchemaError
 from ..io import as_mesh_arrays
-from ..pipeline import refine
 from ..planes import PlaneSet
-from ..regions import planar_face_labels
+from ..refine.pipeline import refine
+from ..refine.regions import planar_face_labels
 from ..topology import compact_vertices, face_normals
 from .completion import CorrectionState, correct_plane
 from .objects import PlaneSide

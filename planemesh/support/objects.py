@@ -18,8 +18,8 @@ from scipy.sparse.csgraph import connected_components
 
 from ..config import RefineConfig
 from ..planes import Plane
-from ..regions import PatchProblem, chain_cycles, planar_face_labels
-from ..retriangulate import auto_grid_spacing, signed_area, triangulate_polygon
+from ..refine.regions import PatchProblem, chain_cycles, planar_face_labels
+from ..refine.retriangulate import auto_grid_spacing, signed_area, triangulate_polygon
 from ..topology import build_topology, face_adjacency_pairs, face_normals, half_edges, orientation_conflict_mask
 from .types import SupportObject
 
@@ -111,7 +111,7 @@ def edge_ids(topo, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def triangulate_clear_of(xy, seg, poly, ids, avoid, *, spacing, margin, rounds: int = 6):
-    """:func:`~planemesh.retriangulate.triangulate_polygon`, with no chord between two known vertices
+    """:func:`~planemesh.refine.retriangulate.triangulate_polygon`, with no chord between two known vertices
     that is an edge in ``avoid``.
 
     ``ids`` maps the local ring vertices to mesh vertex ids (-1 new); ``avoid`` is a set of

@@ -13,7 +13,7 @@ from ..config import RefineConfig
 from ..errors import ConfigError, PlaneMeshError
 from ..io import StagedFolder, save_mesh
 from ..planes import PlaneSet
-from ..regions import planar_face_labels
+from ..refine.regions import planar_face_labels
 from ..topology import compact_vertices
 
 __all__ = [

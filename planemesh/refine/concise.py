@@ -39,10 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .native import collapse_kernel
-from .snapping import snap_crease_rows
-from .stitch import StitchedMesh
-from .topology import (
+from ..native import collapse_kernel
+from ..topology import (
     build_topology,
     expand_rows,
     face_normals,
@@ -53,6 +51,8 @@ from .topology import (
     triangle_normals,
     vertex_faces,
 )
+from .snapping import snap_crease_rows
+from .stitch import StitchedMesh
 from .trimetrics import corner_min_angles, dot, fan_deviation, min_angles, point_triangle_distance, segment_distance
 
 __all__ = ["ConciseOptions", "plane_membership", "concise_seams", "point_triangle_distance", "min_angles"]
@@ -270,7 +270,7 @@ def _geometry(v, faces, old, reg: _Region, uwx, absorbed, opts: ConciseOptions, 
     u -> w and u's other border neighbour x (-1 inside), whose new border edge w-x must pass within
     the distance too (the fan may cover u where a hole's corner is cut off).  The distance is the
     larger of that, u's distance to the new fan and the new faces'
-    (:func:`~planemesh.trimetrics.fan_deviation`).  The checks run cheapest first, each on the
+    (:func:`~planemesh.refine.trimetrics.fan_deviation`).  The checks run cheapest first, each on the
     candidates the ones before it leave."""
     u, w, x = uwx
     m = u.size

@@ -13,7 +13,7 @@ The rule, step by step:
    the spread around it are estimated separately; a loose region grows over mesh edges to vertices
    within ``max_drift_factor`` δ of that offset whose smoothed normal agrees with the plane
    (``normal_angle_deg``), and on it a smooth *drift* of the surface from the plane is fitted
-   (:mod:`planemesh.drift`: robust offsets on a coarse grid over the plane).  τ is the noise left
+   (:mod:`planemesh.refine.drift`: robust offsets on a coarse grid over the plane).  τ is the noise left
    around that surface: ``clip(3 * 1.4826 * MAD, δ, max_distance_factor * δ)`` of the region's
    residuals, unless ``max_distance`` is given.
 3. **Growth.**  A plane's region is the part of the loose region within τ of its surface, connected
@@ -41,15 +41,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .config import RefineConfig
-from .drift import PlaneSurfaces, fit_drift
-from .fitting import robust_sigma
-from .forkpool import fork_available, fork_map, state
-from .islands import absorb_islands
-from .planes import PlaneSet
-from .regions import pinch_vertices
-from .slabs import SlabIndex
-from .topology import (
+from ..config import RefineConfig
+from ..fitting import robust_sigma
+from ..planes import PlaneSet
+from ..topology import (
     MeshTopology,
     consistently_oriented,
     edge_components,
@@ -57,6 +52,11 @@ from .topology import (
     subgraph_components,
     vertex_normals,
 )
+from .drift import PlaneSurfaces, fit_drift
+from .forkpool import fork_available, fork_map, state
+from .islands import absorb_islands
+from .regions import pinch_vertices
+from .slabs import SlabIndex
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 

@@ -13,7 +13,7 @@ not depend on which corner or side of the rectangle comes first: the result
 moves rigidly with the mesh and scales with it.
 
 Every check that could make the replacement unsafe returns a
-:class:`~planemesh.regions.PatchProblem` instead of a result: loops whose
+:class:`~planemesh.refine.regions.PatchProblem` instead of a result: loops whose
 projection crosses itself (folds), coincident projected vertices, a constrained
 triangulation that fails or needs extra points, a wrong triangle count or area.
 """
@@ -27,12 +27,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..native import grid_keep_kernel
+from ..planes import Plane
+from ..topology import face_normals, half_edges
 from .grading import graded_points
-from .native import grid_keep_kernel
-from .planes import Plane
 from .polyline import loop_areas, loop_starts, simplify_open_boundary
 from .regions import PatchProblem, PatchTopology
-from .topology import face_normals, half_edges
 
 __all__ = [
     "PatchTriangulation",
@@ -450,7 +450,7 @@ def triangulate_polygon(
         More interior points, inserted after the grid (kept whatever their distance).
     grading : float
         > 0: the grid's cells near the loops are refined as a quadtree to ``local loop spacing +
-        grading * distance`` (:func:`~planemesh.grading.graded_points`): no fans of slivers from a
+        grading * distance`` (:func:`~planemesh.refine.grading.graded_points`): no fans of slivers from a
         dense boundary to a coarse grid.  0: the plain grid (the paper's).
     min_cell : float
         With ``grading``: no graded cell smaller than this.

@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .io import as_mesh_arrays
+from ..io import as_mesh_arrays
+from ..topology import compact_vertices
 from .regions import exact_face_labels, planar_face_labels
-from .topology import compact_vertices
 from .trimetrics import min_angles
 
 __all__ = ["PatchReport", "RefineResult"]
@@ -140,7 +140,7 @@ class RefineResult:
         ``input_mesh`` is what was passed to :func:`refine`.  Write it with
         :func:`planemesh.render.write_png`.
         """
-        from .render import plane_colors, render_meshes
+        from ..render import plane_colors, render_meshes
 
         vin, fin = as_mesh_arrays(input_mesh)
         lab_in = planar_face_labels(fin, self.input_vertex_plane)

@@ -15,10 +15,10 @@ import math
 
 import numpy as np
 
+from ..topology import build_topology, face_normals, gather_rows
 from .guards import corner_count, rows_differ, spoiled_faces
 from .islands import island_planes
 from .stitch import moved_positions
-from .topology import build_topology, face_normals, gather_rows
 
 __all__ = ["onto_planes", "snap_leftovers", "leftover_targets", "crease_targets", "crease_points", "snap_crease_rows"]
 
@@ -122,7 +122,7 @@ def leftover_targets(vertices, topology, assignment, planes, config):
 def crease_targets(vertices, topology, vertex_plane, planes, surfaces, min_angle_deg: float = 20.0):
     """Unassigned vertices between two or three planes (the crease where a wall meets the floor, a
     room's corner): the nearest point of the planes' common line (or point), where the vertex is
-    within each plane's tolerance of its surface (:class:`planemesh.drift.PlaneSurfaces`) and the
+    within each plane's tolerance of its surface (:class:`planemesh.refine.drift.PlaneSurfaces`) and the
     move no longer than the planes' drift there plus their tolerance.  Returns ``(ids, targets)``.
 
     Their neighbours went onto the planes; moving them onto the crease keeps the corner sharp
@@ -155,7 +155,7 @@ def crease_targets(vertices, topology, vertex_plane, planes, surfaces, min_angle
 def crease_points(points: np.ndarray, ks: np.ndarray, equations: np.ndarray, surfaces, min_angle_deg: float = 20.0):
     """The nearest point of the common line (two planes) or point (three) of each row's planes ``ks``
     (R, n), for the rows whose planes meet at ``min_angle_deg`` or more, whose point lies within each
-    plane's tolerance of its surface (:class:`planemesh.drift.PlaneSurfaces`), and whose move is no
+    plane's tolerance of its surface (:class:`planemesh.refine.drift.PlaneSurfaces`), and whose move is no
     longer than the planes' drift there plus their tolerance.  Returns ``(rows, targets)``."""
     n = ks.shape[1]
     normals, offsets = equations[ks, :3], equations[ks, 3]
@@ -182,7 +182,7 @@ def crease_points(points: np.ndarray, ks: np.ndarray, equations: np.ndarray, sur
 def snap_crease_rows(v, faces, member, frozen, eq, surfaces, scale: float, min_angle_deg: float = 20.0):
     """Move the vertices of plane A next to vertices of plane B onto the line A∩B (or the corner of three
     planes) where they lie within B's tolerance and no face of ``faces`` flips (the crisp creases of
-    :mod:`~planemesh.concise`); only the vertices of the lower-index plane of a pair move.  ``member``:
+    :mod:`~planemesh.refine.concise`); only the vertices of the lower-index plane of a pair move.  ``member``:
     the (N, 3) planes each vertex lies on (-1 padded); ``frozen`` vertices stay; ``v`` is changed in
     place.  Returns ``(ids that moved, how far each moved)``."""
     n = len(v)

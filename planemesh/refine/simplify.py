@@ -19,9 +19,9 @@ import time
 
 import numpy as np
 
-from .errors import ConfigError, MissingDependencyError
+from ..errors import ConfigError, MissingDependencyError
+from ..topology import build_topology, pinched_vertices, topology_summary
 from .result import RefineResult
-from .topology import build_topology, pinched_vertices, topology_summary
 
 log = logging.getLogger("planemesh")
 
@@ -50,7 +50,7 @@ def _pymeshlab():
     return pymeshlab
 
 
-def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool = False) -> RefineResult:
+def simplify_rest(result: RefineResult, ratio: float, *, keep_open_borders: bool = False) -> RefineResult:
     """Decimate the rest of a refined mesh to ``ratio`` of its faces, planes and seams locked.
 
     Parameters
@@ -59,7 +59,7 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
         From :func:`planemesh.refine`; not modified.
     ratio : float
         Fraction of the rest's faces to keep, in (0, 1]; 1 returns ``result`` unchanged.
-    preserve_boundary : bool
+    keep_open_borders : bool
         Keep the open borders of the rest (the scan's edge, holes) where they are.
 
     Returns
@@ -94,7 +94,7 @@ def simplify_rest(result: RefineResult, ratio: float, *, preserve_boundary: bool
             free = rest & ~pinned[cur.faces].any(axis=1)
             locked_rest = int(rest.sum()) - int(free.sum())
             # the last try keeps the open borders where they are (MeshLab then pinches nothing here)
-            keep = preserve_boundary or attempt == _ATTEMPTS
+            keep = keep_open_borders or attempt == _ATTEMPTS
             out, old = _decimate(cur, free, max(goal - locked_rest, 1), keep)
             if _same_shape(topology_summary(len(out.vertices), out.faces), before):
                 cur, pinned = out, pinned[old]
@@ -140,7 +140,7 @@ def _defects(faces: np.ndarray, n: int) -> np.ndarray:
     return bad
 
 
-def _decimate(result: RefineResult, sel: np.ndarray, target: int, preserve_boundary: bool):
+def _decimate(result: RefineResult, sel: np.ndarray, target: int, keep_open_borders: bool):
     """MeshLab's quadric edge collapse of the faces ``sel`` to ``target`` of them: (result, old ids)."""
     pml = _pymeshlab()
     v0 = np.ascontiguousarray(result.vertices, dtype=np.float64)
@@ -158,7 +158,7 @@ def _decimate(result: RefineResult, sel: np.ndarray, target: int, preserve_bound
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=target,
         selected=True,
-        preserveboundary=preserve_boundary,
+        preserveboundary=keep_open_borders,
         preservenormal=True,
         preservetopology=True,
         planarquadric=True,

@@ -1,10 +1,10 @@
 """The Mesh Layout Refinement pipeline: the only place that knows the order of stages.
 
-weld -> assign (:mod:`~planemesh.assign`) -> patches (:mod:`~planemesh.regions`) -> queue of patch
-jobs (:mod:`~planemesh.patch_queue`: topology, re-triangulation, shrinking, tiles) -> repair rounds
-(:mod:`~planemesh.guards`: flips, non-manifold edges) -> snapping (:mod:`~planemesh.snapping`:
-leftovers, creases, flaps) -> stitch (:mod:`~planemesh.stitch`) -> seams (:mod:`~planemesh.seams`)
--> :class:`~planemesh.result.RefineResult`.
+weld -> assign (:mod:`~planemesh.refine.assign`) -> patches (:mod:`~planemesh.refine.regions`) -> queue of patch
+jobs (:mod:`~planemesh.refine.patch_queue`: topology, re-triangulation, shrinking, tiles) -> repair rounds
+(:mod:`~planemesh.refine.guards`: flips, non-manifold edges) -> snapping (:mod:`~planemesh.refine.snapping`:
+leftovers, creases, flaps) -> stitch (:mod:`~planemesh.refine.stitch`) -> seams (:mod:`~planemesh.refine.seams`)
+-> :class:`~planemesh.refine.result.RefineResult`.
 
 Example
 -------
@@ -26,25 +26,25 @@ from collections import deque
 
 import numpy as np
 
-from ._alloc import big_job
+from .._alloc import big_job
+from ..config import RefineConfig, RunOptions
+from ..errors import PlanesSchemaError
+from ..io import as_mesh_arrays
+from ..limits import check_limit
+from ..planes import PlaneSet
+from ..progress import progress_bar
+from ..topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
 from .assign import Assignment, assign_vertices_to_planes
 from .concise import ConciseOptions, concise_seams
-from .config import RefineConfig, RunOptions
-from .errors import PlanesSchemaError
 from .flips import flip_to_delaunay
 from .forkpool import cores
 from .guards import EdgeGuard, FlipGuard, PatchTracker
-from .io import as_mesh_arrays
-from .limits import check_limit
 from .patch_queue import PatchJob, PatchRunner, RefinedPatch, default_workers
-from .planes import PlaneSet
-from .progress import progress_bar
 from .regions import exact_face_labels, planar_face_labels, plane_patches, shrink_patch, split_patches
 from .result import PatchReport, RefineResult, empty_result
 from .seams import attribute_source, merge_seams, regrade_planes
 from .snapping import leftover_targets, snap_leftovers
 from .stitch import StitchedMesh, stitch_patches
-from .topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
 
 __all__ = ["refine", "resolve_voxel_size"]
 

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from .native import douglas_peucker_kernel
+from ..native import douglas_peucker_kernel
 
 __all__ = ["loop_starts", "loop_areas", "simplify_open_boundary"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .topology import expand_rows, face_normals, group_reduce
+from ..topology import expand_rows, face_normals, group_reduce
 
 __all__ = ["min_angles", "corner_min_angles", "point_triangle_distance", "segment_distance", "fan_deviation", "dot"]
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .topology import build_topology
+from ..topology import build_topology
 
 __all__ = ["flip_to_delaunay"]
 

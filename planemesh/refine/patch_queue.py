@@ -17,7 +17,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import PatchError
+from ..errors import PatchError
+from ..topology import face_normals
 from .forkpool import capped_workers, cores, cost_batches, fork_available, open_pool, state
 from .regions import (
     PatchProblem,
@@ -30,7 +31,6 @@ from .regions import (
 )
 from .result import PatchReport
 from .retriangulate import PatchTriangulation, retriangulate_patch
-from .topology import face_normals
 
 __all__ = ["PatchJob", "Outcome", "StepResult", "RefinedPatch", "PatchRunner", "default_workers", "tiles"]
 
@@ -99,7 +99,7 @@ def tiles(vertices, topology, face_ids, plane, config, delta, size=None) -> list
     Tiles share their seam vertices, which every tile moves onto the same plane, so
     they stitch without cracks; a defect (pinch, fold) then costs one tile, not a whole
     floor, and each constrained triangulation stays small.  The seams are merged away after
-    stitching (:func:`planemesh.seams.merge_seams`).
+    stitching (:func:`planemesh.refine.seams.merge_seams`).
     """
     if size is None:
         size = config.tile_size if config.tile_size is not None else config.tile_size_factor * delta

@@ -10,9 +10,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..planes import PlaneSet
+from ..topology import build_topology
 from .forkpool import fork_available, fork_map, state
 from .guards import EdgeGuard, PatchTracker
-from .planes import PlaneSet
 from .regions import (
     PatchProblem,
     drop_minor_fans,
@@ -25,7 +26,6 @@ from .regions import (
 )
 from .retriangulate import MIN_CELL, retriangulate_patch
 from .stitch import StitchedMesh, stitch_patches
-from .topology import build_topology
 
 __all__ = ["merge_seams", "regrade_planes", "attribute_source"]
 
@@ -192,7 +192,7 @@ def regrade_planes(
     stitched: StitchedMesh, attr: np.ndarray, planes: PlaneSet, delta: float, spacing, *, margin, rate, workers=1
 ):
     """Re-triangulate each component of new faces on one plane from its boundary loops with a fresh
-    grid of its plane's ``spacing[k]`` and graded points (:mod:`planemesh.grading`): run after the
+    grid of its plane's ``spacing[k]`` and graded points (:mod:`planemesh.refine.grading`): run after the
     seam thinning, whose collapses leave the grid of the first triangulation next to much sparser
     borders.  Boundary vertices stay; a component whose loops do not make a valid polygon keeps its
     faces (where it pinches or folds: the faces around that vertex).  ``workers``: forked processes.

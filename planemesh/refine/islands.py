@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .topology import face_normals, subgraph_components
+from ..topology import face_normals, subgraph_components
 
 __all__ = ["island_planes", "absorb_islands"]
 
@@ -19,7 +19,7 @@ def absorb_islands(vertices, topology, label, surfaces, config):
 
 def island_planes(vertices, topology, label, surfaces, config, *, open_border: bool = False, reach: float = 2.0):
     """Small unassigned islands bordered by one plane only, within ``reach`` times its tolerance of
-    its surface (:class:`planemesh.drift.PlaneSurfaces`): ``(vertex ids, plane of each)``.  Small: at most ``config.max_island_vertices`` vertices, or
+    its surface (:class:`planemesh.refine.drift.PlaneSurfaces`): ``(vertex ids, plane of each)``.  Small: at most ``config.max_island_vertices`` vertices, or
     an area of at most ``config.max_island_area_factor`` times the plane's tolerance squared.
 
     ``open_border=False``: the islands enclosed by their plane (none of their vertices on an open

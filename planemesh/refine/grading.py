@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .native import graded_points_kernel
+from ..native import graded_points_kernel
 
 __all__ = ["graded_points"]
 
@@ -34,7 +34,7 @@ def graded_points(
     rate: float,
     min_cell: float = 0.0,
 ) -> np.ndarray:
-    """Grid points of ``rect`` (4 corners, as :func:`~planemesh.retriangulate.grid_in_rectangle`)
+    """Grid points of ``rect`` (4 corners, as :func:`~planemesh.refine.retriangulate.grid_in_rectangle`)
     inside ``poly``, with the cells near the loops ``seg`` of ``xy`` refined (``rate`` > 0, see the
     module) but never below ``min_cell``; a point is kept when it lies at least ``margin`` times its
     cell's size from every loop."""

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .native import corner_counts_kernel, select_faces_kernel
+from ..native import corner_counts_kernel, select_faces_kernel
+from ..topology import face_normals, half_edges
 from .stitch import spliced_faces
-from .topology import face_normals, half_edges
 
 __all__ = [
     "PatchTracker",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from .topology import edge_components
+from ..topology import edge_components
 
 __all__ = ["SlabIndex"]
 

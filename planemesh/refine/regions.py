@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .native import patch_counts_kernel, region_pinches_kernel
-from .topology import MeshTopology, edge_components, face_components, orientation_conflict_mask
+from ..native import patch_counts_kernel, region_pinches_kernel
+from ..topology import MeshTopology, edge_components, face_components, orientation_conflict_mask
 
 __all__ = [
     "PatchTopology",

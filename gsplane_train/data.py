@@ -100,7 +100,8 @@ class Dataset:
             img = np.repeat(img[..., None], 3, axis=2)
         img = img[..., :3]
         if img.dtype != np.uint8:
-            img = (img.astype(np.float64) * (255.0 / max(float(img.max()), 1.0))).astype(np.uint8)
+            # rounded, not truncated: a float image of k/255 values times 255 is k plus or minus an ulp
+            img = np.rint(img.astype(np.float64) * (255.0 / max(float(img.max()), 1.0))).astype(np.uint8)
         check_size(v, img.shape, v.image_path)
         return img
 

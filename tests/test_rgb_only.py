@@ -92,6 +92,65 @@ def test_a_scaled_copy_gives_the_same_planes(rgb_only):
     assert np.array_equal(a.lift.point_labels, b.lift.point_labels)
 
 
+def _ulps(x: np.ndarray, rng, n: int = 4) -> np.ndarray:
+    """``x`` with every value moved by up to ``n`` ulps (what another CPU's BLAS or SIMD width gives)."""
+    return x + rng.integers(-n, n + 1, x.shape) * np.spacing(x)
+
+
+def _same_planes(a, b):
+    assert len(a.lift.planes) == len(b.lift.planes) >= 4
+    for p, q in zip(a.lift.planes, b.lift.planes):
+        assert float(p.normal @ q.normal) > 1 - 1e-9 and abs(p.offset - q.offset) < 1e-9 * (1 + abs(p.offset))
+        assert len(p.points) == len(q.points)
+    assert np.array_equal(a.lift.point_labels, b.lift.point_labels)
+
+
+def test_points_and_poses_a_few_ulps_off_give_the_same_planes(rgb_only):
+    """Every decision of the priors and the lifting (segment borders, proposals, masks, the graph, Leiden,
+    RANSAC) is the same when the model's points and poses differ in their last bits."""
+    ds = load_dataset(rgb_only)
+    rng = np.random.default_rng(11)
+    moved = replace(ds, views=[replace(v, R=_ulps(v.R, rng), t=_ulps(v.t, rng)) for v in ds.views])
+    moved = replace(moved, points=_ulps(ds.points, rng))
+    assert not np.array_equal(moved.points, ds.points)
+    fast = StereoConfig(n_depths=32)
+    _same_planes(compute_priors(ds, stereo=fast), compute_priors(moved, stereo=fast))
+
+
+def test_a_float_image_a_few_ulps_off_reads_as_the_same_pixels(rgb_only, monkeypatch):
+    """A float image of k/255 levels (as a float TIFF or an array holds it) goes to the same 8-bit pixels
+    however its last bits fall (truncation would turn k - 1 ulp into k - 1)."""
+    import gsplane_train.data as data
+
+    ds = load_dataset(rgb_only)
+    ref = ds.image(0)
+    rng = np.random.default_rng(2)
+    levels = ref.astype(np.float64) / 255.0
+    for off in (_ulps(levels, rng), levels - np.spacing(levels), levels + np.spacing(levels)):
+        monkeypatch.setattr(data, "read_image", lambda path, off=off: off)
+        np.testing.assert_array_equal(ds.image(0), ref)
+
+
+def test_segments_of_a_normal_map_a_few_ulps_off_are_the_same():
+    """The graph-based segmentation sorts and thresholds its edge weights: a normal map whose values moved
+    by a few ulps (a plane fit on another CPU) gives the same segments."""
+    from gsplane_train.segments import segment_labels
+
+    rng = np.random.default_rng(5)
+    h, w = 60, 80
+    # piecewise-constant normals, as per-segment plane fits give them: many edges of exactly equal weight,
+    # whose order a last-bit difference decides
+    n = np.zeros((h, w, 3))
+    for y, x in rng.integers(0, [h, w], size=(12, 2)):
+        d = rng.normal(size=3)
+        n[y:, x:] = d / np.linalg.norm(d)
+    img = (n + 1.0) * 127.5
+    ref = segment_labels(img, 200.0)
+    assert len(np.unique(ref)) > 3
+    for _ in range(5):
+        np.testing.assert_array_equal(segment_labels(_ulps(img, rng, 8), 200.0), ref)
+
+
 def test_scene_relative_defaults_resolve_to_the_old_metric_values_at_two_metres():
     p = PriorsConfig().at_scale(2.0)
     assert p.offset_tol == pytest.approx(0.02) and p.depth_noise == pytest.approx(0.002)

@@ -197,7 +197,6 @@ def cooccurrence_graph(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sparse co-occurrence graph: ``edges [E, 2]`` (i < j) and ``weights [E]`` (views in the same instance)."""
     cfg = config or LiftConfig()
-    rng = np.random.default_rng(cfg.seed)
     n = len(points)
     active = np.flatnonzero((labels >= 0).any(axis=1))
     cand = []
@@ -215,9 +214,10 @@ def cooccurrence_graph(
         inst = col[order]
         starts = np.flatnonzero(np.r_[True, inst[1:] != inst[:-1]])
         ends = np.r_[starts[1:], len(order)]
-        for _ in range(cfg.pairs_per_view):
-            # shuffle inside each instance, pair each member with the next one (a ring)
-            key = inst + rng.random(len(order))
+        for r in range(cfg.pairs_per_view):
+            # shuffle inside each instance, pair each member with the next one (a ring); each point's key
+            # hashes its own id, view and round, so a point more or less reorders only its own instance's ring
+            key = inst + point_keys(order, cfg.seed, v, r)
             perm = order[np.argsort(key, kind="stable")]
             nxt = np.arange(1, len(order) + 1)
             nxt[ends - 1] = starts  # wrap around inside the instance
@@ -232,6 +232,19 @@ def cooccurrence_graph(
     agree, disagree = _pair_weights(labels, e)
     keep = (agree > 0) & (agree >= disagree)
     return e[keep], agree[keep]
+
+
+def point_keys(ids: np.ndarray, *streams: int) -> np.ndarray:
+    """``[N]`` floats in [0, 1): a fixed pseudo-random value per point id and stream (splitmix64 of both), the
+    same whatever other points there are."""
+    with np.errstate(over="ignore"):
+        z = np.asarray(ids, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+        for s in streams:
+            z = z ^ (np.uint64(s & 0xFFFFFFFF) * np.uint64(0xD1B54A32D192ED03) + np.uint64(0x8CB92BA72F3D8DD7))
+            z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+            z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+            z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) * 2.0**-53
 
 
 def _leiden(n: int, edges: np.ndarray, weights: np.ndarray, resolution: float, seed: int) -> np.ndarray:
@@ -351,17 +364,16 @@ def lift_from_labels(
             np.min(np.linalg.norm(pts[:, None, :] - centres[None, :: max(1, len(views) // 20)], axis=2), axis=1)
         )
         thr = max(RANSAC_FLOOR_FRACTION * scene_depth(pts, views), 0.01 * float(dist))
-    rng_seed = cfg.seed
     cand = []  # (equation, member point ids)
     ids_all, counts = np.unique(comm[comm >= 0], return_counts=True)
     for c in ids_all[counts >= cfg.min_points]:
         rest = np.flatnonzero(comm == c)
         size = len(rest)
-        for _ in range(3):
+        for attempt in range(3):
             if len(rest) < max(cfg.min_points, 0.2 * size):
                 break
-            eq, inl = fit_plane_ransac(pts[rest], thr, seed=rng_seed)
-            rng_seed += 1
+            # seeded by the community's own first point: another community's split does not move this fit
+            eq, inl = fit_plane_ransac(pts[rest], thr, seed=[cfg.seed, int(rest[0]), attempt])
             if inl.sum() < max(cfg.min_points, 0.2 * size):
                 break
             cand.append([eq, rest[inl]])

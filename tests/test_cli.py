@@ -55,7 +55,8 @@ def test_options_reach_the_library(tmp_path, inputs):
     a, b = tmp_path / "a.ply", tmp_path / "b.ply"
     assert main(["refine", str(mesh), str(planes), "-o", str(a), "-q", "--grid-spacing", "0"]) == 0
     assert (
-        main(["refine", str(mesh), str(planes), "-o", str(b), "-q", "--grid-spacing", "0.08", "--voxel-size", "0.04"]) == 0
+        main(["refine", str(mesh), str(planes), "-o", str(b), "-q", "--grid-spacing", "0.08", "--voxel-size", "0.04"])
+        == 0
     )
     assert len(load_mesh(a).vertices) < len(load_mesh(b).vertices)
 
@@ -73,7 +74,16 @@ def test_seam_and_crease_options_reach_the_library(tmp_path, inputs, monkeypatch
     monkeypatch.setattr(planemesh, "refine", spy)
     mesh, planes = inputs
     assert main(["refine", str(mesh), str(planes), "-o", str(tmp_path / "a.ply"), "-q"]) == 0
-    argv = ["refine", str(mesh), str(planes), "-o", str(tmp_path / "b.ply"), "-q", "--no-merge-seams", "--no-snap-creases"]
+    argv = [
+        "refine",
+        str(mesh),
+        str(planes),
+        "-o",
+        str(tmp_path / "b.ply"),
+        "-q",
+        "--no-merge-seams",
+        "--no-snap-creases",
+    ]
     assert main(argv + ["--no-snap-flaps", "--no-concise-seams"]) == 0
     fields = ("merge_seams", "snap_creases", "snap_flaps", "concise_seams")
     assert [getattr(seen[0], k) for k in fields] == [True] * 4

@@ -265,3 +265,59 @@ def test_islands_are_small_by_area_on_a_dense_mesh():
     assert np.all(_assign(v, f, planes, 0.001, off).vertex_plane[bump] == -1)
     v, f, planes, bump = _sheet_with_bump(0.02)
     assert np.all(_assign(v, f, planes, 0.001, config).vertex_plane[bump] == -1)
+
+
+def _twin_groups_all_pairs(vertices, eq, tol, seeds, angle_deg, samples=256):
+    """The twin relation measured on every pair (the reference of twins.twin_groups)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    k = len(eq)
+    pick = {p: vertices[s[np.linspace(0, len(s) - 1, samples).astype(np.int64)]] for p, s in enumerate(seeds) if len(s)}
+    a, b = [], []
+    for i in pick:
+        for j in pick:
+            if j <= i or abs(eq[i, :3] @ eq[j, :3]) < np.cos(np.radians(angle_deg)):
+                continue
+            h = lambda pts, q: np.median(pts @ eq[q, :3] + eq[q, 3])  # noqa: E731
+            lim = min(tol[i], tol[j])
+            if abs(h(pick[i], j) - h(pick[j], j)) <= lim and abs(h(pick[j], i) - h(pick[i], i)) <= lim:
+                a.append(i)
+                b.append(j)
+    return connected_components(coo_matrix((np.ones(len(a)), (a, b)), shape=(k, k)), directed=False)[1]
+
+
+def test_twin_groups_are_those_of_every_pair_measured():
+    """twin_groups measures only pairs not yet joined, nearest offsets first: the same groups as measuring
+    every pair, on stacks of near-coincident planes (some flipped, some tilted, some unseeded) over a noisy
+    floor and a wall."""
+    from planemesh.refine.drift import PlaneSurfaces
+    from planemesh.refine.twins import twin_groups
+
+    rng = np.random.default_rng(8)
+    floor = np.c_[rng.random((3000, 2)) * 4, rng.normal(0, 0.004, 3000)]
+    wall = np.c_[rng.normal(0, 0.004, 2000), rng.random((2000, 2)) * 3]
+    v = np.r_[floor, wall]
+    for trial in range(4):
+        k = 60
+        eq, seeds = [], []
+        for _ in range(k):
+            on_floor = rng.random() < 0.7
+            tilt = rng.normal(0, 0.02 if trial % 2 else 0.005, 3)
+            n = (np.array([0.0, 0, 1]) if on_floor else np.array([1.0, 0, 0])) + tilt
+            n /= np.linalg.norm(n)
+            d = -rng.normal(0, 0.01 * (1 + trial))
+            sign = -1.0 if rng.random() < 0.2 else 1.0
+            eq.append(sign * np.r_[n, d])
+            base = np.arange(3000) if on_floor else 3000 + np.arange(2000)
+            near = base[np.abs(v[base] @ n + d) < 0.02]
+            seeds.append(near[rng.random(near.size) < 0.5] if rng.random() < 0.9 else np.zeros(0, dtype=np.int64))
+        eq = np.array(eq)
+        tol = rng.uniform(0.005, 0.02, k)
+        surfaces = PlaneSurfaces(eq, tol, [None] * k)
+        got = twin_groups(v, surfaces, seeds, 2.0)
+        ref = _twin_groups_all_pairs(v, eq, tol, seeds, 2.0)
+        # the same partition (labels may be numbered differently)
+        assert len(np.unique(got)) == len(np.unique(ref)) < k
+        pairs = {(int(g), int(r)) for g, r in zip(got, ref)}
+        assert len(pairs) == len(np.unique(got))

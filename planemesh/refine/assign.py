@@ -47,7 +47,6 @@ from ..planes import PlaneSet
 from ..topology import (
     MeshTopology,
     consistently_oriented,
-    edge_components,
     gather_rows,
     subgraph_components,
     vertex_normals,
@@ -57,6 +56,7 @@ from .forkpool import fork_available, fork_map, state
 from .islands import absorb_islands
 from .regions import pinch_vertices
 from .slabs import SlabIndex
+from .twins import twin_groups
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
@@ -358,7 +358,7 @@ def assign_vertices_to_planes(
     for k, (s, *_rest) in enumerate(found):
         seed_mask[s] = True
         label[s[label[s] < 0]] = k
-    twins = _twin_groups(vertices, surfaces, [f[0] for f in found], config.twin_angle_deg)
+    twins = twin_groups(vertices, surfaces, [f[0] for f in found], config.twin_angle_deg)
     if config.grow:
         label = _grow(w, label, found, twins, planes)
         label = _join_ring(vertices, topology, label, surfaces, blocked)
@@ -443,6 +443,7 @@ def _resolve_twins(w: _Work, reached, twins, found, planes, seed_label):
     out = list(reached)
     moved = np.zeros(len(w.vertices), dtype=bool)
     eq = planes.as_array()
+    seeds_of = None
     for g in np.unique(twins).tolist():
         members = np.flatnonzero(twins == g)
         if members.size < 2:
@@ -454,7 +455,9 @@ def _resolve_twins(w: _Work, reached, twins, found, planes, seed_label):
                 ids_m, r_m = out[m]
                 agree = (w.normals[ids_m] @ eq[m, :3]) > 0
                 out[m] = (ids_m[agree], r_m[agree])
-                seeds_m = np.flatnonzero(seed_label == m)
+                if seeds_of is None:
+                    seeds_of = _ids_by_label(seed_label, len(eq))
+                seeds_m = seeds_of[m]
                 moved[seeds_m[(w.normals[seeds_m] @ eq[m, :3]) <= 0]] = True  # its seeds facing away
             classes = [members[side > 0], members[side < 0]]
         else:
@@ -466,23 +469,32 @@ def _resolve_twins(w: _Work, reached, twins, found, planes, seed_label):
 
 
 def _whole_parts(w: _Work, out, moved, members, seed_label) -> None:
-    """Every connected part of what ``members`` reached goes to the member with most seeds in it (in place)."""
+    """Every connected part of what ``members`` reached goes to the member with most seeds in it (in place;
+    linear in what they reached, however many members)."""
     ids = np.unique(np.concatenate([out[m][0] for m in members.tolist()]))
     if ids.size == 0:
         return
     cid, comp, n_comp = subgraph_components(w.topology, ids)
-    score = np.zeros((n_comp, members.size))
-    for j, m in enumerate(members.tolist()):
-        score[:, j] = np.bincount(comp[seed_label[cid] == m], minlength=n_comp)
-    owner = members[np.argmax(score, axis=1)][comp]  # ties: the first member
-    lost = np.isin(seed_label[cid], members) & (seed_label[cid] != owner)
+    pos = np.full(int(max(members.max(), seed_label.max(), 0)) + 1, -1, dtype=np.int64)
+    pos[members] = np.arange(members.size)
+    sl = seed_label[cid]
+    j = np.where(sl >= 0, pos[np.maximum(sl, 0)], -1)
+    score = np.bincount(comp[j >= 0] * members.size + j[j >= 0], minlength=n_comp * members.size)
+    owner = members[np.argmax(score.reshape(n_comp, members.size), axis=1)][comp]  # ties: the first member
+    lost = (j >= 0) & (sl != owner)
     moved[cid[lost]] = True
-    parts = [(out[m][0], out[m][1], owner[np.searchsorted(cid, out[m][0])]) for m in members.tolist()]
-    for m in members.tolist():
-        ids_new = np.concatenate([ids_o[own == m] for ids_o, _, own in parts])
-        r_new = np.concatenate([r_o[own == m] for _, r_o, own in parts])
-        u, first = np.unique(ids_new, return_index=True)
-        out[m] = (u, r_new[first])
+    # each member's new set: the vertices it owns among everything the members reached, each with the
+    # residual of its first occurrence in member order
+    all_ids = np.concatenate([out[m][0] for m in members.tolist()])
+    all_r = np.concatenate([out[m][1] for m in members.tolist()])
+    all_own = owner[np.searchsorted(cid, all_ids)]
+    order = np.lexsort((np.arange(all_ids.size), all_ids, all_own))
+    ids_s, r_s, own_s = all_ids[order], all_r[order], all_own[order]
+    first = np.r_[True, (ids_s[1:] != ids_s[:-1]) | (own_s[1:] != own_s[:-1])]
+    ids_s, r_s, own_s = ids_s[first], r_s[first], own_s[first]
+    bounds = np.searchsorted(own_s, np.stack([members, members + 1]))
+    for m, lo, hi in zip(members.tolist(), bounds[0].tolist(), bounds[1].tolist()):
+        out[m] = (ids_s[lo:hi], r_s[lo:hi])
 
 
 def _join_ring(vertices, topology, label, surfaces: PlaneSurfaces, blocked, reach: float = 0.5):
@@ -507,37 +519,6 @@ def _join_ring(vertices, topology, label, surfaces: PlaneSurfaces, blocked, reac
     out = label.copy()
     out[free[row[first]]] = k[first]
     return out
-
-
-def _twin_groups(vertices, surfaces: PlaneSurfaces, seeds, angle_deg: float, samples: int = 256) -> np.ndarray:
-    """(K,) group of each plane: planes that are the same surface within their tolerances share a
-    group (normals within ``angle_deg`` either way round, and each one's seeds at the same height over
-    the other's plane as that plane's own seeds, within the smaller tolerance); the rest are alone."""
-    eq, tol = surfaces.equations, surfaces.tolerance
-    k = len(eq)
-    group = np.arange(k)
-    seeded = np.flatnonzero([len(s) > 0 for s in seeds])
-    if seeded.size < 2:
-        return group
-    cos = np.abs(eq[seeded, :3] @ eq[seeded, :3].T)
-    ii, jj = np.nonzero(np.triu(cos >= math.cos(math.radians(angle_deg)), 1))
-    if ii.size == 0:
-        return group
-    pick = {int(p): vertices[seeds[p][np.linspace(0, len(seeds[p]) - 1, samples).astype(np.int64)]] for p in seeded}
-
-    def height(pts, j):  # median signed distance of points to plane j
-        return float(np.median(pts @ eq[j, :3] + eq[j, 3]))
-
-    same = np.zeros(ii.size, dtype=bool)
-    for t, (i, j) in enumerate(zip(seeded[ii].tolist(), seeded[jj].tolist())):
-        lim = min(tol[i], tol[j])
-        same[t] = (
-            abs(height(pick[i], j) - height(pick[j], j)) <= lim and abs(height(pick[j], i) - height(pick[i], i)) <= lim
-        )
-    if not same.any():
-        return group
-    a, b = seeded[ii][same], seeded[jj][same]
-    return edge_components(k, a, b)[1]
 
 
 def _open_regions(topology, label):

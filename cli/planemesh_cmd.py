@@ -567,8 +567,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.version:
         import planemesh
+        from planemesh.native import kernels_status
 
-        print(f"planemesh {planemesh.__version__}")
+        print(f"planemesh {planemesh.__version__}; {kernels_status()}")
         return EXIT_OK
     if args.command is None:
         parser.print_help(sys.stderr)

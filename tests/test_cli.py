@@ -307,3 +307,15 @@ def test_simplify_rest_option(tmp_path, inputs, capsys):
         "--keep-open-borders",
         tmp_path,
     )
+
+
+def test_version_says_whether_the_compiled_kernels_are_in_use(capsys, monkeypatch):
+    import planemesh.native as native
+
+    assert main(["--version"]) == 0
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("planemesh ") and "compiled kernels:" in line
+    assert ("in use" in line) == native.kernels_available()
+    monkeypatch.setenv("PLANEMESH_NATIVE", "0")
+    assert main(["--version"]) == 0
+    assert "numpy path" in capsys.readouterr().out

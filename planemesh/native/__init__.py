@@ -50,9 +50,9 @@ log = logging.getLogger(__name__)
 
 try:
     from . import _kernels
-except ImportError as exc:  # an install without the compiled part
+except ImportError:  # an install without the compiled part
     _kernels = None
-    _IMPORT_ERROR = str(exc)
+    _IMPORT_ERROR = "the extension planemesh.native._kernels is not in this install"
 else:
     _IMPORT_ERROR = ""
 _WARNED = False
@@ -86,8 +86,8 @@ def _entry(name: str):
         if not _WARNED:
             _WARNED = True
             log.warning(
-                "planemesh: compiled kernels not installed (%s); running the numpy path, several times slower "
-                "on large meshes (reinstall with a C compiler present: pip install --force-reinstall gsplane)",
+                "compiled kernels not installed (%s): running the numpy path, several times slower on large "
+                "meshes; reinstall with a C compiler present (pip install --force-reinstall gsplane)",
                 _IMPORT_ERROR,
             )
         return None

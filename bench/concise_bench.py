@@ -1,9 +1,9 @@
-"""Seam thinning and a light whole mesh: refine, ``--no-concise-seams`` and ``--simplify-rest`` against the peers.
+"""Concise seams and a light whole mesh: refine, ``--no-concise-seams`` and ``--simplify-rest`` against the peers.
 
     python bench/concise_bench.py [--scenes small:0] [--ratios 0.3,0.15] [--real kinect_table_mug.ply] [--grid-grading R]
 
 For each generated room (and each shipped real scan named) planes are detected once, then
-planemesh refine runs without seam thinning (``--no-concise-seams``), as it ships (thinned, graded), and with the
+planemesh refine runs without concise seams (``--no-concise-seams``), as it ships (concise seams, graded), and with the
 quadric decimation of the rest at each ratio; fast_simplification and pymeshlab's quadric edge collapse run
 alone to the vertex count of the lightest planemesh result (within 2%).  Every row: vertices (and
 % of the input's), planar vertices (% of the input's vertices and of its planar ones), F-score at 2 cm against the GT mesh (the input itself for a

@@ -2,7 +2,7 @@
 
     python bench/plane_share.py PLANES.json INPUT.ply [MESH.ply ...] [--within 0.01]
 
-The issue-17 measure on the Kinect table: per mesh, the vertices within ``--within`` (1 cm) of the first
+The measure of a light mesh near a supportive plane (the Kinect table): per mesh, the vertices within ``--within`` (1 cm) of the first
 supportive plane's equation (the first plane when none is marked) as a share of the first mesh's vertex
 count, how many of them lie 5-10 mm off, and the RMS distance to the plane over the faces whose three
 vertices are within ``--within``, weighted by area (exact for each triangle: the mean of a linear function's

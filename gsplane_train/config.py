@@ -17,15 +17,24 @@ __all__ = ["Schedule", "TrainConfig", "PRESETS", "PRESET_NOTES", "CPU_SMALL_SCHE
 class Schedule:
     """Iteration schedule (the paper's for 30k iterations; :meth:`scaled` for other lengths).
 
-    Attributes:
-        iterations: total iterations.
-        densify_from: first densification step.
-        densify_until: last densification step.
-        densify_every: densify every this many iterations.
-        reset_every: opacity reset period (within the densification range).
-        dgr_window: DGR phase length before each densification step (paper: 50 of every 100).
-        dgr_late_at: start of the late DGR phase (paper: 20k).
-        dgr_late_window: its length (paper: 100).
+    Attributes
+    ----------
+    iterations
+        total iterations.
+    densify_from
+        first densification step.
+    densify_until
+        last densification step.
+    densify_every
+        densify every this many iterations.
+    reset_every
+        opacity reset period (within the densification range).
+    dgr_window
+        DGR phase length before each densification step (paper: 50 of every 100).
+    dgr_late_at
+        start of the late DGR phase (paper: 20k).
+    dgr_late_window
+        its length (paper: 100).
     """
 
     iterations: int = 30_000
@@ -74,26 +83,44 @@ CPU_SMALL_SCHEDULE = Schedule(1300, 100, 850, 50, 500, 25, 950, 50)
 class TrainConfig:
     """Training options.
 
-    Attributes:
-        schedule: iterations, densification and DGR schedule (``iterations`` reads it).
-        max_width: images are downscaled to at most this width (0 = full resolution).
-        lr_xyz: initial learning rate of free centres, times the scene extent (decays to 1% at the end).
-        lr_basis: basis points' learning rate relative to the centres' (the paper: lower).
-        lr_scale, lr_quat, lr_opacity, lr_color: as 3DGS.
-        lambda_dssim: weight of D-SSIM.
-        depth_weight: weight of the depth L1 when depth maps exist (0 = photometric only).
-        planar: use the structured planar representation (False: every Gaussian free; the ablation).
-        dgr: run the Dynamic Gaussian Re-classifier.
-        grad_threshold: densification gradient threshold.
-        max_gaussians: densification cap.
-        test_every: every n-th view is held out (0 = train on all).
-        background: colour behind the Gaussians in training and evaluation: ``"mean"`` (the training
-            images' mean colour: a held-out view sees parts no training view saw, and black there costs
-            several dB on real captures), ``"black"`` or ``"white"`` (3DGS's two).
-        checkpoint_every: save a checkpoint every n iterations (0 = only at the end).
-        backend: renderer, ``"torch"`` or ``"gsplat"``.
-        device: torch device.
-        seed: random seed.
+    Attributes
+    ----------
+    schedule
+        iterations, densification and DGR schedule (``iterations`` reads it).
+    max_width
+        images are downscaled to at most this width (0 = full resolution).
+    lr_xyz
+        initial learning rate of free centres, times the scene extent (decays to 1% at the end).
+    lr_basis
+        basis points' learning rate relative to the centres' (the paper: lower).
+    lr_scale, lr_quat, lr_opacity, lr_color
+        as 3DGS.
+    lambda_dssim
+        weight of D-SSIM.
+    depth_weight
+        weight of the depth L1 when depth maps exist (0 = photometric only).
+    planar
+        use the structured planar representation (False: every Gaussian free; the ablation).
+    dgr
+        run the Dynamic Gaussian Re-classifier.
+    grad_threshold
+        densification gradient threshold.
+    max_gaussians
+        densification cap.
+    test_every
+        every n-th view is held out (0 = train on all).
+    background
+        colour behind the Gaussians in training and evaluation: ``"mean"`` (the training
+        images' mean colour: a held-out view sees parts no training view saw, and black there costs
+        several dB on real captures), ``"black"`` or ``"white"`` (3DGS's two).
+    checkpoint_every
+        save a checkpoint every n iterations (0 = only at the end).
+    backend
+        renderer, ``"torch"`` or ``"gsplat"``.
+    device
+        torch device.
+    seed
+        random seed.
     """
 
     schedule: Schedule = CPU_SMALL_SCHEDULE

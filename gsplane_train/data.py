@@ -69,14 +69,22 @@ class View(Posed):
 class Dataset:
     """A posed-image dataset and its sparse points.
 
-    Attributes:
-        root: the dataset folder.
-        views: the posed images, in file order.
-        points: ``[N, 3]`` float64 sparse 3D points (world frame).
-        colors: ``[N, 3]`` uint8 point colours (grey when unknown).
-        source: ``"colmap-text"``, ``"colmap-binary"``, ``"transforms"``.
-        depth_scale: PNG depth units per metre.
-        notes: what the reader had to make up (triangulated points, rescaled intrinsics, ...).
+    Attributes
+    ----------
+    root
+        the dataset folder.
+    views
+        the posed images, in file order.
+    points
+        ``[N, 3]`` float64 sparse 3D points (world frame).
+    colors
+        ``[N, 3]`` uint8 point colours (grey when unknown).
+    source
+        ``"colmap-text"``, ``"colmap-binary"``, ``"transforms"``.
+    depth_scale
+        PNG depth units per metre.
+    notes
+        what the reader had to make up (triangulated points, rescaled intrinsics, ...).
     """
 
     root: Path

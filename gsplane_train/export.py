@@ -59,7 +59,7 @@ def extract_mesh(
     resolution needs every voxel of the band projected into the images.)  A pixel is fused where its
     alpha exceeds ``min_alpha``: a cpu-small model leaves 15% of a room's pixels below 0.5 (walls the
     background colour half explains), and 0.3 fuses most of them without the silhouettes' mixed depths
-    (tiny_0, refined F@5cm: RGB-only 0.836 -> 0.861, with depth maps 0.907 -> 0.917; BENCHMARKS.md).
+    (BENCHMARKS.md, *Training*: the extraction sweep).
     Returns ``vertices [V, 3]``, ``faces [F, 3]``.
     """
     o3d = _open3d()

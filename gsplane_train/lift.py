@@ -64,33 +64,50 @@ _SCENE_LENGTHS = {"occlusion_tol": (OCCLUSION_FRACTION, 1), "min_area": (AREA_FR
 class LiftConfig:
     """Options of the lifting.
 
-    Attributes:
-        knn: spatial neighbours per point in the candidate graph.
-        pairs_per_view: random same-instance partners per point and view in the candidate graph.
-        occlusion_tol: how far a point may lie off the view's depth map and still count as seen, in
-            scene units; None: 1.5% of the scene depth (:func:`data.scene_depth`; 3 cm at 2 m).
-        occlusion_rel: plus this fraction of its depth.
-        kmeans_gap: without depth, K-means(2) on depths drops the far cluster only when the gap
-            between the clusters exceeds this fraction of the near cluster's median depth.
-        resolution: Leiden modularity resolution.
-        ransac_threshold: inlier distance (scene units) of the per-community RANSAC; 0 = 1% of the
-            median camera-to-point distance, at least 0.5% of the scene depth (1 cm at 2 m).
-        merge_angle_deg: planes closer than this in normal are merge candidates.
-        absorb_angle_deg: a plane closer than this in normal to one with more points goes into it when its
-            own points lie on that plane (median within the RANSAC threshold, 90% within twice it): a
-            narrow strip of points (a pillar, the edge of a facade) fits a normal several degrees off.
-        min_points: smallest plane kept, in member points.
-        min_area: smallest plane kept, by its members' convex hull, in square scene units; None:
-            1/80 of the squared scene depth (0.05 m² at 2 m).
-        min_stereo_views: with points back-projected from stereo depth (``point_origin``), a plane
-            whose members are under ``min_sfm_fraction`` dataset (SfM) points must have its stereo
-            points from at least this many views (inverse Simpson count of the views they come from):
-            a wrong segment plane of one or two views (a textureless ceiling) is no plane.
-        min_sfm_fraction: see ``min_stereo_views``.
-        max_bowl_ratio: with ``point_origin``, a plane whose SfM members a quadric height field fits
-            this many times better (RMS) than the plane is a curved surface (a ball, a cylinder), and
-            goes: stereo normals are piecewise planar per image segment, so the masks cannot tell.
-        seed: random seed (pair sampling, RANSAC, Leiden).
+    Attributes
+    ----------
+    knn
+        spatial neighbours per point in the candidate graph.
+    pairs_per_view
+        same-instance partners per point and view in the candidate graph (pseudo-random: a hash of the
+        point, the view and the round, so other points do not move them).
+    occlusion_tol
+        how far a point may lie off the view's depth map and still count as seen, in
+        scene units; None: 1.5% of the scene depth (:func:`data.scene_depth`; 3 cm at 2 m).
+    occlusion_rel
+        plus this fraction of its depth.
+    kmeans_gap
+        without depth, K-means(2) on depths drops the far cluster only when the gap
+        between the clusters exceeds this fraction of the near cluster's median depth.
+    resolution
+        Leiden modularity resolution.
+    ransac_threshold
+        inlier distance (scene units) of the per-community RANSAC; 0 = 1% of the
+        median camera-to-point distance, at least 0.5% of the scene depth (1 cm at 2 m).
+    merge_angle_deg
+        planes closer than this in normal are merge candidates.
+    absorb_angle_deg
+        a plane closer than this in normal to one with more points goes into it when its
+        own points lie on that plane (median within the RANSAC threshold, 90% within twice it): a
+        narrow strip of points (a pillar, the edge of a facade) fits a normal several degrees off.
+    min_points
+        smallest plane kept, in member points.
+    min_area
+        smallest plane kept, by its members' convex hull, in square scene units; None:
+        1/80 of the squared scene depth (0.05 m² at 2 m).
+    min_stereo_views
+        with points back-projected from stereo depth (``point_origin``), a plane
+        whose members are under ``min_sfm_fraction`` dataset (SfM) points must have its stereo
+        points from at least this many views (inverse Simpson count of the views they come from):
+        a wrong segment plane of one or two views (a textureless ceiling) is no plane.
+    min_sfm_fraction
+        see ``min_stereo_views``.
+    max_bowl_ratio
+        with ``point_origin``, a plane whose SfM members a quadric height field fits
+        this many times better (RMS) than the plane is a curved surface (a ball, a cylinder), and
+        goes: stereo normals are piecewise planar per image segment, so the masks cannot tell.
+    seed
+        random seed (pair sampling, RANSAC, Leiden).
     """
 
     knn: int = 10
@@ -127,12 +144,18 @@ class LiftConfig:
 class LiftResult:
     """Planes and per-point labels.
 
-    Attributes:
-        planes: the 3D planes, ids 0..K-1.
-        point_labels: ``[N]`` int64 plane id per point, -1 = not on a plane.
-        communities: ``[N]`` int64 Leiden community per point, -1 = in no instance.
-        n_edges: edges of the co-occurrence graph.
-        up: estimated gravity-up direction (from the cameras), or None.
+    Attributes
+    ----------
+    planes
+        the 3D planes, ids 0..K-1.
+    point_labels
+        ``[N]`` int64 plane id per point, -1 = not on a plane.
+    communities
+        ``[N]`` int64 Leiden community per point, -1 = in no instance.
+    n_edges
+        edges of the co-occurrence graph.
+    up
+        estimated gravity-up direction (from the cameras), or None.
     """
 
     planes: PlaneSet
@@ -300,15 +323,24 @@ def lift_planes(
 ) -> LiftResult:
     """Lift per-view plane instances to 3D planes.
 
-    Args:
-        points: ``[N, 3]`` scene points (SfM points or back-projected depth).
-        views: the posed views (``gsplane_train.data.View``), one per mask.
-        masks: per-view plane instances (``masks.planar_masks``).
-        depths: optional per-view depth maps (``[H, W]`` metres or None) for the occlusion test.
-        config: options.
-        voxel_size: δ written into the planes document, when known.
+    Parameters
+    ----------
+    points
+        ``[N, 3]`` scene points (SfM points or back-projected depth).
+    views
+        the posed views (``gsplane_train.data.View``), one per mask.
+    masks
+        per-view plane instances (``masks.planar_masks``).
+    depths
+        optional per-view depth maps (``[H, W]`` metres or None) for the occlusion test.
+    config
+        options.
+    voxel_size
+        δ written into the planes document, when known.
 
-    Returns:
+    Returns
+    -------
+    LiftResult
         Planes and per-point labels.
     """
     pts = _check_points(points)

@@ -27,26 +27,21 @@ They overlap, as SAM's multi-granularity masks do, and step 3 resolves the overl
 from __future__ import annotations
 
 import logging
-import zipfile
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
 
-from planemesh.io import read_array
-
 from .data import at_scene_depth, check_scene_lengths
-from .errors import DatasetError, PriorsError
+from .errors import PriorsError
+from .proposals import Proposal
 from .segments import fill_unknown, segment_labels
 
 __all__ = [
     "PriorsConfig",
     "PlaneMasks",
     "normals_from_depth",
-    "classical_proposals",
     "segment_labels",
-    "load_mask_proposals",
     "planar_masks",
     "kmeans2",
     "overlay",
@@ -74,23 +69,36 @@ def _median_depth(depth) -> float:
 class PriorsConfig:
     """Options of the 2D planar perception.
 
-    Attributes:
-        alpha: cosine similarity a pixel normal needs to the mean normal (paper: 0.98).
-        ratio: fraction of a proposal's pixels that must agree for it to be a plane (paper: 0.7).
-        sigma: proposals larger than this many pixels that fail the rule are split by K-means(2) (paper: 200).
-        min_pixels: smallest plane instance kept, in pixels; 0 = 0.1% of the image.
-        offset_tol: how far a pixel's plane offset may differ from the proposal's (with depth only), in
-            scene units; None: 1% of the scene depth (:func:`data.scene_depth`; 2 cm in a 2 m room).
-        offset_rel: plus this fraction of the pixel's depth.
-        depth_noise: absolute part of the depth-to-normal fit's residual test, in scene units; None:
-            0.1% of the scene depth (2 mm in a 2 m room).
-        fill_unknown: sparse normals (stereo): a proposal's pixels without a normal join the plane
-            instance that holds at least ``ratio`` of its known pixels, when it has at least
-            ``fill_min_known`` of them known.
-        fill_min_known: see ``fill_unknown``.
-        normal_window: window (pixels) of the depth-to-normal fit; 0 = image height / 32, at least 5.
-        felzenszwalb_scale: scale of the RGB segmentation (larger = fewer, larger segments).
-        normal_scale: scale of the normal-map segmentation.
+    Attributes
+    ----------
+    alpha
+        cosine similarity a pixel normal needs to the mean normal (paper: 0.98).
+    ratio
+        fraction of a proposal's pixels that must agree for it to be a plane (paper: 0.7).
+    sigma
+        proposals larger than this many pixels that fail the rule are split by K-means(2) (paper: 200).
+    min_pixels
+        smallest plane instance kept, in pixels; 0 = 0.1% of the image.
+    offset_tol
+        how far a pixel's plane offset may differ from the proposal's (with depth only), in
+        scene units; None: 1% of the scene depth (:func:`data.scene_depth`; 2 cm in a 2 m room).
+    offset_rel
+        plus this fraction of the pixel's depth.
+    depth_noise
+        absolute part of the depth-to-normal fit's residual test, in scene units; None:
+        0.1% of the scene depth (2 mm in a 2 m room).
+    fill_unknown
+        sparse normals (stereo): a proposal's pixels without a normal join the plane
+        instance that holds at least ``ratio`` of its known pixels, when it has at least
+        ``fill_min_known`` of them known.
+    fill_min_known
+        see ``fill_unknown``.
+    normal_window
+        window (pixels) of the depth-to-normal fit; 0 = image height / 32, at least 5.
+    felzenszwalb_scale
+        scale of the RGB segmentation (larger = fewer, larger segments).
+    normal_scale
+        scale of the normal-map segmentation.
     """
 
     alpha: float = 0.98
@@ -124,11 +132,16 @@ class PriorsConfig:
 class PlaneMasks:
     """Plane instances of one view.
 
-    Attributes:
-        instance: ``[H, W]`` int32 instance id per pixel, -1 = not planar.
-        normals: ``[K, 3]`` camera-frame unit normals facing the camera.
-        offsets: ``[K]`` plane offsets ``d`` (``n . x + d = 0`` in the camera frame), NaN without depth.
-        n_proposals: proposals examined.
+    Attributes
+    ----------
+    instance
+        ``[H, W]`` int32 instance id per pixel, -1 = not planar.
+    normals
+        ``[K, 3]`` camera-frame unit normals facing the camera.
+    offsets
+        ``[K]`` plane offsets ``d`` (``n . x + d = 0`` in the camera frame), NaN without depth.
+    n_proposals
+        proposals examined.
     """
 
     instance: np.ndarray
@@ -150,14 +163,21 @@ def normals_from_depth(
 ) -> np.ndarray:
     """Camera-frame unit normals ``[H, W, 3]`` from a depth map by a windowed plane fit (PCA).
 
-    Args:
-        depth: ``[H, W]`` depth along z in metres, 0 = unknown.
-        rays: ``[H, W, 3]`` camera rays with z = 1 (``View.rays()``).
-        window: fit window in pixels; 0 = ``max(5, H // 32)``.
-        noise: absolute part of the residual test, in the depth's units; None: 0.1% of the map's
-            median depth (2 mm at 2 m).
+    Parameters
+    ----------
+    depth
+        ``[H, W]`` depth along z in metres, 0 = unknown.
+    rays
+        ``[H, W, 3]`` camera rays with z = 1 (``View.rays()``).
+    window
+        fit window in pixels; 0 = ``max(5, H // 32)``.
+    noise
+        absolute part of the residual test, in the depth's units; None: 0.1% of the map's
+        median depth (2 mm at 2 m).
 
-    Returns:
+    Returns
+    -------
+    normals : [H, W, 3] float64
         Normals facing the camera; 0 where the depth is unknown, the window is mostly empty or its
         points are not a plane within 0.5% of the depth + ``noise`` (RMS) (depth jumps, creases).
     """
@@ -205,99 +225,6 @@ def normals_from_depth(
     length = np.linalg.norm(sm, axis=-1, keepdims=True)
     n = np.where(ok[..., None] & (length > 0.5), sm / np.maximum(length, 1e-12), 0.0)
     return n
-
-
-# ---------------------------------------------------------------------------------------------
-# proposals: a proposal is (y0, x0, crop bool mask)
-
-Proposal = tuple[int, int, np.ndarray]
-
-
-def _from_labels(labels: np.ndarray, min_pixels: int) -> list[Proposal]:
-    """Proposals of a label map whose labels are >= 1 (0 and below: no proposal)."""
-    lab = np.maximum(np.asarray(labels, dtype=np.int64), 0)
-    out = []
-    for k, sl in enumerate(ndimage.find_objects(lab), 1):
-        if sl is None:
-            continue
-        crop = lab[sl] == k
-        if crop.sum() >= min_pixels:
-            out.append((sl[0].start, sl[1].start, crop))
-    return out
-
-
-def _from_stack(masks: np.ndarray, min_pixels: int) -> list[Proposal]:
-    out = []
-    for m in masks:
-        ys, xs = np.nonzero(m)
-        if len(ys) < min_pixels:
-            continue
-        y0, x0 = ys.min(), xs.min()
-        out.append((int(y0), int(x0), np.asarray(m[y0 : ys.max() + 1, x0 : xs.max() + 1], dtype=bool)))
-    return out
-
-
-def classical_proposals(
-    rgb: np.ndarray,
-    normals: np.ndarray | None = None,
-    *,
-    config: PriorsConfig | None = None,
-    rgb_labels: np.ndarray | None = None,
-) -> list[Proposal]:
-    """Mask proposals without network weights: graph-based segmentations of the RGB image and of the normals.
-
-    ``rgb_labels``: the RGB segmentation (:func:`segment_labels` at ``felzenszwalb_scale``) when the
-    caller has it already."""
-    cfg = config or PriorsConfig()
-    h, w = rgb.shape[:2]
-    min_size = max(20, h * w // 2000)
-    if rgb_labels is None:
-        rgb_labels = segment_labels(np.asarray(rgb, dtype=np.float64) / 255.0, cfg.felzenszwalb_scale)
-    out = _from_labels(rgb_labels, min_size)
-    if normals is not None:
-        lab = segment_labels((np.asarray(normals, dtype=np.float64) + 1.0) * 127.5, cfg.normal_scale)
-        lab = np.where(np.any(normals != 0, axis=-1), lab, 0)
-        out += _from_labels(lab, min_size)
-    return out
-
-
-def load_mask_proposals(path: str | Path, shape: tuple[int, int]) -> list[Proposal]:
-    """Mask proposals from a file.
-
-    Accepted: ``.npz`` with ``masks`` (or ``segmentation``) ``[M, H, W]`` bool (SAM's automatic
-    masks stacked), or ``labels`` ``[H, W]`` int; ``.npy`` of either shape; a PNG label map
-    (8/16-bit, 0 = no proposal).
-    """
-    from .data import read_image
-
-    path = Path(path)
-    try:
-        if path.suffix == ".npz":
-            with np.load(path, allow_pickle=False) as z:
-                key = next((k for k in ("masks", "segmentation", "labels") if k in z.files), None)
-            if key is None:
-                raise PriorsError(f"{path}: expected an array named masks, segmentation or labels")
-            arr = read_array(path, PriorsError, key=key)
-        elif path.suffix == ".npy":
-            arr = read_array(path, PriorsError)
-        else:
-            arr = read_image(path)
-            arr = arr.astype(np.int64)
-            if arr.ndim == 3:
-                arr = arr[..., 0] * 65536 + arr[..., 1] * 256 + arr[..., 2]
-            arr = np.where(arr > 0, arr, -1)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, DatasetError) as exc:
-        if isinstance(exc, PriorsError):
-            raise
-        raise PriorsError(f"{path}: cannot read mask proposals: {exc}") from None
-    if arr.shape[-2:] != tuple(shape):
-        raise PriorsError(f"{path}: masks are {arr.shape[-1]}x{arr.shape[-2]}, the image is {shape[1]}x{shape[0]}")
-    if arr.ndim == 3:
-        return _from_stack(arr.astype(bool), 1)
-    if arr.ndim == 2:
-        lab = np.asarray(arr, dtype=np.int64)
-        return _from_labels(np.where(lab >= 0, lab + 1, 0), 1)
-    raise PriorsError(f"{path}: expected [M, H, W] masks or an [H, W] label map, got shape {arr.shape}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -419,14 +346,22 @@ def planar_masks(
 ) -> PlaneMasks:
     """The paper's Algorithm 1 on one view.
 
-    Args:
-        normals: ``[H, W, 3]`` camera-frame unit normals (0 = unknown).
-        proposals: mask proposals (:func:`classical_proposals`, :func:`load_mask_proposals`).
-        depth: optional ``[H, W]`` depth (metres, 0 = unknown), with ``rays``, for the offset test.
-        rays: ``[H, W, 3]`` camera rays with z = 1.
-        config: thresholds.
+    Parameters
+    ----------
+    normals
+        ``[H, W, 3]`` camera-frame unit normals (0 = unknown).
+    proposals
+        mask proposals (:func:`classical_proposals`, :func:`load_mask_proposals`).
+    depth
+        optional ``[H, W]`` depth (metres, 0 = unknown), with ``rays``, for the offset test.
+    rays
+        ``[H, W, 3]`` camera rays with z = 1.
+    config
+        thresholds.
 
-    Returns:
+    Returns
+    -------
+    PlaneMasks
         The view's mutually exclusive plane instances.
     """
     cfg = config or PriorsConfig()

@@ -31,9 +31,12 @@ PARAMS = ("xyz", "w", "log_scales", "quats", "opacity_logits", "f_dc")
 def affine_weights(points: torch.Tensor, basis: torch.Tensor) -> torch.Tensor:
     """``(w1, w2)`` ``[N, 2]`` with ``p ≈ w1 F1 + w2 F2 + (1 - w1 - w2) F3`` (least squares: the projection).
 
-    Args:
-        points: ``[N, 3]``.
-        basis: ``[N, 3, 3]`` rows F1, F2, F3 of each point's plane.
+    Parameters
+    ----------
+    points
+        ``[N, 3]``.
+    basis
+        ``[N, 3, 3]`` rows F1, F2, F3 of each point's plane.
     """
     A = torch.stack([basis[:, 0] - basis[:, 2], basis[:, 1] - basis[:, 2]], dim=2)  # [N, 3, 2]
     rhs = points - basis[:, 2]
@@ -45,14 +48,22 @@ def affine_weights(points: torch.Tensor, basis: torch.Tensor) -> torch.Tensor:
 class GaussianModel(nn.Module):
     """Free and planar Gaussians.
 
-    Args:
-        xyz: ``[N, 3]`` initial centres.
-        colors: ``[N, 3]`` initial RGB in [0, 1].
-        plane_id: ``[N]`` plane per Gaussian, -1 = free.
-        basis: ``[K, 3, 3]`` basis points F1..F3 of each plane (rows).
-        scale: ``[N]`` initial isotropic standard deviation (e.g. the distance to the 3rd neighbour).
-        normals: ``[K, 3]`` plane normals: planar Gaussians start flat, their short axis on the normal.
-        opacity: initial opacity.
+    Parameters
+    ----------
+    xyz
+        ``[N, 3]`` initial centres.
+    colors
+        ``[N, 3]`` initial RGB in [0, 1].
+    plane_id
+        ``[N]`` plane per Gaussian, -1 = free.
+    basis
+        ``[K, 3, 3]`` basis points F1..F3 of each plane (rows).
+    scale
+        ``[N]`` initial isotropic standard deviation (e.g. the distance to the 3rd neighbour).
+    normals
+        ``[K, 3]`` plane normals: planar Gaussians start flat, their short axis on the normal.
+    opacity
+        initial opacity.
     """
 
     def __init__(self, xyz, colors, plane_id, basis, scale, *, normals=None, opacity: float = 0.1):

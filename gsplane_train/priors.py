@@ -26,13 +26,12 @@ from .lift import LiftConfig, LiftResult, instance_labels, lift_from_labels
 from .masks import (
     PlaneMasks,
     PriorsConfig,
-    classical_proposals,
-    load_mask_proposals,
     normals_from_depth,
     overlay,
     planar_masks,
     segment_labels,
 )
+from .proposals import classical_proposals, load_mask_proposals
 from .stereo import StereoConfig, plane_points, segment_planes, stereo_maps
 
 __all__ = ["PriorsResult", "compute_priors", "write_priors"]
@@ -44,14 +43,20 @@ log = logging.getLogger(__name__)
 class PriorsResult:
     """What :func:`compute_priors` found.
 
-    Attributes:
-        lift: 3D planes and per-point labels.
-        view_stats: per view: name, planes found, planar pixel fraction, normal and mask sources.
-        seconds: wall time of the priors and of the lifting.
-        masks: every view's plane instances, kept only when asked (``keep_masks``).
-        stereo_depth: view index -> the stereo depth map (float32, scene units, 0 = unknown) of each
-            view that brought neither depth nor normals; written as ``depths/<stem>.npy``, and ``fit``
-            trains with it as those views' depth.
+    Attributes
+    ----------
+    lift
+        3D planes and per-point labels.
+    view_stats
+        per view: name, planes found, planar pixel fraction, normal and mask sources.
+    seconds
+        wall time of the priors and of the lifting.
+    masks
+        every view's plane instances, kept only when asked (``keep_masks``).
+    stereo_depth
+        view index -> the stereo depth map (float32, scene units, 0 = unknown) of each
+        view that brought neither depth nor normals; written as ``depths/<stem>.npy``, and ``fit``
+        trains with it as those views' depth.
     """
 
     lift: LiftResult
@@ -121,19 +126,29 @@ def compute_priors(
 ) -> PriorsResult:
     """Planar priors of every view, lifted to 3D planes.
 
-    Args:
-        ds: the dataset (``data.load_dataset``).
-        normals_dir: normal maps by image stem (``.npy`` or PNG), camera frame; ``"depth"``: always
-            computed from the depth maps; default: the dataset's ``normals/``, else from its depth
-            maps, else (RGB only) from plane-sweep stereo depth (:mod:`gsplane_train.stereo`).
-        masks_dir: mask proposals by image stem (``.npz``/``.npy``/PNG, see ``load_mask_proposals``);
-            default: the classical proposals.
-        priors: Algorithm 1 options.
-        lift: lifting options.
-        progress: show a progress bar.
-        stage_dir: when given, per-view ``plane_masks/`` and ``overlays/`` PNGs are written there.
-        keep_masks: keep every view's :class:`PlaneMasks` in the result (tests, small datasets).
-        stereo: options of the stereo depth of RGB-only views.
+    Parameters
+    ----------
+    ds
+        the dataset (``data.load_dataset``).
+    normals_dir
+        normal maps by image stem (``.npy`` or PNG), camera frame; ``"depth"``: always
+        computed from the depth maps; default: the dataset's ``normals/``, else from its depth
+        maps, else (RGB only) from plane-sweep stereo depth (:mod:`gsplane_train.stereo`).
+    masks_dir
+        mask proposals by image stem (``.npz``/``.npy``/PNG, see ``load_mask_proposals``);
+        default: the classical proposals.
+    priors
+        Algorithm 1 options.
+    lift
+        lifting options.
+    progress
+        show a progress bar.
+    stage_dir
+        when given, per-view ``plane_masks/`` and ``overlays/`` PNGs are written there.
+    keep_masks
+        keep every view's :class:`PlaneMasks` in the result (tests, small datasets).
+    stereo
+        options of the stereo depth of RGB-only views.
 
     Lengths the configurations leave None follow the scene's own scale (:func:`data.scene_depth`).
     """

@@ -127,18 +127,30 @@ def render(
 ) -> RenderOutput:
     """Render Gaussians.
 
-    Args:
-        means: ``[N, 3]`` centres (world).
-        quats: ``[N, 4]`` rotations (w, x, y, z), not necessarily normalised.
-        scales: ``[N, 3]`` standard deviations along the rotated axes (positive).
-        opacities: ``[N]`` in (0, 1).
-        colors: ``[N, 3]`` RGB.
-        camera: the view.
-        background: ``[3]`` colour behind the Gaussians (default black).
-        backend: ``"torch"`` (any device) or ``"gsplat"`` (CUDA, ``pip install gsplat``).
-        near: Gaussians closer than this (camera z) are not drawn.
-        max_radius: footprint cap in pixels; 0 = a quarter of the larger image side.
-        max_pairs: cap on (pixel, Gaussian) pairs.
+    Parameters
+    ----------
+    means
+        ``[N, 3]`` centres (world).
+    quats
+        ``[N, 4]`` rotations (w, x, y, z), not necessarily normalised.
+    scales
+        ``[N, 3]`` standard deviations along the rotated axes (positive).
+    opacities
+        ``[N]`` in (0, 1).
+    colors
+        ``[N, 3]`` RGB.
+    camera
+        the view.
+    background
+        ``[3]`` colour behind the Gaussians (default black).
+    backend
+        ``"torch"`` (any device) or ``"gsplat"`` (CUDA, ``pip install gsplat``).
+    near
+        Gaussians closer than this (camera z) are not drawn.
+    max_radius
+        footprint cap in pixels; 0 = a quarter of the larger image side.
+    max_pairs
+        cap on (pixel, Gaussian) pairs.
     """
     if backend == "gsplat":
         return _render_gsplat(means, quats, scales, opacities, colors, camera, background, near)

@@ -19,7 +19,7 @@ def quantized(values: np.ndarray, span: float, levels: float = 255.0 * 64) -> np
 
 def segment_labels(img: np.ndarray, scale: float) -> np.ndarray:
     """``[H, W]`` labels >= 1 of a graph-based segmentation (Felzenszwalb & Huttenlocher) of ``img``
-    ``[H, W, C]``; images over 200 px are segmented at half resolution (4x faster; no fine detail needed)."""
+    ``[H, W, C]``; images over 200 px are segmented at half resolution (no fine detail is needed)."""
     try:
         from skimage.segmentation import felzenszwalb
     except ImportError:  # pragma: no cover - scikit-image comes with the train extra

@@ -35,17 +35,27 @@ log = logging.getLogger(__name__)
 class SfmConfig:
     """Options of :func:`run_colmap`.
 
-    Attributes:
-        max_size: longest image side after downscaling, pixels (0 = keep the photos' size).
-        matcher: ``"auto"`` (exhaustive up to ``exhaustive_up_to`` photos, else sequential),
-            ``"exhaustive"`` or ``"sequential"``.
-        exhaustive_up_to: the auto matcher's limit.
-        sequential_overlap: neighbours (by file name) each photo is matched with, sequential matching.
-        camera_model: COLMAP camera model of the photos before undistortion.
-        single_camera: one camera (intrinsics) for all photos; False: one per photo.
-        min_registered: fraction of the photos that must register (at least 3 in any case).
-        seed: random seed of the mapper.
-        threads: worker threads (-1: all cores).
+    Attributes
+    ----------
+    max_size
+        longest image side after downscaling, pixels (0 = keep the photos' size).
+    matcher
+        ``"auto"`` (exhaustive up to ``exhaustive_up_to`` photos, else sequential),
+        ``"exhaustive"`` or ``"sequential"``.
+    exhaustive_up_to
+        the auto matcher's limit.
+    sequential_overlap
+        neighbours (by file name) each photo is matched with, sequential matching.
+    camera_model
+        COLMAP camera model of the photos before undistortion.
+    single_camera
+        one camera (intrinsics) for all photos; False: one per photo.
+    min_registered
+        fraction of the photos that must register (at least 3 in any case).
+    seed
+        random seed of the mapper.
+    threads
+        worker threads (-1: all cores).
     """
 
     max_size: int = 1000

@@ -41,16 +41,26 @@ log = logging.getLogger(__name__)
 class StereoConfig:
     """Options of the plane-sweep stereo.
 
-    Attributes:
-        max_size: working resolution, longest image side in pixels.
-        n_sources: source views per reference view.
-        n_depths: fronto-parallel planes swept.
-        window: ZNCC patch side in pixels (odd).
-        best_of: per pixel, the score is the mean of this many best sources.
-        min_score: smallest aggregated ZNCC kept.
-        min_texture: smallest patch standard deviation of the grey image (0..1) kept.
-        consistency: relative depth difference two views may have and still agree.
-        min_consistent: sources that must agree with a pixel's depth.
+    Attributes
+    ----------
+    max_size
+        working resolution, longest image side in pixels.
+    n_sources
+        source views per reference view.
+    n_depths
+        fronto-parallel planes swept.
+    window
+        ZNCC patch side in pixels (odd).
+    best_of
+        per pixel, the score is the mean of this many best sources.
+    min_score
+        smallest aggregated ZNCC kept.
+    min_texture
+        smallest patch standard deviation of the grey image (0..1) kept.
+    consistency
+        relative depth difference two views may have and still agree.
+    min_consistent
+        sources that must agree with a pixel's depth.
     """
 
     max_size: int = 400

@@ -56,11 +56,16 @@ def carry_optimizer_state(optimizer: torch.optim.Optimizer, model: GaussianModel
 def dgr_select(avg: torch.Tensor, planar: torch.Tensor, *, top_planar: float = 0.05, top_free: float = 0.2):
     """The DGR rule: bool ``[N]`` of planar Gaussians to turn free.
 
-    Args:
-        avg: ``[N]`` average centre-gradient norm over the phase (NaN = never seen).
-        planar: ``[N]`` bool.
-        top_planar: fraction of planar Gaussians examined (highest gradients first).
-        top_free: fraction of free Gaussians whose mean gradient is the threshold.
+    Parameters
+    ----------
+    avg
+        ``[N]`` average centre-gradient norm over the phase (NaN = never seen).
+    planar
+        ``[N]`` bool.
+    top_planar
+        fraction of planar Gaussians examined (highest gradients first).
+    top_free
+        fraction of free Gaussians whose mean gradient is the threshold.
     """
     out = torch.zeros_like(planar)
     seen = torch.isfinite(avg)
@@ -80,16 +85,26 @@ def dgr_select(avg: torch.Tensor, planar: torch.Tensor, *, top_planar: float = 0
 class Strategy:
     """Densification and DGR.
 
-    Attributes:
-        schedule: when things happen.
-        grad_threshold: average screen-space gradient (NDC units, as 3DGS) that densifies.
-        percent_dense: Gaussians larger than this fraction of the scene extent are split, smaller cloned.
-        prune_opacity: Gaussians below this opacity are removed at each densification step.
-        max_world_scale: Gaussians larger than this fraction of the scene extent are removed after a reset.
-        max_gaussians: no densification beyond this count (CPU budgets).
-        dgr: run the Dynamic Gaussian Re-classifier.
-        dgr_top_planar, dgr_top_free: the DGR fractions (paper: 5% and 20%).
-        extent: scene extent (radius of the cameras' bounding sphere, times 1.1), set by the trainer.
+    Attributes
+    ----------
+    schedule
+        when things happen.
+    grad_threshold
+        average screen-space gradient (NDC units, as 3DGS) that densifies.
+    percent_dense
+        Gaussians larger than this fraction of the scene extent are split, smaller cloned.
+    prune_opacity
+        Gaussians below this opacity are removed at each densification step.
+    max_world_scale
+        Gaussians larger than this fraction of the scene extent are removed after a reset.
+    max_gaussians
+        no densification beyond this count (CPU budgets).
+    dgr
+        run the Dynamic Gaussian Re-classifier.
+    dgr_top_planar, dgr_top_free
+        the DGR fractions (paper: 5% and 20%).
+    extent
+        scene extent (radius of the cameras' bounding sphere, times 1.1), set by the trainer.
     """
 
     schedule: Schedule = field(default_factory=Schedule)

@@ -2,26 +2,22 @@
 
 glibc serves allocations above its mmap threshold (at most 32 MB) with fresh ``mmap`` pages and
 gives them back on ``free``.  On a million-vertex mesh most per-face and per-edge temporaries are
-larger than that, so every one of them is page-faulted in (and zeroed by the kernel) again: on
-the 1.8M-vertex scaling scene that was about 15% of refine's time, and it is what made the cost
-per vertex rise with the mesh size.  Inside :func:`big_job` large blocks come from the
+larger than that, so every one of them is page-faulted in (and zeroed by the kernel) again, which makes the
+cost per vertex rise with the mesh size.  Inside :func:`big_job` large blocks come from the
 heap instead and are reused; on leaving, the settings glibc's own adaptive rule reaches once a
 large block has been freed are set (mmap threshold 32 MB, trim threshold twice that) and the
 freed heap is handed back to the system with ``malloc_trim``.
 
 numpy also asks the kernel for transparent huge pages on its large arrays (``madvise``).  Where the
 kernel's THP defrag setting is ``madvise`` (a common default), each such first touch may stall on
-direct memory compaction: on this project's 2-core benchmark VM that took refine on the 1.8M-vertex
-scene from 10.2 s to 12.1 s (the 226k scene unchanged).  Since the heap is reused, huge pages save
-little here, so numpy's hint is switched off inside the context and put back after.
+direct memory compaction.  Since the heap is reused, huge pages save little here, so numpy's hint is
+switched off inside the context and put back after (BENCHMARKS.md, *Scaling*).
 
 Elsewhere (another libc, macOS, Windows) the allocator part does nothing.
 
 BLAS runs on one thread inside the context (threadpoolctl, where it is installed).  The jobs' matrix
 products are (N, 3) by (3,) or (3, 3): too small for threads to pay, but OpenBLAS's idle threads spin
-after each call, on the cores the forked workers need: on the 2-core benchmark VM refine on hard_0 with
-2 workers went from 14.71 s to 13.86 s (median of 5 alternating runs, 5 of 5 faster; 1 worker 15.61 ->
-15.35 s).  Forked workers inherit the setting.
+after each call, on the cores the forked workers need.  Forked workers inherit the setting.
 """
 
 from __future__ import annotations

@@ -86,8 +86,8 @@ class RefineConfig:
         > 0: graded points between a patch's boundary and its grid, the grid's cells quartered
         near the boundary to ``local boundary spacing + grid_grading * distance``
         (:mod:`planemesh.refine.grading`; cells no smaller than 2δ): well-shaped triangles instead of fans of
-        slivers from a dense border to the coarse grid, for some more vertices; after the seam thinning
-        the planes are graded again from their thinned borders.  0: the plain grid (the paper's).
+        slivers from a dense border to the coarse grid, for some more vertices; after the concise-seams stage
+        the planes are graded again from their borders after the concise-seams stage.  0: the plain grid (the paper's).
     open_boundary_tolerance_factor : float
         Boundary vertices of a patch that lie on an open boundary of the mesh (holes,
         the scan's border) and belong to no other face are dropped where the
@@ -139,7 +139,7 @@ class RefineConfig:
         their intersection line.  False: every border vertex stays (``--keep-borders``; ``--keep-seams``
         keeps the seams within one plane too).
     seam_tolerance_factor : float
-        Bound on how far the seam thinning moves the refined surface, in δ (measured from where the
+        Bound on how far the concise-seams stage moves the refined surface, in δ (measured from where the
         refinement put each vertex: on top of the refinement's own distance to the input).
     snap_leftovers : bool
         Assigned vertices that no refined patch took (patches skipped, faces shed by

@@ -1,4 +1,4 @@
-"""Thinning the seams (``RefineConfig(concise_seams=True)``, ``planemesh refine --thin-seams``)."""
+"""Concise seams (``RefineConfig(concise_seams=True)``, the default; ``planemesh refine --no-concise-seams`` turns it off)."""
 
 import numpy as np
 import pytest
@@ -38,7 +38,7 @@ def test_min_angles_of_known_triangles():
     assert ang[3] == pytest.approx(60.0)
 
 
-def test_thin_seams_keep_the_invariants_and_drop_vertices(room):
+def test_concise_seams_keep_the_invariants_and_drop_vertices(room):
     planes = scene_planes(room)
     base = refine((room.vertices, room.faces), planes, config=RefineConfig(concise_seams=False))
     res = refine((room.vertices, room.faces), planes, config=THIN)
@@ -82,7 +82,7 @@ def test_crease_rows_go_onto_the_planes_line():
     assert res.n_vertices < base.n_vertices
 
 
-def test_thin_seams_are_the_same_on_a_rotated_copy(small_scene):
+def test_concise_seams_are_the_same_on_a_rotated_copy(small_scene):
     planes = scene_planes(small_scene)
     base = refine((small_scene.vertices, small_scene.faces), planes, config=THIN)
     rot = Rotation.from_euler("xyz", [0.3, -0.2, 1.1])

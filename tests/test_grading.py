@@ -85,8 +85,8 @@ def test_refine_with_grading_keeps_the_invariants_and_no_slivers(room, thin):
 
 
 def test_regrade_of_a_pinched_plane_leaves_no_slivers():
-    """The re-grading after the seam thinning, on a plane with the fans of slivers of a plain grid next
-    to a dense border and a hole that pinches it at border vertices (as the thinning leaves dozens on a
+    """The re-grading after the concise-seams stage, on a plane with the fans of slivers of a plain grid next
+    to a dense border and a hole that pinches it at border vertices (as the concise-seams stage leaves dozens on a
     big plane): the plane is re-graded (no slivers left), its border vertices stay, the area it
     covers does not change and no face flips."""
     from planemesh import Plane, PlaneSet

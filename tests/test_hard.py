@@ -84,7 +84,7 @@ def _floor_with_fin(n=40):
 def test_a_forced_tiling_leaves_no_tile_seam_vertices():
     v, f = _floor_with_fin()
     planes = PlaneSet([Plane(id=0, normal=[0, 0, 1], offset=0)])
-    # (the seam thinning off: the count below is of the seams within the plane)
+    # (the concise-seams stage off: the count below is of the seams within the plane)
     tiled = dict(max_distance=0.5, tile_size=8.0, min_tile_faces=100, fill_hole_area_factor=0, concise_seams=False)
     kept = refine((v, f), planes, config=RefineConfig(merge_seams=False, **tiled))
     merged = refine((v, f), planes, config=RefineConfig(**tiled))

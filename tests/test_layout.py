@@ -64,3 +64,29 @@ def test_no_private_names_across_modules(path):
         top = module.split(".")[0]
         if node.level == 0 and top != own_pkg:
             assert not any(part.startswith("_") for part in module.split(".")), f"{path.name}: imports {module}"
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_docstrings_are_in_numpy_style(path):
+    """One docstring style in both packages: numpy's section headers (``Parameters`` over a rule), not
+    Google's (``Args:``)."""
+    google = re.compile(r"^\s+(Args|Arguments|Returns|Raises|Attributes|Yields|Examples|Example|Note):\s*$", re.M)
+    found = google.findall(path.read_text(encoding="utf-8"))
+    assert not found, f"{path.name}: Google-style sections {sorted(set(found))}"
+
+
+def test_the_project_speaks_only_of_itself():
+    """No process words in what a user reads: the README, BENCHMARKS.md, the packages and bench/ name no
+    work session and no issue number (history lives in git)."""
+    texts = [ROOT / "README.md", ROOT / "BENCHMARKS.md", *SOURCES, *sorted((ROOT / "bench").glob("*.py"))]
+    texts += sorted((ROOT / "planemesh" / "native").glob("*.[ch]")) + sorted(
+        (ROOT / "planemesh" / "native").glob("*.pyx")
+    )
+    words = re.compile(r"\bsessions?\b|\b[Ii]ssues?[ -]#?\d+", re.I)
+    hits = [
+        f"{p.relative_to(ROOT)}:{n}: {line.strip()[:80]}"
+        for p in texts
+        for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+        if words.search(line)
+    ]
+    assert not hits, "\n".join(hits[:20])

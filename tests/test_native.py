@@ -32,14 +32,14 @@ def _refine(scene, monkeypatch, native: bool):
 def test_kernel_and_rounds_keep_the_same_guarantees(wavy_room, monkeypatch):
     planes = scene_planes(wavy_room)
     mesh, voxel = (wavy_room.vertices, wavy_room.faces), wavy_room.voxel_size
-    # the seams as refined, before any thinning: a voxel of white noise alone puts input vertices 4 sigma off
+    # the seams as refined, before the concise-seams stage: a voxel of white noise alone puts input vertices 4 sigma off
     base = refine(mesh, planes, config=RefineConfig(concise_seams=False))
     h_base = hausdorff_distance(mesh, (base.vertices, base.faces), voxel / 2)
     fast = _refine(wavy_room, monkeypatch, True)
     slow = _refine(wavy_room, monkeypatch, False)
     for res in (fast, slow):
         check_refinement(*mesh, planes, res)
-        # the thinning's own bound: within seam_tolerance_factor (1) voxel of the input, on top of the refinement's
+        # the concise-seams stage's own bound: within seam_tolerance_factor (1) voxel of the input, on top of the refinement's
         assert hausdorff_distance(mesh, (res.vertices, res.faces), voxel / 2) <= h_base + voxel
     # the kernel goes on until no collapse is allowed; the rounds stop when they barely progress
     assert fast.seam_vertices_removed >= 0.97 * slow.seam_vertices_removed
@@ -91,7 +91,7 @@ def test_kernel_cache_of_allowed_collapses_changes_nothing(wavy_room, monkeypatc
 @pytest.mark.skipif(not HAS_KERNELS, reason="compiled kernels not installed")
 def test_kernel_threads_make_the_same_collapses(monkeypatch):
     """The kernel's evaluations in 1, 2 and 5 threads (the patch queue's workers): the same mesh, on a wavy
-    room whose thinning depends on the re-evaluations into each collapse's fan (a helper thread that missed
+    room whose concise seams depend on the re-evaluations into each collapse's fan (a helper thread that missed
     the current collapse would change it)."""
     from planemesh import RunOptions
 

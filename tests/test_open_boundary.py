@@ -91,7 +91,7 @@ def test_pinholes_close_and_real_holes_stay():
     st = edge_stats(res.n_vertices, res.faces)
     assert st["open"] == 12
     assert surface_area(res.vertices, res.faces) == pytest.approx(400 - 16 - 36)
-    # (the seam thinning off: it may cut a corner of the pinhole within δ)
+    # (the concise-seams stage off: it may cut a corner of the pinhole within δ)
     cfg = RefineConfig(grid_spacing=0, max_distance=0.5, fill_hole_area_factor=0, concise_seams=False)
     off = refine((v, f), FLOOR, config=cfg)
     assert surface_area(off.vertices, off.faces) == pytest.approx(400 - 1 - 12 - 16 - 36)
@@ -114,7 +114,7 @@ def test_shared_boundary_vertices_are_never_dropped():
     res = refine((w, faces), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5, concise_seams=False))
     check_refinement(w, faces, FLOOR, res)
     assert set(top.tolist()) <= set(res.vertex_source.tolist())
-    # the seam thinning (default) collapses that row, the wall strip staying within δ (1 here) of where it was
+    # the concise-seams stage (default) collapses that row, the wall strip staying within δ (1 here) of where it was
     thin = refine((w, faces), FLOOR, config=RefineConfig(grid_spacing=0, max_distance=0.5))
     check_refinement(w, faces, FLOOR, thin)
     assert thin.n_vertices < res.n_vertices

@@ -38,7 +38,7 @@ def test_room_invariants(room, with_points):
 
 def test_new_faces_face_the_room(room):
     planes, res = _run(room)
-    # the new faces on a plane (the seam thinning also changes faces of creases and the rest)
+    # the new faces on a plane (the concise-seams stage also changes faces of creases and the rest)
     lab = planar_face_labels(res.faces, res.vertex_plane)
     new = (res.face_source < 0) & (lab >= 0)
     tri = res.vertices[res.faces[new]]
@@ -116,7 +116,7 @@ def _canonical(res):
     scale=st.floats(0.1, 20.0),
 )
 def test_rigid_motion_and_scale_invariance(small_scene, quat, shift, scale):
-    # exact for the refinement; the seam thinning after it agrees within 1% (test_concise: its collapses'
+    # exact for the refinement; the concise-seams stage after it agrees within 1% (test_concise: its collapses'
     # costs are compared in rounded units, which a rotation's last bits can move across)
     planes = scene_planes(small_scene)
     keep = RefineConfig(concise_seams=False)
@@ -244,7 +244,9 @@ def test_flipped_input_faces_inside_a_plane_are_healed(small_scene, rng):
     from planemesh.testing import orientation_conflicts
 
     planes = scene_planes(small_scene)
-    keep = RefineConfig(concise_seams=False)  # the patches' own count (the thinning refuses to turn faces over)
+    keep = RefineConfig(
+        concise_seams=False
+    )  # the patches' own count (the concise-seams stage refuses to turn faces over)
     base = refine((small_scene.vertices, small_scene.faces), planes, config=keep)
     f = small_scene.faces.copy()
     flip = rng.random(len(f)) < 0.01
@@ -335,7 +337,7 @@ def _floor_and_wall(n=20, noise=0.004, seed=0):
 
 def test_crease_between_two_planes_is_made_sharp():
     v, f, planes, crease = _floor_and_wall()
-    # the snapping stage alone (the seam thinning, after it, samples the line more sparsely: below)
+    # the snapping stage alone (the concise-seams stage, after it, samples the line more sparsely: below)
     sharp = refine((v, f), planes, config=RefineConfig(voxel_size=0.1, concise_seams=False))
     soft = refine((v, f), planes, config=RefineConfig(voxel_size=0.1, snap_creases=False, concise_seams=False))
     thin = refine((v, f), planes, config=RefineConfig(voxel_size=0.1))

@@ -23,13 +23,12 @@ from gsplane_train.lift import LiftConfig, cooccurrence_graph, instance_labels, 
 from gsplane_train.masks import (  # noqa: E402
     PlaneMasks,
     PriorsConfig,
-    classical_proposals,
     kmeans2,
-    load_mask_proposals,
     normals_from_depth,
     planar_masks,
 )
 from gsplane_train.priors import compute_priors  # noqa: E402
+from gsplane_train.proposals import classical_proposals, load_mask_proposals  # noqa: E402
 from planemesh.planes import read_planes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

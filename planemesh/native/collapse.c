@@ -1,4 +1,4 @@
-/* Greedy half-edge collapses of the seam thinning (planemesh.concise), one at a time, cheapest first.
+/* Greedy half-edge collapses of the concise seams (planemesh.refine.concise), one at a time, cheapest first.
  *
  * The same rules as the vectorised rounds of concise.py (see its module docstring): a collapse u -> w is
  * a candidate by topology and planes (u removable, a disk or half-disk, w on all of u's planes, the link

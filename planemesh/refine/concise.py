@@ -1,4 +1,4 @@
-"""Concise seams: thinning the vertices a refinement leaves where planes meet each other or the rest.
+"""Concise seams: removing the vertices a refinement leaves where planes meet each other or the rest.
 
 Refined plane interiors are sparse, but every boundary vertex of a patch stays, and so does the
 rounded band of unassigned vertices between two planes (a floor meeting a wall).  This stage runs
@@ -12,7 +12,7 @@ on the stitched mesh, after the seams of one plane are merged:
    makes no sliver worse than the fan had (``min_angle_deg``), keeps the link condition (no
    non-manifold edge, no pinch), moves an open border only along itself, makes no edge longer
    than the grid spacing of the planes around it, and keeps a bound on the distance to the refined
-   surface (before the thinning; within a ring of an open border, to the input) both ways (the
+   surface (before the concise-seams stage; within a ring of an open border, to the input) both ways (the
    removed vertex's distance to the new fan, the new faces' centroids' distance to the old fan, and
    a border's new edge's distance to the removed vertex, plus what the fan had already absorbed)
    within ``tolerance``; a collapse that moves no surface (every face around the vertex on one of
@@ -131,7 +131,9 @@ class _Region:
     member: np.ndarray  # (N, 3)
     cap: np.ndarray  # (N,) longest edge a collapse of the vertex may make
     err: np.ndarray  # (N,) bound on the distance to the refined surface absorbed around the vertex
-    origin: np.ndarray  # (N, 3) where each vertex was before the thinning (removed ones are measured from there)
+    origin: (
+        np.ndarray
+    )  # (N, 3) where each vertex was before the concise-seams stage (removed ones are measured from there)
     rank: np.ndarray  # (N,) order of the vertices by position (ties between collapses go by it, not by id)
     dirty: np.ndarray = None  # (N,) bool: vertices whose candidates must be evaluated again
     best_w: np.ndarray = None  # (N,) each vertex's cheapest collapse target ...
@@ -263,7 +265,7 @@ def _flat(faces, member, n: int) -> np.ndarray:
 
 
 def _geometry(v, faces, old, reg: _Region, uwx, absorbed, opts: ConciseOptions, ring, scale: float):
-    """The distance of each collapse's removed vertex (where it was before the thinning) to its new fan, or inf
+    """The distance of each collapse's removed vertex (where it was before the concise-seams stage) to its new fan, or inf
     where the collapse flips or degenerates a face, makes a sliver worse than the fan had (or than
     ``min_angle_deg``), an edge longer than the cap, or would pass the tolerance with ``absorbed``.
     ``old``: the normals, their lengths and the smallest angles of ``faces``; ``uwx``: the collapses
@@ -307,7 +309,7 @@ def _geometry(v, faces, old, reg: _Region, uwx, absorbed, opts: ConciseOptions, 
     new_min = corner_min_angles(corners[0][rows], corners[1][rows], corners[2][rows], n1[rows])
     new_min = group_reduce(np.minimum, new_min, owner[rows], m, 180.0)
     bad |= new_min < np.minimum(opts.min_angle_deg, old_min)
-    # the distance of the removed vertex's place before the thinning to its new fan, for what is left
+    # the distance of the removed vertex's place before the concise-seams stage to its new fan, for what is left
     rows = rows[~bad[owner[rows]]]
     dist = point_triangle_distance(reg.origin[u[owner[rows]]], corners[0][rows], corners[1][rows], corners[2][rows])
     near = group_reduce(np.minimum, dist, owner[rows], m, np.inf)
@@ -431,14 +433,13 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
 
 
 def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOptions, input_vertices=None):
-    """Thin the seams of a stitched refinement (see the module docstring).  A removed vertex is
-    measured from where the refinement put it: the thinning's bound comes on top of the refinement's
+    """Concise seams on a stitched refinement (see the module docstring).  A removed vertex is
+    measured from where the refinement put it: the concise-seams bound comes on top of the refinement's
     own distance to the input (a plane vertex projected from a noisy input would otherwise be stuck
     wherever its projection passed the tolerance, with needles around it).  Only within one ring of an
     open border is a vertex measured from its place in ``input_vertices`` (where given): a scan's
     ragged, noisy edge keeps its shape instead of being straightened into long thin ears between
-    the border's remaining vertices (the Kinect table: 5th percentile of the planes' smallest angles
-    9.2° -> 13.7°).
+    the border's remaining vertices.
 
     Returns ``(stitched, attribute_source, vertices removed, vertices moved onto creases)``.
     """

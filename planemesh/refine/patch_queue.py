@@ -123,7 +123,7 @@ def _work(batch):
 
 def default_workers(n_faces: int) -> int:
     """Processes for the patch queue: one per core (at most 8) on meshes of 1M faces or more, where
-    fork exists (below that, forking costs more than it saves; measured in BENCHMARKS.md)."""
+    fork exists (below that, forking costs more than it saves: BENCHMARKS.md, *Refine against its peers*)."""
     if n_faces < 1_000_000 or not fork_available():
         return 1
     return max(1, min(cores(), 8))

@@ -135,7 +135,7 @@ def refine(
     bar = progress_bar(enabled=run.progress, total=len(queue), desc="refine patches")
     results: list[RefinedPatch] = []
     reports: list[PatchReport] = []
-    # with the seam thinning, graded points come after it (regrade_planes), on the thinned borders
+    # with the concise-seams stage, graded points come after it (regrade_planes), on the borders it leaves
     patch_config = dataclasses.replace(config, grid_grading=0.0) if config.concise_seams else config
     runner = PatchRunner(
         vertices,
@@ -173,7 +173,7 @@ def refine(
 
 
 def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, delta, vertices, config, workers):
-    """The seam thinning, the planes graded again from their thinned borders, the Delaunay flips:
+    """The concise-seams stage, the planes graded again from their borders after the concise-seams stage, the Delaunay flips:
     ``(stitched, attribute source, vertices removed)``."""
     # the kernel's threads share the cores; more than there are would only wait for each other, and a batch
     # (the ~40 vertices around one collapse) splits usefully among a few threads, not many
@@ -197,7 +197,7 @@ def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, del
 
 def _delaunay_flips(stitched: StitchedMesh, planes: PlaneSet) -> StitchedMesh:
     """Flip the diagonals of flat quads of new faces on one plane (along creases too) to the Delaunay
-    criterion (the collapses of the seam thinning leave fans that are not): nothing moves, no face
+    criterion (the collapses of the concise-seams stage leave fans that are not): nothing moves, no face
     flips."""
     lab = exact_face_labels(stitched.vertices, stitched.faces, stitched.vertex_plane, planes.as_array())
     faces, _ = flip_to_delaunay(stitched.vertices, stitched.faces, np.where(stitched.face_source < 0, lab, -1))
@@ -205,7 +205,7 @@ def _delaunay_flips(stitched: StitchedMesh, planes: PlaneSet) -> StitchedMesh:
 
 
 def _concise_options(config: RefineConfig, assignment: Assignment, results, delta: float) -> ConciseOptions:
-    """Limits of the seam thinning: the longest new edge next to a plane is its grid spacing (the
+    """Limits of the concise-seams stage: the longest new edge next to a plane is its grid spacing (the
     largest of its refined patches; ``grid_spacing_factor`` δ where it has none), the band of
     unassigned vertices that may go is the plane's tolerance τ."""
     k = len(assignment.tolerance)

@@ -148,7 +148,7 @@ def _component(v, topo, planes: PlaneSet, delta: float, skip_flat: bool, kw, job
                 continue
         if out.bad_vertex_ids.size and tries < REGRADE_TRIES:
             if out.reason.startswith("pinched"):
-                # the seam thinning pinches big planes at dozens of vertices; a ring of faces around
+                # the concise-seams stage pinches big planes at dozens of vertices; a ring of faces around
                 # each would open new pinches, and after a few tries the whole plane kept its fans
                 rest = drop_minor_fans(topo, comp, out.bad_vertex_ids)
             else:
@@ -193,7 +193,7 @@ def regrade_planes(
 ):
     """Re-triangulate each component of new faces on one plane from its boundary loops with a fresh
     grid of its plane's ``spacing[k]`` and graded points (:mod:`planemesh.refine.grading`): run after the
-    seam thinning, whose collapses leave the grid of the first triangulation next to much sparser
+    concise seams, whose collapses leave the grid of the first triangulation next to much sparser
     borders.  Boundary vertices stay; a component whose loops do not make a valid polygon keeps its
     faces (where it pinches or folds: the faces around that vertex).  ``workers``: forked processes.
     Returns ``(stitched, attribute_source)``."""

@@ -81,7 +81,6 @@ def simplify_rest(result: RefineResult, ratio: float, *, keep_open_borders: bool
     # 2, 4, 8, 16 rings on the tries after each other), and at last with the open borders kept.  The refined
     # mesh's own non-manifold edges and pinched vertices are pinned with two rings from the start: MeshLab's
     # collapses there broke the guard on every try, and the rings grown around them locked most of the rest
-    # (small_0 at 0.15: 13,035 -> 11,311 vertices)
     t0 = time.perf_counter()
     n_stages = max(1, math.ceil(math.log(ratio) / math.log(0.5)))
     before = topology_summary(len(result.vertices), result.faces)

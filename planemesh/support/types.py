@@ -46,9 +46,9 @@ class SupportConfig:
         grows across open edges and object contacts.
     refine : RefineConfig or None
         Options of the layout refinement run first (its grid options also drive the
-        completed planes' grids).  None: the defaults without the seam thinning
+        completed planes' grids).  None: the defaults without the concise-seams stage
         (``concise_seams=False``): the correction finds the objects' contacts in the band of
-        vertices the thinning would collapse.
+        vertices the concise-seams stage would collapse.
     contact_tolerance_factor : float
         Object faces may reach this many δ below the plane (noise at the contact).
     min_object_height_factor, min_object_height_fraction : float

@@ -18,7 +18,7 @@ from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 NATIVE = os.path.join("planemesh", "native")
-KERNELS = ["collapse.c", "components.c", "grading.c", "topology.c"]
+KERNELS = ["collapse.c", "components.c", "grading.c", "intersect.c", "topology.c"]
 REQUIRED = os.environ.get("PLANEMESH_REQUIRE_KERNELS", "0").strip().lower() in ("1", "yes", "on", "true")
 UNIX_FLAGS = [
     "-O2",

@@ -35,6 +35,12 @@ def test_refine_writes_mesh_and_report(tmp_path, inputs, capsys):
     doc = json.loads(rep.read_text())
     assert doc["summary"]["vertices_after"] == len(res.vertices)
     assert doc["summary"]["patches_refined"] >= 6
+    from planemesh.intersections import self_intersecting_faces
+
+    counts = doc["summary"]["self_intersecting_faces"]
+    m_in = load_mesh(mesh)
+    assert counts["input"] == int(self_intersecting_faces(m_in.vertices, m_in.faces).sum())
+    assert counts["output"] == int(self_intersecting_faces(res.vertices, res.faces).sum())
 
 
 def test_quiet_prints_nothing(tmp_path, inputs, capsys):

@@ -38,6 +38,7 @@ __all__ = [
     "corner_counts_kernel",
     "select_faces_kernel",
     "douglas_peucker_kernel",
+    "self_intersections_kernel",
     "native_enabled",
     "kernels_available",
     "kernels_status",
@@ -181,6 +182,11 @@ def grid_keep_kernel():
     """The containment and margin test of a plain grid in :mod:`planemesh.refine.retriangulate`
     (``grid_keep``), or None."""
     return _entry("grid_keep")
+
+
+def self_intersections_kernel():
+    """The exact self-intersection test of :mod:`planemesh.intersections` (``self_intersections``), or None."""
+    return _entry("self_intersections")
 
 
 def select_faces_kernel():

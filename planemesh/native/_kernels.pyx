@@ -61,6 +61,9 @@ cdef extern from "kernels.h" nogil:
     int64_t c_douglas_peucker "douglas_peucker"(int64_t runs, const double *xy, const int64_t *s0,
                                                 const int64_t *n, const int64_t *lo, const int64_t *hi,
                                                 double tolerance, uint8_t *keep)
+    int64_t c_self_intersections "self_intersections"(int64_t nv, const double *v, int64_t nf,
+                                                       const int64_t *faces, const uint8_t *query, int64_t cap,
+                                                       int64_t *pairs)
     int64_t c_select_faces "select_faces"(int64_t nf, int64_t n, const int64_t *faces, const uint8_t *mask,
                                           int64_t at_least, const uint8_t *skip, const uint8_t *also,
                                           int64_t *out)
@@ -306,4 +309,14 @@ def select_faces(int64_t nf, int64_t n, faces, mask, int64_t at_least, skip, als
     with nogil:
         r = c_select_faces(nf, n, <const int64_t *> a_faces.ptr, <const uint8_t *> a_mask.ptr, at_least,
                            <const uint8_t *> a_skip.ptr, <const uint8_t *> a_also.ptr, <int64_t *> a_out.ptr)
+    return r
+
+
+def self_intersections(int64_t nv, v, int64_t nf, faces, query, int64_t cap, pairs):
+    cdef _Array a_v = _f64(v, "v"), a_faces = _i64(faces, "faces"), a_query = _u8(query, "query", False, True)
+    cdef _Array a_pairs = _i64(pairs, "pairs", True)
+    cdef int64_t r
+    with nogil:
+        r = c_self_intersections(nv, <const double *> a_v.ptr, nf, <const int64_t *> a_faces.ptr,
+                                 <const uint8_t *> a_query.ptr, cap, <int64_t *> a_pairs.ptr)
     return r

@@ -11,7 +11,7 @@
 
 #include <stdint.h>
 
-/* collapse.c: the greedy half-edge collapses of the seam thinning (planemesh.refine.concise) */
+/* collapse.c: the greedy half-edge collapses of the concise seams (planemesh.refine.concise) */
 int64_t concise_collapse(int64_t n, int64_t nf, const double *v, const double *origin, const double *cap,
                          const int64_t *member, const int64_t *rank, const uint8_t *frozen, int64_t *faces,
                          int64_t *source, uint8_t *alive, uint8_t *removable, double *err, double tol,
@@ -50,5 +50,9 @@ int64_t douglas_peucker(int64_t runs, const double *xy, const int64_t *s0, const
                         const int64_t *hi, double tolerance, uint8_t *keep);
 int64_t select_faces(int64_t nf, int64_t n, const int64_t *faces, const uint8_t *mask, int64_t at_least,
                      const uint8_t *skip, const uint8_t *also, int64_t *out);
+
+/* intersect.c: the self-intersecting face pairs of a mesh, exact predicates (planemesh.intersections) */
+int64_t self_intersections(int64_t nv, const double *v, int64_t nf, const int64_t *faces, const uint8_t *query,
+                           int64_t cap, int64_t *pairs);
 
 #endif

@@ -1,0 +1,125 @@
+"""The exact self-intersection test (planemesh.intersections): known configurations, the compiled kernel
+against the rational reference, invariance to units and position."""
+
+import numpy as np
+import pytest
+
+from planemesh.intersections import reference_pairs, self_intersecting_faces, self_intersecting_pairs
+from planemesh.native import kernels_available
+from planemesh.synth import grid_plane
+
+TRI = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
+def _pairs(v, f, **kw):
+    return self_intersecting_pairs(np.asarray(v, float), np.asarray(f), **kw).tolist()
+
+
+def test_known_configurations():
+    # a triangle piercing another, no common vertex
+    v = np.r_[TRI, [[0.2, 0.2, -0.5], [0.2, 0.2, 0.5], [0.3, 0.9, 0.0]]]
+    assert _pairs(v, [[0, 1, 2], [3, 4, 5]]) == [[0, 1]]
+    # the same, lifted clear of it
+    assert _pairs(v + np.array([[0, 0, 0]] * 3 + [[0, 0, 2]] * 3), [[0, 1, 2], [3, 4, 5]]) == []
+    # touching at one point (a corner on the other's face) counts
+    v = np.r_[TRI, [[0.2, 0.2, 0.0], [0.2, 0.2, 1.0], [0.5, 0.9, 1.0]]]
+    assert _pairs(v, [[0, 1, 2], [3, 4, 5]]) == [[0, 1]]
+    # coplanar overlap, no common vertex
+    v = np.r_[TRI, TRI * 0.5 + [0.1, 0.1, 0]]
+    assert _pairs(v, [[0, 1, 2], [3, 4, 5]]) == [[0, 1]]
+
+
+def test_common_vertices_explain_what_they_share():
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0.5, 0.5, 1.0], [0.2, 0.1, 0.0], [-1, -1, 0]])
+    # an ordinary pair of neighbours (common edge, opposite sides, coplanar): nothing
+    assert _pairs(v, [[0, 1, 2], [2, 1, 3]]) == []
+    # common edge, coplanar, the same side: a fold onto itself
+    assert _pairs(v, [[0, 1, 2], [1, 0, 5]]) == [[0, 1]]
+    # common edge, not coplanar: only the edge
+    assert _pairs(v, [[0, 1, 2], [1, 0, 4]]) == []
+    # one common vertex, the other triangle elsewhere: only the vertex
+    assert _pairs(v, [[0, 1, 2], [0, 6, 4]]) == []
+    # one common vertex, coplanar, overlapping sectors
+    assert _pairs(v, [[0, 1, 2], [0, 3, 5]]) == [[0, 1]]
+    # a duplicate face (either way round)
+    assert _pairs(v, [[0, 1, 2], [2, 1, 0]]) == [[0, 1]]
+    # a degenerate face (repeated vertex, or three collinear corners) intersects nothing
+    w = np.r_[v, [[0.5, 0, 0]]]
+    assert _pairs(w, [[0, 1, 2], [0, 0, 3], [0, 1, 7]]) == []
+
+
+def test_a_clean_grid_has_none_and_a_fold_is_found():
+    v, f = grid_plane(12, 9, spacing=0.1)
+    assert _pairs(v, f) == []
+    folded = v.copy()
+    inner = np.flatnonzero((np.abs(v[:, 0] - 0.5) < 1e-9) & (np.abs(v[:, 1] - 0.4) < 1e-9))[0]
+    folded[inner, 0] += 0.25  # drag one vertex across its neighbours: faces fold over each other in the plane
+    hit = self_intersecting_faces(folded, f)
+    assert hit.sum() >= 2
+    centres = folded[f[hit]].mean(axis=1)
+    assert (np.linalg.norm(centres - folded[inner], axis=1) < 0.4).all()  # only around the dragged vertex
+
+
+def test_only_pairs_with_a_face_of_interest():
+    v = np.r_[TRI, [[0.2, 0.2, -0.5], [0.2, 0.2, 0.5], [0.3, 0.9, 0.0]], TRI + [5, 0, 0]]
+    f = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
+    assert _pairs(v, f, faces_of_interest=np.array([2])) == []
+    assert _pairs(v, f, faces_of_interest=np.array([False, True, False])) == [[0, 1]]
+
+
+def _random_case(rng, kind):
+    n = int(rng.integers(4, 14))
+    if kind == 0:  # random triangles in a unit box
+        v = rng.random((n, 3))
+    elif kind == 1:  # exactly coplanar, on a coarse grid: collinear corners, touching, overlapping
+        v = np.c_[rng.integers(0, 4, (n, 2)) / 4.0, np.zeros(n)]
+    elif kind == 2:  # on a tilted plane, rounded to doubles (nearly, not exactly, coplanar)
+        uv = rng.integers(0, 5, (n, 2)) / 4.0
+        v = np.c_[uv, 0.3 * uv[:, 0] + 0.7 * uv[:, 1]]
+    else:  # integer coordinates in 3D: many exact degeneracies
+        v = rng.integers(0, 3, (n, 3)).astype(float)
+    return v, rng.integers(0, n, (int(rng.integers(2, 12)), 3))
+
+
+@pytest.mark.skipif(not kernels_available(), reason="compiled kernels not installed")
+def test_the_kernel_agrees_with_rational_arithmetic():
+    """The compiled test (floating-point filter, expansion arithmetic, the grid of boxes) against the same rules
+    in fractions, on random and degenerate configurations (every pair as candidate)."""
+    rng = np.random.default_rng(0)
+    found = 0
+    for trial in range(400):
+        v, f = _random_case(rng, trial % 4)
+        got = self_intersecting_pairs(v, f)
+        np.testing.assert_array_equal(got, reference_pairs(v, f))
+        found += len(got)
+    assert found > 200  # the cases do intersect, often
+
+
+def test_invariant_to_units_and_position():
+    """Exact predicates: the same pairs for the mesh in millimetres, moved far off the origin (by powers of two
+    and an exactly representable shift, so the copy is the same real geometry)."""
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        v, f = _random_case(rng, trial % 4)
+        v = np.round(v * 2.0**24) / 2.0**24  # on a grid that a shift by 2**20 keeps exact (44 bits)
+        ref = self_intersecting_pairs(v, f)
+        for s, t in ((1024.0, 0.0), (1 / 64, 0.0), (1.0, 2.0**20), (1.0, -(2.0**20))):
+            np.testing.assert_array_equal(self_intersecting_pairs(v * s + t, f), ref)
+
+
+def test_bad_indices_are_refused():
+    with pytest.raises(ValueError, match="faces"):
+        self_intersecting_pairs(TRI, np.array([[0, 1, 3]]))
+
+
+def test_without_the_kernel_the_rational_path_gives_the_same_pairs(monkeypatch):
+    rng = np.random.default_rng(4)
+    cases = [_random_case(rng, k % 4) for k in range(40)]
+    v, f = grid_plane(6, 5, spacing=0.1)
+    v = v.copy()
+    v[14, 0] += 0.17
+    cases.append((v, f))
+    ref = [self_intersecting_pairs(v, f) for v, f in cases]
+    monkeypatch.setenv("PLANEMESH_NATIVE", "0")
+    for (v, f), r in zip(cases, ref):
+        np.testing.assert_array_equal(self_intersecting_pairs(v, f), r)

@@ -1,8 +1,8 @@
 """Benchmark: planemesh refine against quadric-decimation peers at the same final vertex count.
 
-    python bench/run_bench.py                 # writes BENCHMARKS.md (about 15 minutes on 2 cores)
+    python bench/run_bench.py                 # writes bench/.cache/run_bench.md (about 15 minutes on 2 cores)
     python bench/run_bench.py --quick         # one small scene, for a smoke run
-    python bench/run_bench.py --scenes small:0,small:1,medium:0 --large large:0 --hard hard:0   # BENCHMARKS.md
+    python bench/run_bench.py --scenes small:0,small:1 --hard hard:0   # BENCHMARKS.md's first three sections
 
 Needs the bench extra: pip install -e ".[bench,synthetic]".
 
@@ -374,7 +374,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", default=str(HERE / ".cache"))
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default=str(REPO / "BENCHMARKS.md"))
+    ap.add_argument("--out", default=str(HERE / ".cache" / "run_bench.md"), help="the Markdown report to write")
     ap.add_argument(
         "--scenes", default="small:0,small:1,medium:0,medium:1", help="comma-separated size:seed synthetic scenes"
     )

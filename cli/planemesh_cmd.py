@@ -96,8 +96,8 @@ def _add_refine(sub) -> None:
     _add_switch(
         r,
         "concise_seams",
-        "thin the vertices where planes meet each other or the rest: creases onto the planes' line, borders "
-        "collapsed within one voxel of the input (--no-concise-seams keeps every one of them, and runs faster)",
+        "remove the vertices where planes meet each other or the rest by constrained collapses (creases onto the "
+        "planes' line, borders within one voxel of the input; --no-concise-seams keeps every one, and runs faster)",
     )
     _add_switch(
         r,

@@ -233,6 +233,40 @@ static int segment_meets_triangle(const double *u, const double *v, const double
 
 static const double *corner(const double *v, const i64 *f, int k) { return v + 3 * f[k]; }
 
+/* closed 2D triangles (both with area along drop) share a point */
+static int triangles_meet_2d(const double *const *F, const double *const *G, int drop) {
+    for (int k = 0; k < 3; k++)
+        for (int l = 0; l < 3; l++)
+            if (segments_meet_2d(F[k], F[(k + 1) % 3], G[l], G[(l + 1) % 3], drop)) return 1;
+    return point_in_triangle_2d(F[0], G[0], G[1], G[2], drop) || point_in_triangle_2d(G[0], F[0], F[1], F[2], drop);
+}
+
+/* A quick, exact rejection in the projection along F's axis (where F has area): two triangles whose shadows meet
+ * at most where the 3D rules allow cannot meet in 3D either, since a common point x of the two triangles other
+ * than their common vertices casts a shadow other than theirs (x - s along the axis would put a segment of that
+ * direction in F, which has area in the shadow).  Neighbours in a mesh are nearly coplanar, where the 3D
+ * predicates need exact arithmetic; in the shadow they are well apart.  Returns 1 when the pair is certainly
+ * apart, 0 when the 3D test must decide. */
+static int apart_in_shadow(const double *const *F, const double *const *G, const int *fi, const int *gi, int shared,
+                           int drop) {
+    if (orient2(G[0], G[1], G[2], drop) == 0) return 0; /* G's shadow has no area: the 3D test decides */
+    if (shared == 2) { /* the corners off the common edge on opposite sides of it */
+        int cf = 3 - fi[0] - fi[1], cg = 3 - gi[0] - gi[1];
+        const double *a = F[fi[0]], *b = F[fi[1]];
+        return orient2(a, b, F[cf], drop) * orient2(a, b, G[cg], drop) < 0;
+    }
+    if (shared == 1) { /* the opposite edges miss the other shadows */
+        int s = fi[0], t = gi[0];
+        const double *f1 = F[(s + 1) % 3], *f2 = F[(s + 2) % 3], *g1 = G[(t + 1) % 3], *g2 = G[(t + 2) % 3];
+        int meet = point_in_triangle_2d(f1, G[0], G[1], G[2], drop) || point_in_triangle_2d(f2, G[0], G[1], G[2], drop) ||
+                   point_in_triangle_2d(g1, F[0], F[1], F[2], drop) || point_in_triangle_2d(g2, F[0], F[1], F[2], drop);
+        for (int l = 0; l < 3 && !meet; l++) meet = segments_meet_2d(f1, f2, G[l], G[(l + 1) % 3], drop);
+        for (int k = 0; k < 3 && !meet; k++) meet = segments_meet_2d(g1, g2, F[k], F[(k + 1) % 3], drop);
+        return !meet;
+    }
+    return !triangles_meet_2d(F, G, drop);
+}
+
 /* the two faces intersect (the rules at the top of this file); axis: each one's projection axis (-1: none) */
 static int faces_intersect(const double *v, const i64 *f, const i64 *g, int axis_f, int axis_g) {
     if (axis_f < 0 || axis_g < 0) return 0;
@@ -247,6 +281,7 @@ static int faces_intersect(const double *v, const i64 *f, const i64 *g, int axis
     if (shared == 3) return 1;
     const double *F[3] = {corner(v, f, 0), corner(v, f, 1), corner(v, f, 2)};
     const double *G[3] = {corner(v, g, 0), corner(v, g, 1), corner(v, g, 2)};
+    if (apart_in_shadow(F, G, fi, gi, shared, axis_f)) return 0;
     if (shared == 2) {
         int cf = 3 - fi[0] - fi[1], cg = 3 - gi[0] - gi[1]; /* the corners off the common edge */
         const double *a = F[fi[0]], *b = F[fi[1]];

@@ -1,4 +1,4 @@
-"""Scores of a refinement on a generated scene with GT: what the hard-reconstruction issue targets.
+"""Scores of a refinement on a generated scene with GT: planar vertices, normals and coverage of the GT planes.
 
     python bench/hard_score.py SCENE_DIR [--planes gt_planes_twins.json] [--out refined.ply]
 

@@ -4,7 +4,7 @@
     python bench/priors_bench.py --speed               # plus the speed case: 100 views at 320x240
     python bench/priors_bench.py --rgb-only            # the RGB-only export: no depths, no normals (stereo)
 
-Recall: GT planes larger than --min-gt-area (0.5 m², the issue's protocol) with a predicted plane
+Recall: GT planes larger than --min-gt-area (0.5 m², the protocol's) with a predicted plane
 within 3 degrees and 2 cm (median distance of the GT plane's surface points to the predicted
 plane).  Spurious: predicted planes whose member points lie within 2 cm (median) of no GT plane
 that is within 3 degrees.  Coverage: GT planar pixels (ray-cast plane ids) inside some plane

@@ -82,7 +82,7 @@ def test_the_project_speaks_only_of_itself():
     texts += sorted((ROOT / "planemesh" / "native").glob("*.[ch]")) + sorted(
         (ROOT / "planemesh" / "native").glob("*.pyx")
     )
-    words = re.compile(r"\bsessions?\b|\b[Ii]ssues?[ -]#?\d+", re.I)
+    words = re.compile(r"\bsessions?\b|\bissues?\b", re.I)
     hits = [
         f"{p.relative_to(ROOT)}:{n}: {line.strip()[:80]}"
         for p in texts

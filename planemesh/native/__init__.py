@@ -92,7 +92,11 @@ def _entry(name: str):
                 _IMPORT_ERROR,
             )
         return None
-    return getattr(_kernels, name)
+    fn = getattr(_kernels, name, None)
+    if fn is None and not _WARNED:  # an extension built from older sources (an editable install not rebuilt)
+        _WARNED = True
+        log.warning("compiled kernels lack %s: rebuild them (pip install -e . again); numpy path meanwhile", name)
+    return fn
 
 
 def collapse_kernel():

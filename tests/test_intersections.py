@@ -123,3 +123,22 @@ def test_without_the_kernel_the_rational_path_gives_the_same_pairs(monkeypatch):
     monkeypatch.setenv("PLANEMESH_NATIVE", "0")
     for (v, f), r in zip(cases, ref):
         np.testing.assert_array_equal(self_intersecting_pairs(v, f), r)
+
+
+@pytest.mark.skipif(not kernels_available(), reason="compiled kernels not installed")
+def test_a_few_faces_of_interest_give_the_pairs_of_the_whole_test():
+    """With few faces of interest the kernel grids only them and looks every face up (the guards' case): the
+    pairs are those of the whole test that hold one of them, on a folded grid and on random soups."""
+    rng = np.random.default_rng(5)
+    v, f = grid_plane(40, 40, spacing=0.1)
+    v = v.copy()
+    v[:, 2] = 0.02 * rng.standard_normal(len(v))
+    v[rng.choice(len(v), 60, replace=False), 0] += 0.15  # folds
+    cases = [(v, f)] + [_random_case(rng, k % 4) for k in range(200)]
+    for v, f in cases:
+        whole = self_intersecting_pairs(v, f)
+        for _ in range(3):
+            few = rng.choice(len(f), max(1, len(f) // 20), replace=False)
+            want = whole[np.isin(whole, few).any(axis=1)]
+            np.testing.assert_array_equal(self_intersecting_pairs(v, f, faces_of_interest=few), want)
+    assert len(self_intersecting_pairs(*cases[0])) > 20

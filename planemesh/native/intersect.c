@@ -318,6 +318,39 @@ static int by_key(const void *x, const void *y) {
     return (a->face > b->face) - (a->face < b->face);
 }
 
+typedef struct {
+    const double *v, *lo, *hi, *glo;
+    const i64 *faces;
+    const int *axis;
+    double h;
+    i64 cap, found, *pairs;
+} Search;
+
+/* test the pair (a, b) met in cell (cx, cy, cz): counted there only when that cell holds the low corner of the
+ * boxes' overlap (so once however many cells the two share) */
+static void test_pair(Search *S, i64 a, i64 b, i64 cx, i64 cy, i64 cz) {
+    i64 own[3];
+    for (int k = 0; k < 3; k++) {
+        double l = fmax(S->lo[3 * a + k], S->lo[3 * b + k]), u = fmin(S->hi[3 * a + k], S->hi[3 * b + k]);
+        if (l > u) return;
+        own[k] = (i64)floor((l - S->glo[k]) / S->h);
+    }
+    if (own[0] != cx || own[1] != cy || own[2] != cz) return;
+    if (!faces_intersect(S->v, S->faces + 3 * a, S->faces + 3 * b, S->axis[a], S->axis[b])) return;
+    if (S->found < S->cap) {
+        S->pairs[2 * S->found] = a < b ? a : b;
+        S->pairs[2 * S->found + 1] = a < b ? b : a;
+    }
+    S->found++;
+}
+
+static i64 cells_of(const double *lo, const double *hi, const double *glo, double h, i64 t) {
+    i64 cells = 1;
+    for (int k = 0; k < 3; k++)
+        cells *= (i64)floor((hi[3 * t + k] - glo[k]) / h) - (i64)floor((lo[3 * t + k] - glo[k]) / h) + 1;
+    return cells;
+}
+
 /* Returns the number of intersecting pairs found (pairs[0..2*min(count, cap)) filled with (i, j), i < j, in
  * no particular order), -1 when out of memory, -2 on a face index out of range.  query: (nf) flags or NULL;
  * with it, only pairs with at least one flagged face are tested. */
@@ -360,17 +393,22 @@ i64 self_intersections(i64 nv, const double *v, i64 nf, const i64 *faces, const 
     double h = 2.0 * size / (3.0 * (double)used), ext = fmax(ghi[0] - glo[0], fmax(ghi[1] - glo[1], ghi[2] - glo[2]));
     if (!(h > 0)) h = ext > 0 ? ext : 1.0;
     h = fmax(h, ext / 1.0e5); /* at most 1e5 cells a side: keys stay in range */
+    /* with few flagged faces, only they go into the grid, and every face looks its cells up in it */
+    i64 n_query = 0;
+    if (query)
+        for (i64 t = 0; t < nf; t++) n_query += query[t] && axis[t] >= 0;
+    int sparse = query && 4 * n_query < used;
     i64 n_ent = 0;
     for (int attempt = 0;; attempt++) {
+        i64 lookups = 0;
         n_ent = 0;
         for (i64 t = 0; t < nf; t++) {
             if (axis[t] < 0) continue;
-            i64 cells = 1;
-            for (int k = 0; k < 3; k++)
-                cells *= (i64)floor((hi[3 * t + k] - glo[k]) / h) - (i64)floor((lo[3 * t + k] - glo[k]) / h) + 1;
-            n_ent += cells;
+            i64 cells = cells_of(lo, hi, glo, h, t);
+            lookups += cells;
+            if (!sparse || query[t]) n_ent += cells;
         }
-        if (n_ent <= 16 * used || attempt > 40) break;
+        if ((n_ent <= 16 * (sparse ? n_query : used) && lookups <= 16 * used) || attempt > 40) break;
         h *= 2.0;
     }
     ent = malloc((size_t)n_ent * sizeof(Entry));
@@ -380,7 +418,7 @@ i64 self_intersections(i64 nv, const double *v, i64 nf, const i64 *faces, const 
     }
     i64 side = (i64)floor(ext / h) + 2, m = 0;
     for (i64 t = 0; t < nf; t++) {
-        if (axis[t] < 0) continue;
+        if (axis[t] < 0 || (sparse && !query[t])) continue;
         i64 c0[3], c1[3];
         for (int k = 0; k < 3; k++) {
             c0[k] = (i64)floor((lo[3 * t + k] - glo[k]) / h);
@@ -395,32 +433,44 @@ i64 self_intersections(i64 nv, const double *v, i64 nf, const i64 *faces, const 
                 }
     }
     qsort(ent, (size_t)m, sizeof(Entry), by_key);
-    for (i64 s = 0; s < m;) {
-        i64 e = s;
-        while (e < m && ent[e].key == ent[s].key) e++;
-        i64 key = ent[s].key, cz = key % side, cy = (key / side) % side, cx = key / side / side;
-        for (i64 p = s; p < e; p++)
-            for (i64 q = p + 1; q < e; q++) {
-                i64 a = ent[p].face, b = ent[q].face;
-                if (query && !query[a] && !query[b]) continue;
-                int overlap = 1;
-                i64 own[3];
-                for (int k = 0; k < 3 && overlap; k++) {
-                    double l = fmax(lo[3 * a + k], lo[3 * b + k]), u = fmin(hi[3 * a + k], hi[3 * b + k]);
-                    overlap = l <= u;
-                    own[k] = (i64)floor((l - glo[k]) / h);
-                }
-                /* each pair once: in the cell of the low corner of the boxes' overlap */
-                if (!overlap || own[0] != cx || own[1] != cy || own[2] != cz) continue;
-                if (!faces_intersect(v, faces + 3 * a, faces + 3 * b, axis[a], axis[b])) continue;
-                if (found < cap) {
-                    pairs[2 * found] = a < b ? a : b;
-                    pairs[2 * found + 1] = a < b ? b : a;
-                }
-                found++;
+    Search S = {v, lo, hi, glo, faces, axis, h, cap, 0, pairs};
+    if (!sparse) {
+        for (i64 s = 0; s < m;) {
+            i64 e = s;
+            while (e < m && ent[e].key == ent[s].key) e++;
+            i64 key = ent[s].key, cz = key % side, cy = (key / side) % side, cx = key / side / side;
+            for (i64 p = s; p < e; p++)
+                for (i64 q = p + 1; q < e; q++)
+                    if (!query || query[ent[p].face] || query[ent[q].face]) test_pair(&S, ent[p].face, ent[q].face, cx, cy, cz);
+            s = e;
+        }
+    } else {
+        for (i64 b = 0; b < nf; b++) {
+            if (axis[b] < 0) continue;
+            i64 c0[3], c1[3];
+            for (int k = 0; k < 3; k++) {
+                c0[k] = (i64)floor((lo[3 * b + k] - glo[k]) / h);
+                c1[k] = (i64)floor((hi[3 * b + k] - glo[k]) / h);
             }
-        s = e;
+            for (i64 x = c0[0]; x <= c1[0]; x++)
+                for (i64 y = c0[1]; y <= c1[1]; y++)
+                    for (i64 z = c0[2]; z <= c1[2]; z++) {
+                        i64 key = (x * side + y) * side + z, l = 0, r = m;
+                        while (l < r) { /* the first entry of the cell */
+                            i64 mid = l + (r - l) / 2;
+                            if (ent[mid].key < key) l = mid + 1;
+                            else r = mid;
+                        }
+                        for (i64 p = l; p < m && ent[p].key == key; p++) {
+                            i64 a = ent[p].face;
+                            /* a flagged pair is met from both sides: once, from its larger face */
+                            if (a == b || (query[b] && b < a)) continue;
+                            test_pair(&S, a, b, x, y, z);
+                        }
+                    }
+        }
     }
+    found = S.found;
 done:
     free(ent);
     free(lo);

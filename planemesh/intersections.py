@@ -23,18 +23,40 @@ Example
 
 from __future__ import annotations
 
+import logging
+import os
 from fractions import Fraction
 
 import numpy as np
 
 from .native import self_intersections_kernel
+from .topology import exact_duplicate_map
 
-__all__ = ["self_intersecting_pairs", "self_intersecting_faces", "reference_pairs"]
+__all__ = [
+    "self_intersecting_pairs",
+    "guard_pairs",
+    "self_intersecting_count",
+    "self_intersecting_faces",
+    "faces_as_in",
+    "new_self_intersections",
+    "reference_pairs",
+]
+
+log = logging.getLogger(__name__)
 
 _PYTHON_FACES = 20_000  # without the compiled kernel, larger meshes are refused (the rational path is slow)
 
 
-def self_intersecting_pairs(vertices, faces, *, faces_of_interest=None) -> np.ndarray:
+def _threads() -> int:
+    """The kernel's threads: the cores this process may run on, at most 8 (the same pairs for any count)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(n, 8))
+
+
+def self_intersecting_pairs(vertices, faces, *, faces_of_interest=None, weld: bool = False) -> np.ndarray:
     """(P, 2) int64 face pairs ``(i, j)``, ``i < j``, that intersect (the module docstring), sorted.
 
     Parameters
@@ -43,9 +65,18 @@ def self_intersecting_pairs(vertices, faces, *, faces_of_interest=None) -> np.nd
     faces : (M, 3) int64
     faces_of_interest : (M,) bool or (K,) int64 or None
         Test only the pairs with at least one of these faces (default: every pair).
+    weld : bool
+        Count vertices with the same coordinates as one vertex (two faces meeting at a copy of a vertex share
+        it, as in a mesh split into parts: an object detached from the table it stands on).
     """
     v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     f = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
+    if weld and len(f):
+        if f.min() < 0 or f.max() >= len(v):
+            raise ValueError(f"faces: an index outside 0..{len(v) - 1}")
+        canonical = exact_duplicate_map(v, f)
+        if canonical is not None:
+            f = np.ascontiguousarray(canonical[f])
     query = None
     if faces_of_interest is not None:
         sel = np.asarray(faces_of_interest)
@@ -68,7 +99,7 @@ def self_intersecting_pairs(vertices, faces, *, faces_of_interest=None) -> np.nd
     cap = max(64, len(f) // 8)
     while True:
         pairs = np.empty((cap, 2), dtype=np.int64)
-        found = kernel(len(v), v, len(f), f, query, cap, pairs)
+        found = kernel(len(v), v, len(f), f, query, cap, pairs, _threads())
         if found == -1:
             raise MemoryError("self-intersections: out of memory in the kernel")
         if found <= cap:
@@ -77,12 +108,64 @@ def self_intersecting_pairs(vertices, faces, *, faces_of_interest=None) -> np.nd
         cap = int(found)
 
 
+_GUARD_WARNED = False
+
+
+def guard_pairs(vertices, faces, *, faces_of_interest=None, weld: bool = False) -> np.ndarray:
+    """:func:`self_intersecting_pairs` for the guards of refine and support-correct: where the compiled kernel is
+    missing and the mesh is too large for the rational path, no pairs (the guards are off), with one warning."""
+    global _GUARD_WARNED
+    if self_intersections_kernel() is None and len(np.asarray(faces).reshape(-1, 3)) > _PYTHON_FACES:
+        if not _GUARD_WARNED:
+            _GUARD_WARNED = True
+            log.warning("the compiled kernels are missing: refine cannot check its faces for self-intersections")
+        return np.zeros((0, 2), dtype=np.int64)
+    return self_intersecting_pairs(vertices, faces, faces_of_interest=faces_of_interest, weld=weld)
+
+
+def self_intersecting_count(vertices, faces) -> int | None:
+    """How many faces pass through another (:func:`self_intersecting_faces`), or None where that cannot be
+    decided here (no compiled kernel, a mesh too large for the rational path)."""
+    f = np.asarray(faces).reshape(-1, 3)
+    if self_intersections_kernel() is None and len(f) > _PYTHON_FACES:
+        return None
+    return int(self_intersecting_faces(vertices, f).sum()) if len(f) else 0
+
+
 def self_intersecting_faces(vertices, faces, *, faces_of_interest=None) -> np.ndarray:
     """(M,) bool: the faces that intersect some other face (what MeshLab's per-face selection selects)."""
     pairs = self_intersecting_pairs(vertices, faces, faces_of_interest=faces_of_interest)
     out = np.zeros(len(np.asarray(faces).reshape(-1, 3)), dtype=bool)
     out[pairs.ravel()] = True
     return out
+
+
+def faces_as_in(vertices_in, faces_in, vertices_out, faces_out) -> np.ndarray:
+    """(M',) bool: the output faces that are faces of the input as they were, the same three corners at the
+    same places (by coordinates, so any renumbering of the vertices and any order of the faces' corners
+    matches)."""
+
+    def keys(v, f):
+        c = np.asarray(v, dtype=np.float64)[np.asarray(f, dtype=np.int64)]  # (M, 3, 3)
+        c = np.ascontiguousarray(c)
+        order = np.lexsort((c[:, :, 2], c[:, :, 1], c[:, :, 0]), axis=-1) if len(c) else np.zeros((0, 3), int)
+        c = np.take_along_axis(c, order[:, :, None], axis=1).reshape(len(c), 9)
+        c = np.ascontiguousarray(c) + 0.0  # -0.0 as 0.0
+        return c.view(np.dtype((np.void, 72))).ravel()
+
+    if len(faces_out) == 0:
+        return np.zeros(0, dtype=bool)
+    return np.isin(keys(vertices_out, faces_out), keys(vertices_in, faces_in))
+
+
+def new_self_intersections(vertices_in, faces_in, vertices_out, faces_out, *, weld: bool = False) -> np.ndarray:
+    """(P, 2) face pairs of the output that intersect (:mod:`planemesh.intersections`) and are not a pair of
+    the input: at least one of the two faces is not an input face as it was (:func:`faces_as_in`); ``weld`` as
+    in :func:`self_intersecting_pairs`."""
+    changed = ~faces_as_in(vertices_in, faces_in, vertices_out, faces_out)
+    if not changed.any():
+        return np.zeros((0, 2), dtype=np.int64)
+    return self_intersecting_pairs(vertices_out, faces_out, faces_of_interest=changed, weld=weld)
 
 
 # ------------------------------------------------------------------------------------------------------

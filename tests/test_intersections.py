@@ -4,6 +4,7 @@ against the rational reference, invariance to units and position."""
 import numpy as np
 import pytest
 
+from planemesh import intersections
 from planemesh.intersections import reference_pairs, self_intersecting_faces, self_intersecting_pairs
 from planemesh.native import kernels_available
 from planemesh.synth import grid_plane
@@ -120,7 +121,7 @@ def test_without_the_kernel_the_rational_path_gives_the_same_pairs(monkeypatch):
     v[14, 0] += 0.17
     cases.append((v, f))
     ref = [self_intersecting_pairs(v, f) for v, f in cases]
-    monkeypatch.setenv("PLANEMESH_NATIVE", "0")
+    monkeypatch.setattr(intersections, "self_intersections_kernel", lambda: None)
     for (v, f), r in zip(cases, ref):
         np.testing.assert_array_equal(self_intersecting_pairs(v, f), r)
 
@@ -142,3 +143,62 @@ def test_a_few_faces_of_interest_give_the_pairs_of_the_whole_test():
             want = whole[np.isin(whole, few).any(axis=1)]
             np.testing.assert_array_equal(self_intersecting_pairs(v, f, faces_of_interest=few), want)
     assert len(self_intersecting_pairs(*cases[0])) > 20
+
+
+def _meshlab_faces(v, f):
+    ml = pytest.importorskip("pymeshlab")
+    ms = ml.MeshSet()
+    ms.add_mesh(ml.Mesh(vertex_matrix=np.asarray(v, float), face_matrix=np.asarray(f, np.int32)))
+    ms.compute_selection_by_self_intersections_per_face()
+    return ms.current_mesh().face_selection_array().astype(bool)
+
+
+def test_meshlab_selects_the_same_faces_where_no_contact_is_degenerate():
+    """MeshLab (pymeshlab's per-face selection) against this test: on soups of random triangles, where no two
+    touch, share a vertex or lie in one plane, the same faces."""
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        n = int(rng.integers(20, 60))
+        v = rng.random((3 * n, 3))
+        f = np.arange(3 * n).reshape(n, 3)
+        np.testing.assert_array_equal(_meshlab_faces(v, f), self_intersecting_faces(v, f))
+
+
+def test_meshlab_selects_a_subset_on_degenerate_contacts():
+    """Where faces touch, share a vertex or an edge, or overlap in one plane, this test counts what MeshLab
+    does not: touching (a corner on another face), two faces of one edge folded onto each other, a fan folded in
+    its plane and coplanar overlap are intersections here and not in MeshLab, which tests crossing in floating
+    point (and skips faces sharing an edge).  On folded grids and exact coplanar soups, MeshLab's faces are a
+    subset of these."""
+    rng = np.random.default_rng(8)
+    extra = 0
+    for trial in range(40):
+        if trial % 2:
+            v, f = grid_plane(10, 10, spacing=0.1)
+            v = v.copy()
+            v[rng.choice(len(v), 8, replace=False), :2] += rng.normal(0, 0.08, (8, 2))
+            v[:, 2] = 0.002 * rng.standard_normal(len(v))
+        else:
+            v, f = _random_case(rng, 1)  # coplanar on a coarse grid
+        ours, theirs = self_intersecting_faces(v, f), _meshlab_faces(v, f)
+        assert not (theirs & ~ours).any()
+        extra += int((ours & ~theirs).sum())
+    assert extra > 0  # the cases do contain such contacts
+
+
+@pytest.mark.skipif(not kernels_available(), reason="compiled kernels not installed")
+def test_any_number_of_threads_finds_the_same_pairs(monkeypatch):
+    rng = np.random.default_rng(9)
+    v, f = grid_plane(60, 60, spacing=0.1)
+    v = v.copy()
+    v[:, 2] = 0.03 * rng.standard_normal(len(v))
+    v[rng.choice(len(v), 200, replace=False), :2] += 0.12  # folds
+    few = rng.choice(len(f), 300, replace=False)
+    runs = []
+    for n in (1, 2, 3, 7):
+        monkeypatch.setattr(intersections, "_threads", lambda n=n: n)
+        runs.append((self_intersecting_pairs(v, f), self_intersecting_pairs(v, f, faces_of_interest=few)))
+    assert len(runs[0][0]) > 50
+    for whole, part in runs[1:]:
+        np.testing.assert_array_equal(whole, runs[0][0])
+        np.testing.assert_array_equal(part, runs[0][1])

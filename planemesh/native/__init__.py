@@ -189,8 +189,13 @@ def grid_keep_kernel():
 
 
 def self_intersections_kernel():
-    """The exact self-intersection test of :mod:`planemesh.intersections` (``self_intersections``), or None."""
-    return _entry("self_intersections")
+    """The exact self-intersection test of :mod:`planemesh.intersections` (``self_intersections``), or None.
+
+    It has no numpy twin (the Python path is rational arithmetic, for small meshes), and refine's guards need it
+    on every mesh: it runs compiled wherever the extension is installed, ``PLANEMESH_NATIVE=0`` or not."""
+    if _kernels is None:
+        return _entry("self_intersections")  # None, with the one warning
+    return getattr(_kernels, "self_intersections", None)
 
 
 def select_faces_kernel():

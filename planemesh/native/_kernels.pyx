@@ -63,7 +63,7 @@ cdef extern from "kernels.h" nogil:
                                                 double tolerance, uint8_t *keep)
     int64_t c_self_intersections "self_intersections"(int64_t nv, const double *v, int64_t nf,
                                                        const int64_t *faces, const uint8_t *query, int64_t cap,
-                                                       int64_t *pairs)
+                                                       int64_t *pairs, int64_t threads)
     int64_t c_select_faces "select_faces"(int64_t nf, int64_t n, const int64_t *faces, const uint8_t *mask,
                                           int64_t at_least, const uint8_t *skip, const uint8_t *also,
                                           int64_t *out)
@@ -312,11 +312,11 @@ def select_faces(int64_t nf, int64_t n, faces, mask, int64_t at_least, skip, als
     return r
 
 
-def self_intersections(int64_t nv, v, int64_t nf, faces, query, int64_t cap, pairs):
+def self_intersections(int64_t nv, v, int64_t nf, faces, query, int64_t cap, pairs, int64_t threads=1):
     cdef _Array a_v = _f64(v, "v"), a_faces = _i64(faces, "faces"), a_query = _u8(query, "query", False, True)
     cdef _Array a_pairs = _i64(pairs, "pairs", True)
     cdef int64_t r
     with nogil:
         r = c_self_intersections(nv, <const double *> a_v.ptr, nf, <const int64_t *> a_faces.ptr,
-                                 <const uint8_t *> a_query.ptr, cap, <int64_t *> a_pairs.ptr)
+                                 <const uint8_t *> a_query.ptr, cap, <int64_t *> a_pairs.ptr, threads)
     return r

@@ -33,6 +33,127 @@ static const double PI = 3.14159265358979323846;
         (p) = resized_;                                             \
     } while (0)
 
+/* A hash grid of the faces' bounding boxes for the crossing check of a collapse's new faces: cells of side h,
+ * each a growing list of face ids; a face changed by a collapse is added to the cells of its new box (its old
+ * entries stay, stale: the box test of faces_cross drops them) */
+typedef struct {
+    i64 key, n, cap, *ids;
+} Cell;
+
+typedef struct {
+    Cell *cells;
+    i64 mask, used;
+    double lo[3], h;
+    i64 side;
+} Grid;
+
+static Cell *grid_cell(Grid *g, i64 key, int create) {
+    i64 at = (i64)(((uint64_t)key * 0x9E3779B97F4A7C15ULL) >> 20) & g->mask;
+    for (;;) {
+        Cell *c = g->cells + at;
+        if (c->key == key) return c;
+        if (c->key < 0) {
+            if (!create) return NULL;
+            c->key = key;
+            g->used++;
+            return c;
+        }
+        at = (at + 1) & g->mask;
+    }
+}
+
+static int grid_grow(Grid *g) {
+    Grid bigger = *g;
+    bigger.mask = 2 * g->mask + 1;
+    bigger.used = 0;
+    bigger.cells = malloc((size_t)(bigger.mask + 1) * sizeof(Cell));
+    if (!bigger.cells) return -1;
+    for (i64 i = 0; i <= bigger.mask; i++) bigger.cells[i] = (Cell){-1, 0, 0, NULL};
+    for (i64 i = 0; i <= g->mask; i++)
+        if (g->cells[i].key >= 0) *grid_cell(&bigger, g->cells[i].key, 1) = g->cells[i];
+    free(g->cells);
+    *g = bigger;
+    return 0;
+}
+
+static void face_box(const double *v, const i64 *t, double *lo, double *hi) {
+    for (int k = 0; k < 3; k++) {
+        double a = v[3 * t[0] + k], b = v[3 * t[1] + k], c = v[3 * t[2] + k];
+        lo[k] = fmin(a, fmin(b, c));
+        hi[k] = fmax(a, fmax(b, c));
+    }
+}
+
+static void cell_range(const Grid *g, const double *lo, const double *hi, i64 *c0, i64 *c1) {
+    for (int k = 0; k < 3; k++) {
+        c0[k] = (i64)floor((lo[k] - g->lo[k]) / g->h);
+        c1[k] = (i64)floor((hi[k] - g->lo[k]) / g->h);
+        if (c0[k] < 0) c0[k] = 0;
+        if (c1[k] > g->side - 1) c1[k] = g->side - 1;
+    }
+}
+
+static int grid_add(Grid *g, const double *v, const i64 *t, i64 f) {
+    double lo[3], hi[3];
+    i64 c0[3], c1[3];
+    face_box(v, t, lo, hi);
+    cell_range(g, lo, hi, c0, c1);
+    for (i64 x = c0[0]; x <= c1[0]; x++)
+        for (i64 y = c0[1]; y <= c1[1]; y++)
+            for (i64 z = c0[2]; z <= c1[2]; z++) {
+                if (2 * (g->used + 1) > g->mask && grid_grow(g)) return -1;
+                Cell *c = grid_cell(g, (x * g->side + y) * g->side + z, 1);
+                if (c->n == c->cap) {
+                    i64 cap = c->cap ? 2 * c->cap : 4;
+                    i64 *ids = realloc(c->ids, (size_t)cap * sizeof(i64));
+                    if (!ids) return -1;
+                    c->ids = ids;
+                    c->cap = cap;
+                }
+                c->ids[c->n++] = f;
+            }
+    return 0;
+}
+
+/* the grid of the live faces: cells about twice the mean box side, at most 1e5 a side */
+static int grid_start(Grid *g, const double *v, const i64 *faces, const uint8_t *alive, i64 nf) {
+    double hi[3] = {-INFINITY, -INFINITY, -INFINITY}, sum = 0.0;
+    i64 live = 0;
+    for (int k = 0; k < 3; k++) g->lo[k] = INFINITY;
+    for (i64 f = 0; f < nf; f++) {
+        if (!alive[f]) continue;
+        double a[3], b[3];
+        face_box(v, faces + 3 * f, a, b);
+        for (int k = 0; k < 3; k++) {
+            g->lo[k] = fmin(g->lo[k], a[k]);
+            hi[k] = fmax(hi[k], b[k]);
+        }
+        sum += fmax(b[0] - a[0], fmax(b[1] - a[1], b[2] - a[2]));
+        live++;
+    }
+    double ext = live ? fmax(hi[0] - g->lo[0], fmax(hi[1] - g->lo[1], hi[2] - g->lo[2])) : 1.0;
+    g->h = live ? 2.0 * sum / (double)live : 1.0;
+    if (!(g->h > 0)) g->h = ext > 0 ? ext : 1.0;
+    g->h = fmax(g->h, ext / 1.0e5);
+    g->side = (i64)floor(ext / g->h) + 2;
+    g->mask = 1023;
+    while (g->mask < 4 * live) g->mask = 2 * g->mask + 1;
+    g->used = 0;
+    g->cells = malloc((size_t)(g->mask + 1) * sizeof(Cell));
+    if (!g->cells) return -1;
+    for (i64 i = 0; i <= g->mask; i++) g->cells[i] = (Cell){-1, 0, 0, NULL};
+    for (i64 f = 0; f < nf; f++)
+        if (alive[f] && grid_add(g, v, faces + 3 * f, f)) return -1;
+    return 0;
+}
+
+static void grid_free(Grid *g) {
+    if (!g->cells) return;
+    for (i64 i = 0; i <= g->mask; i++) free(g->cells[i].ids);
+    free(g->cells);
+    g->cells = NULL;
+}
+
 typedef struct {
     const double *v, *origin, *cap;
     const i64 *member, *rank;
@@ -74,6 +195,8 @@ typedef struct {
      * (near) and the neighbour's fan_version when its topology was checked (near_w; -1: none known) */
     i64 *slot_of, *near_w;
     double *near;
+    i64 *face_tick; /* per face: the tick of the collapse whose fan holds it (its crossing check skips those) */
+    Grid grid;      /* the faces' boxes, for that check */
 } Ctx;
 
 enum { SLOTS = 8 };
@@ -673,6 +796,44 @@ static int batch_room(i64 count, i64 *room, i64 **items, i64 **modes, double **q
 /* Returns the number of collapses made, -1 when out of memory.  Arrays are changed in place: faces (nf, 3),
  * alive (nf), source (nf, -1 for changed faces), removable (n), err (n).  threads > 1: the evaluations run in
  * that many threads (the same collapses). */
+/* Whether collapsing u into w (u's fan in c->fan[0..m)) would make a new face pass through another face
+ * (planemesh.intersections' rules, exact): the new faces against each other and against every live face whose
+ * box meets theirs (the grid).  The collapses keep normals and slivers in bounds, but a fan folded over a
+ * neighbouring sheet (a thin wall, a kept bump) or a new face crossing a crease needs the full test. */
+static int collapse_crosses(Ctx *c, i64 u, i64 w, i64 m) {
+    const i64 *faces = c->faces;
+    i64 made[3 * 64];
+    i64 k = 0;
+    if (m > 64) return 1; /* a fan that large goes untested: refused */
+    for (i64 i = 0; i < m; i++) {
+        const i64 *t = faces + 3 * c->fan[i];
+        c->face_tick[c->fan[i]] = c->tick;
+        if (t[0] == w || t[1] == w || t[2] == w) continue;
+        for (int j = 0; j < 3; j++) made[3 * k + j] = t[j] == u ? w : t[j];
+        k++;
+    }
+    for (i64 a = 0; a < k; a++)
+        for (i64 b = a + 1; b < k; b++)
+            if (faces_cross(c->v, made + 3 * a, made + 3 * b)) return 1;
+    for (i64 a = 0; a < k; a++) {
+        double lo[3], hi[3];
+        i64 c0[3], c1[3];
+        face_box(c->v, made + 3 * a, lo, hi);
+        cell_range(&c->grid, lo, hi, c0, c1);
+        for (i64 x = c0[0]; x <= c1[0]; x++)
+            for (i64 y = c0[1]; y <= c1[1]; y++)
+                for (i64 z = c0[2]; z <= c1[2]; z++) {
+                    const Cell *cell = grid_cell(&c->grid, (x * c->grid.side + y) * c->grid.side + z, 0);
+                    for (i64 q = 0; cell && q < cell->n; q++) {
+                        i64 g = cell->ids[q];
+                        if (!c->alive[g] || c->face_tick[g] == c->tick) continue;
+                        if (faces_cross(c->v, made + 3 * a, faces + 3 * g)) return 1;
+                    }
+                }
+    }
+    return 0;
+}
+
 i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const double *cap, const i64 *member,
                      const i64 *rank, const uint8_t *frozen, i64 *faces, i64 *source, uint8_t *alive,
                      uint8_t *removable, double *err, double tol, double max_turn_deg, double min_angle_deg,
@@ -718,13 +879,14 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.refused_at = malloc(nn * sizeof(i64));
     c.fan_version = calloc(nn, sizeof(i64));
     c.slot_of = malloc(nn * sizeof(i64));
+    c.face_tick = calloc((size_t)(nf > 0 ? nf : 1), sizeof(i64));
     for (int j = 0; j < 2; j++) {
         c.mark[j] = calloc(nn, sizeof(i64));
         c.slot[j] = malloc(nn * sizeof(int));
         if (!c.mark[j] || !c.slot[j]) goto done;
     }
     if (!c.cost || !c.target || !c.head || !c.next || !c.stamp || !c.in_fan || !c.version || !c.deg || !c.dirty ||
-        !c.refused || !c.refused_at || !c.fan_version || !c.slot_of || grow(&c, 64, 64))
+        !c.refused || !c.refused_at || !c.fan_version || !c.slot_of || !c.face_tick || grow(&c, 64, 64))
         goto done;
     i64 rows = 0;
     for (i64 i = 0; i < n; i++) c.slot_of[i] = removable[i] && !frozen[i] ? rows++ : -1;
@@ -743,6 +905,7 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
         c.next[k] = c.head[y];
         c.head[y] = k;
     }
+    if (grid_start(&c.grid, v, faces, alive, nf)) goto done;
     for (i64 u = 0; u < n; u++) {
         c.cost[u] = INFINITY;
         c.target[u] = -1;
@@ -774,6 +937,11 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
         double cu = c.cost[u];
         i64 m = gather(&c, u, 0);
         if (m < 0) goto oom;
+        c.tick++;
+        if (collapse_crosses(&c, u, w, m)) { /* refused; evaluated again when its neighbourhood changes */
+            c.target[u] = -1;
+            continue;
+        }
         /* the vertices of u's fan (their faces change) absorb the collapse's error */
         c.tick++;
         c.n_touched = 0;
@@ -800,6 +968,7 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
             for (int j = 0; j < 3; j++)
                 if (t[j] == u) t[j] = w;
             c.deg[w]++;
+            if (grid_add(&c.grid, v, t, f)) goto oom;
         }
         /* u's corners go to w's list (the dead ones are pruned below) */
         if (c.head[u] >= 0) {
@@ -864,6 +1033,8 @@ done:
     free(c.refused_at);
     free(c.fan_version);
     free(c.slot_of);
+    free(c.face_tick);
+    grid_free(&c.grid);
     free(c.near);
     free(c.near_w);
     for (int j = 0; j < 2; j++) {

@@ -17,7 +17,9 @@
  *
  * Plain C99, no Python headers: compiled into planemesh.native._kernels at install time (kernels.h).
  */
+#define _POSIX_C_SOURCE 200809L
 #include <math.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -123,6 +125,26 @@ static int det3_exact(const double u[3][2], const double v[3][2], const double w
     return sign_of(ns, sum);
 }
 
+/* the sign of the exact sum of n doubles (n <= 64): an expansion grown term by term */
+static int sum_sign(int n, const double *terms) {
+    double e[72], h[72];
+    int m = 1;
+    e[0] = 0.0;
+    for (int i = 0; i < n; i++) {
+        m = grow(m, e, terms[i], h);
+        memcpy(e, h, (size_t)m * sizeof(double));
+    }
+    return sign_of(m, e);
+}
+
+/* the terms of a * b exactly (two of them, by fma) */
+static int prod_terms(double a, double b, double *out) {
+    double p = a * b;
+    out[0] = p;
+    out[1] = fma(a, b, -p);
+    return 2;
+}
+
 /* sign of det [b - a; c - a; x - a]: x above (+), on (0) or below (-) the plane of a, b, c (right hand) */
 static int orient3(const double *a, const double *b, const double *c, const double *x) {
     double u[3], v[3], w[3];
@@ -140,10 +162,23 @@ static int orient3(const double *a, const double *b, const double *c, const doub
     if (det > bound) return 1;
     if (det < -bound) return -1;
     double U[3][2], V[3][2], W[3][2];
+    int exact = 1;
     for (int k = 0; k < 3; k++) {
         two_diff(b[k], a[k], &U[k][1], &U[k][0]);
         two_diff(c[k], a[k], &V[k][1], &V[k][0]);
         two_diff(x[k], a[k], &W[k][1], &W[k][0]);
+        exact &= U[k][0] == 0.0 && V[k][0] == 0.0 && W[k][0] == 0.0;
+    }
+    if (exact) { /* the differences are exact (near points): 6 triple products, 4 exact terms each */
+        static const int perm[6][3] = {{0, 1, 2}, {1, 2, 0}, {2, 0, 1}, {0, 2, 1}, {1, 0, 2}, {2, 1, 0}};
+        double t[24], pq[2];
+        int n = 0;
+        for (int q = 0; q < 6; q++) {
+            double sgn = q < 3 ? 1.0 : -1.0;
+            prod_terms(u[perm[q][0]], v[perm[q][1]], pq);
+            for (int r = 0; r < 2; r++) n += prod_terms(sgn * pq[r], w[perm[q][2]], t + n);
+        }
+        return sum_sign(n, t);
     }
     return det3_exact(U, V, W);
 }
@@ -161,6 +196,12 @@ static int orient2(const double *a, const double *b, const double *c, int drop) 
     two_diff(b[j], a[j], &U[1][1], &U[1][0]);
     two_diff(c[i], a[i], &V[0][1], &V[0][0]);
     two_diff(c[j], a[j], &V[1][1], &V[1][0]);
+    if (U[0][0] == 0.0 && U[1][0] == 0.0 && V[0][0] == 0.0 && V[1][0] == 0.0) { /* exact differences */
+        double t[4];
+        prod_terms(ux, vy, t);
+        prod_terms(-uy, vx, t + 2);
+        return sum_sign(4, t);
+    }
     int np = mul(2, U[0], 2, V[1], p);
     int nq = mul(2, U[1], 2, V[0], q);
     for (int k = 0; k < nq; k++) q[k] = -q[k];
@@ -247,9 +288,32 @@ static int triangles_meet_2d(const double *const *F, const double *const *G, int
  * direction in F, which has area in the shadow).  Neighbours in a mesh are nearly coplanar, where the 3D
  * predicates need exact arithmetic; in the shadow they are well apart.  Returns 1 when the pair is certainly
  * apart, 0 when the 3D test must decide. */
+/* some edge line of F or G has the other triangle strictly on its outer side (in the shadow along drop): the
+ * shadows are apart (2D triangles are disjoint exactly when one of their six edge lines separates them); a
+ * line through a common vertex separates when it has the other's two far corners strictly outside.  Cheap:
+ * mesh neighbours are nearly always separated by the first lines tried. */
+static int edge_separated(const double *const *F, const double *const *G, int drop) {
+    const double *const *T[2] = {F, G};
+    for (int w = 0; w < 2; w++) {
+        const double *const *A = T[w], *const *B = T[1 - w];
+        int side = orient2(A[0], A[1], A[2], drop); /* A lies on this side of each of its edge lines */
+        for (int k = 0; k < 3; k++) {
+            const double *a = A[k], *b = A[(k + 1) % 3];
+            int out = 1;
+            for (int l = 0; l < 3 && out; l++) {
+                if (B[l] == a || B[l] == b) continue; /* a common vertex lies on the line */
+                out = orient2(a, b, B[l], drop) * side < 0;
+            }
+            if (out) return 1;
+        }
+    }
+    return 0;
+}
+
 static int apart_in_shadow(const double *const *F, const double *const *G, const int *fi, const int *gi, int shared,
                            int drop) {
     if (orient2(G[0], G[1], G[2], drop) == 0) return 0; /* G's shadow has no area: the 3D test decides */
+    if (shared < 2 && edge_separated(F, G, drop)) return 1;
     if (shared == 2) { /* the corners off the common edge on opposite sides of it */
         int cf = 3 - fi[0] - fi[1], cg = 3 - gi[0] - gi[1];
         const double *a = F[fi[0]], *b = F[fi[1]];
@@ -305,10 +369,27 @@ static int faces_intersect(const double *v, const i64 *f, const i64 *g, int axis
     return 0;
 }
 
+/* the faces f and g (vertex ids into v) intersect, by the rules at the top of this file: for callers that test
+ * a few pairs (the collapse kernel's check of a collapse's new faces) */
+int faces_cross(const double *v, const i64 *f, const i64 *g) {
+    for (int k = 0; k < 3; k++) { /* boxes apart: no common point */
+        double lf = fmin(v[3 * f[0] + k], fmin(v[3 * f[1] + k], v[3 * f[2] + k]));
+        double hf = fmax(v[3 * f[0] + k], fmax(v[3 * f[1] + k], v[3 * f[2] + k]));
+        double lg = fmin(v[3 * g[0] + k], fmin(v[3 * g[1] + k], v[3 * g[2] + k]));
+        double hg = fmax(v[3 * g[0] + k], fmax(v[3 * g[1] + k], v[3 * g[2] + k]));
+        if (hf < lg || hg < lf) return 0;
+    }
+    if (f[0] == f[1] || f[1] == f[2] || f[0] == f[2] || g[0] == g[1] || g[1] == g[2] || g[0] == g[2]) return 0;
+    int af = projection_axis(corner(v, f, 0), corner(v, f, 1), corner(v, f, 2));
+    int ag = projection_axis(corner(v, g, 0), corner(v, g, 1), corner(v, g, 2));
+    if (af < 0 || ag < 0) return 0;
+    return faces_intersect(v, f, g, af, ag);
+}
+
 /* ---------------------------------------------------------------------------------------------------- */
 /* candidates: a uniform grid of the faces' bounding boxes */
 
-typedef struct {
+typedef struct Entry_ {
     i64 key, face;
 } Entry;
 
@@ -321,10 +402,20 @@ static int by_key(const void *x, const void *y) {
 typedef struct {
     const double *v, *lo, *hi, *glo;
     const i64 *faces;
-    const int *axis;
+    int *axis; /* -2: not yet known (the sparse test works out a face's axis when it first meets it) */
+    const uint8_t *query;
     double h;
-    i64 cap, found, *pairs;
+    i64 cap, found, *pairs; /* pairs: this search's own buffer of cap pairs (grown; NULL after out of memory) */
+    int oom;
+    /* the work: the entries' cells [s0, s1) of the whole test, or the faces [s0, s1) of the sparse one */
+    const struct Entry_ *ent;
+    i64 m, side, s0, s1;
+    int sparse;
+    const i64 *hkey, *hfirst; /* the sparse test's cells: key -> first entry, open addressing */
+    i64 hmask;
 } Search;
+
+static i64 cell_hash(i64 key, i64 mask) { return (i64)(((uint64_t)key * 0x9E3779B97F4A7C15ULL) >> 17) & mask; }
 
 /* test the pair (a, b) met in cell (cx, cy, cz): counted there only when that cell holds the low corner of the
  * boxes' overlap (so once however many cells the two share) */
@@ -337,11 +428,69 @@ static void test_pair(Search *S, i64 a, i64 b, i64 cx, i64 cy, i64 cz) {
     }
     if (own[0] != cx || own[1] != cy || own[2] != cz) return;
     if (!faces_intersect(S->v, S->faces + 3 * a, S->faces + 3 * b, S->axis[a], S->axis[b])) return;
-    if (S->found < S->cap) {
-        S->pairs[2 * S->found] = a < b ? a : b;
-        S->pairs[2 * S->found + 1] = a < b ? b : a;
+    if (S->found == S->cap) {
+        i64 cap = S->cap ? 2 * S->cap : 256;
+        i64 *grown = realloc(S->pairs, (size_t)cap * 2 * sizeof(i64));
+        if (!grown) {
+            S->oom = 1;
+            return;
+        }
+        S->pairs = grown;
+        S->cap = cap;
     }
+    S->pairs[2 * S->found] = a < b ? a : b;
+    S->pairs[2 * S->found + 1] = a < b ? b : a;
     S->found++;
+}
+
+/* one thread's share: whole cells of the sorted entries, or faces looking their cells up */
+static void *search_run(void *arg) {
+    Search *S = arg;
+    const Entry *ent = S->ent;
+    const uint8_t *query = S->query;
+    i64 m = S->m, side = S->side;
+    if (!S->sparse) {
+        for (i64 s = S->s0; s < S->s1 && !S->oom;) {
+            i64 e = s;
+            while (e < S->s1 && ent[e].key == ent[s].key) e++;
+            i64 key = ent[s].key, cz = key % side, cy = (key / side) % side, cx = key / side / side;
+            for (i64 p = s; p < e; p++)
+                for (i64 q = p + 1; q < e; q++)
+                    if (!query || query[ent[p].face] || query[ent[q].face]) test_pair(S, ent[p].face, ent[q].face, cx, cy, cz);
+            s = e;
+        }
+        return NULL;
+    }
+    for (i64 b = S->s0; b < S->s1 && !S->oom; b++) {
+        if (S->axis[b] == -2) {
+            const i64 *f = S->faces + 3 * b;
+            int degenerate = f[0] == f[1] || f[1] == f[2] || f[0] == f[2];
+            S->axis[b] = degenerate ? -1 : projection_axis(S->v + 3 * f[0], S->v + 3 * f[1], S->v + 3 * f[2]);
+        }
+        if (S->axis[b] < 0) continue;
+        i64 c0[3], c1[3];
+        for (int k = 0; k < 3; k++) {
+            c0[k] = (i64)floor((S->lo[3 * b + k] - S->glo[k]) / S->h);
+            c1[k] = (i64)floor((S->hi[3 * b + k] - S->glo[k]) / S->h);
+        }
+        for (i64 x = c0[0]; x <= c1[0]; x++)
+            for (i64 y = c0[1]; y <= c1[1]; y++)
+                for (i64 z = c0[2]; z <= c1[2]; z++) {
+                    i64 key = (x * side + y) * side + z, l = -1;
+                    for (i64 at = cell_hash(key, S->hmask); S->hkey[at] >= 0; at = (at + 1) & S->hmask)
+                        if (S->hkey[at] == key) {
+                            l = S->hfirst[at];
+                            break;
+                        }
+                    for (i64 p = l; p >= 0 && p < m && ent[p].key == key; p++) {
+                        i64 a = ent[p].face;
+                        /* a flagged pair is met from both sides: once, from its larger face */
+                        if (a == b || (query[b] && b < a)) continue;
+                        test_pair(S, a, b, x, y, z);
+                    }
+                }
+    }
+    return NULL;
 }
 
 static i64 cells_of(const double *lo, const double *hi, const double *glo, double h, i64 t) {
@@ -353,9 +502,10 @@ static i64 cells_of(const double *lo, const double *hi, const double *glo, doubl
 
 /* Returns the number of intersecting pairs found (pairs[0..2*min(count, cap)) filled with (i, j), i < j, in
  * no particular order), -1 when out of memory, -2 on a face index out of range.  query: (nf) flags or NULL;
- * with it, only pairs with at least one flagged face are tested. */
+ * with it, only pairs with at least one flagged face are tested.  threads: POSIX threads sharing the tests
+ * (the same pairs, in an order that depends on the count). */
 i64 self_intersections(i64 nv, const double *v, i64 nf, const i64 *faces, const uint8_t *query, i64 cap,
-                       i64 *pairs) {
+                       i64 *pairs, i64 threads) {
     for (i64 t = 0; t < 3 * nf; t++)
         if (faces[t] < 0 || faces[t] >= nv) return -2;
     if (nf < 2) return 0;
@@ -369,16 +519,22 @@ i64 self_intersections(i64 nv, const double *v, i64 nf, const i64 *faces, const 
     }
     double glo[3] = {INFINITY, INFINITY, INFINITY}, ghi[3] = {-INFINITY, -INFINITY, -INFINITY}, size = 0.0;
     i64 used = 0;
+    i64 n_query = 0;
+    if (query)
+        for (i64 t = 0; t < nf; t++) n_query += query[t] != 0;
+    int lazy = query && 4 * n_query < nf; /* few faces of interest: the others' axes when met */
     for (i64 t = 0; t < nf; t++) {
         const i64 *f = faces + 3 * t;
         int degenerate = f[0] == f[1] || f[1] == f[2] || f[0] == f[2];
-        axis[t] = degenerate ? -1 : projection_axis(v + 3 * f[0], v + 3 * f[1], v + 3 * f[2]);
+        if (degenerate) axis[t] = -1;
+        else if (lazy && !query[t]) axis[t] = -2;
+        else axis[t] = projection_axis(v + 3 * f[0], v + 3 * f[1], v + 3 * f[2]);
         for (int k = 0; k < 3; k++) {
             double a = v[3 * f[0] + k], b = v[3 * f[1] + k], c = v[3 * f[2] + k];
             lo[3 * t + k] = fmin(a, fmin(b, c));
             hi[3 * t + k] = fmax(a, fmax(b, c));
         }
-        if (axis[t] < 0) continue;
+        if (axis[t] == -1) continue;
         used++;
         for (int k = 0; k < 3; k++) {
             glo[k] = fmin(glo[k], lo[3 * t + k]);
@@ -394,16 +550,19 @@ i64 self_intersections(i64 nv, const double *v, i64 nf, const i64 *faces, const 
     if (!(h > 0)) h = ext > 0 ? ext : 1.0;
     h = fmax(h, ext / 1.0e5); /* at most 1e5 cells a side: keys stay in range */
     /* with few flagged faces, only they go into the grid, and every face looks its cells up in it */
-    i64 n_query = 0;
+    n_query = 0;
     if (query)
         for (i64 t = 0; t < nf; t++) n_query += query[t] && axis[t] >= 0;
-    int sparse = query && 4 * n_query < used;
+    int sparse = lazy && 4 * n_query < used;
+    if (!sparse)
+        for (i64 t = 0; t < nf; t++)
+            if (axis[t] == -2) axis[t] = projection_axis(corner(v, faces + 3 * t, 0), corner(v, faces + 3 * t, 1), corner(v, faces + 3 * t, 2));
     i64 n_ent = 0;
     for (int attempt = 0;; attempt++) {
         i64 lookups = 0;
         n_ent = 0;
         for (i64 t = 0; t < nf; t++) {
-            if (axis[t] < 0) continue;
+            if (axis[t] == -1) continue;
             i64 cells = cells_of(lo, hi, glo, h, t);
             lookups += cells;
             if (!sparse || query[t]) n_ent += cells;
@@ -433,44 +592,65 @@ i64 self_intersections(i64 nv, const double *v, i64 nf, const i64 *faces, const 
                 }
     }
     qsort(ent, (size_t)m, sizeof(Entry), by_key);
-    Search S = {v, lo, hi, glo, faces, axis, h, cap, 0, pairs};
-    if (!sparse) {
-        for (i64 s = 0; s < m;) {
-            i64 e = s;
-            while (e < m && ent[e].key == ent[s].key) e++;
-            i64 key = ent[s].key, cz = key % side, cy = (key / side) % side, cx = key / side / side;
-            for (i64 p = s; p < e; p++)
-                for (i64 q = p + 1; q < e; q++)
-                    if (!query || query[ent[p].face] || query[ent[q].face]) test_pair(&S, ent[p].face, ent[q].face, cx, cy, cz);
-            s = e;
+    i64 hmask = 0, *hkey = NULL, *hfirst = NULL;
+    if (sparse) { /* each cell's first entry by its key */
+        hmask = 1023;
+        while (hmask < 2 * m) hmask = 2 * hmask + 1;
+        hkey = malloc((size_t)(hmask + 1) * sizeof(i64));
+        hfirst = malloc((size_t)(hmask + 1) * sizeof(i64));
+        if (!hkey || !hfirst) {
+            free(hkey);
+            free(hfirst);
+            found = -1;
+            goto done;
         }
-    } else {
-        for (i64 b = 0; b < nf; b++) {
-            if (axis[b] < 0) continue;
-            i64 c0[3], c1[3];
-            for (int k = 0; k < 3; k++) {
-                c0[k] = (i64)floor((lo[3 * b + k] - glo[k]) / h);
-                c1[k] = (i64)floor((hi[3 * b + k] - glo[k]) / h);
-            }
-            for (i64 x = c0[0]; x <= c1[0]; x++)
-                for (i64 y = c0[1]; y <= c1[1]; y++)
-                    for (i64 z = c0[2]; z <= c1[2]; z++) {
-                        i64 key = (x * side + y) * side + z, l = 0, r = m;
-                        while (l < r) { /* the first entry of the cell */
-                            i64 mid = l + (r - l) / 2;
-                            if (ent[mid].key < key) l = mid + 1;
-                            else r = mid;
-                        }
-                        for (i64 p = l; p < m && ent[p].key == key; p++) {
-                            i64 a = ent[p].face;
-                            /* a flagged pair is met from both sides: once, from its larger face */
-                            if (a == b || (query[b] && b < a)) continue;
-                            test_pair(&S, a, b, x, y, z);
-                        }
-                    }
+        memset(hkey, 0xff, (size_t)(hmask + 1) * sizeof(i64));
+        for (i64 e = 0; e < m; e++) {
+            if (e > 0 && ent[e].key == ent[e - 1].key) continue;
+            i64 at = cell_hash(ent[e].key, hmask);
+            while (hkey[at] >= 0) at = (at + 1) & hmask;
+            hkey[at] = ent[e].key;
+            hfirst[at] = e;
         }
     }
-    found = S.found;
+    /* the work in threads: the whole test's cells, or the sparse test's faces, in contiguous shares */
+    int n_t = threads < 1 ? 1 : (threads > 64 ? 64 : (int)threads);
+    if ((sparse ? nf : m) < 4096) n_t = 1;
+    Search S[64];
+    pthread_t tid[64];
+    int started[64] = {0};
+    i64 total = sparse ? nf : m;
+    for (int t = 0; t < n_t; t++) {
+        S[t] = (Search){v, lo, hi, glo, faces, axis, query, h, 0, 0, NULL, 0, ent, m, side, 0, 0, sparse, hkey, hfirst, hmask};
+        S[t].s0 = total * t / n_t;
+        S[t].s1 = total * (t + 1) / n_t;
+    }
+    if (!sparse) /* shares start and end at a cell's first entry */
+        for (int t = 1; t < n_t; t++) {
+            i64 x = S[t].s0;
+            while (x > 0 && x < m && ent[x].key == ent[x - 1].key) x++;
+            S[t].s0 = x;
+            S[t - 1].s1 = x;
+        }
+    for (int t = 1; t < n_t; t++) started[t] = pthread_create(&tid[t], NULL, search_run, &S[t]) == 0;
+    search_run(&S[0]);
+    for (int t = 1; t < n_t; t++) {
+        if (started[t]) pthread_join(tid[t], NULL);
+        else search_run(&S[t]);
+    }
+    found = 0;
+    for (int t = 0; t < n_t; t++) {
+        if (S[t].oom) found = -1;
+        for (i64 k = 0; found >= 0 && k < S[t].found; k++, found++)
+            if (found < cap) {
+                pairs[2 * found] = S[t].pairs[2 * k];
+                pairs[2 * found + 1] = S[t].pairs[2 * k + 1];
+            }
+        free(S[t].pairs);
+    }
+    free(hkey);
+    free(hfirst);
+    goto done;
 done:
     free(ent);
     free(lo);

@@ -355,12 +355,12 @@ def _cmd_refine(args) -> int:
         if args.save_planes:
             planemesh.write_planes(planes, staged[Path(args.save_planes)])
         if args.report:
-            from planemesh.intersections import self_intersecting_faces
+            from planemesh.intersections import self_intersecting_count
 
             doc = result.report()
             doc["summary"]["self_intersecting_faces"] = {
-                "input": int(self_intersecting_faces(mesh.vertices, mesh.faces).sum()),
-                "output": int(self_intersecting_faces(result.vertices, result.faces).sum()),
+                "input": self_intersecting_count(mesh.vertices, mesh.faces),
+                "output": self_intersecting_count(result.vertices, result.faces),
             }
             doc["input"] = {"mesh": str(mesh_path), "planes": str(planes_path) if planes_path else "detected"}
             doc["output"] = str(out_path)
@@ -475,7 +475,7 @@ def _cmd_evaluate(args) -> int:
             line = (
                 f"  {who:<5}    vertices {q['vertices']:,}  faces {q['faces']:,}  open {q['open_edges']:,}  "
                 f"non-manifold {q['non_manifold_edges']:,}  degenerate {q['degenerate_faces']:,}  "
-                f"self-intersecting {q['self_intersecting_faces']:,}"
+                f"self-intersecting {'?' if q['self_intersecting_faces'] is None else format(q['self_intersecting_faces'], ',')}"
             )
             if "planar_rms" in q:
                 line += f"  planar rms {q['planar_rms']:.4g}  normals {q['normal_consistency']:.4f}"

@@ -126,6 +126,11 @@ class RefineConfig:
         ``max_island_area_factor`` say) that touch an open boundary of the mesh and border one
         plane only, within 3τ of it (the curled edge of a scan along a hole or the scan's end),
         move onto that plane where that flips no face.
+    plane_bowl : float
+        Last, the vertices on each tilted plane go into a paraboloid bowl this fraction of the mesh's extent
+        deep (:mod:`planemesh.refine.bowl`; 0: on their planes to the rounding of their coordinates; planes along
+        an axis stay exactly flat): the faces of a tilted plane then never look crossed to floating-point
+        self-intersection tests (MeshLab's).
     merge_seams : bool
         After stitching, drop the seams between refined patches of one plane (tiles, quarters,
         repaired parts): vertices whose faces are all new faces on their plane are removed and
@@ -193,6 +198,7 @@ class RefineConfig:
     concise_seams: bool = True
     seam_tolerance_factor: float = 1.0
     weld_duplicates: bool | None = None
+    plane_bowl: float = 1e-10
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -212,6 +218,8 @@ class RefineConfig:
             raise ConfigError("RefineConfig.exclusion_radius_factor: must not exceed seed_radius_factor")
         if not 0 <= self.normal_angle_deg <= 90:
             raise ConfigError(f"RefineConfig.normal_angle_deg: expected 0..90, got {self.normal_angle_deg}")
+        if self.plane_bowl > 1e-6:
+            raise ConfigError(f"RefineConfig.plane_bowl: expected at most 1e-6 of the extent, got {self.plane_bowl!r}")
 
 
 @dataclass(frozen=True)

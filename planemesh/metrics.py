@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import InvalidMeshError, LimitError
-from .intersections import self_intersecting_faces
+from .intersections import self_intersecting_count
 from .io import as_mesh_arrays
 from .limits import limit
 from .planes import PlaneSet
@@ -251,7 +251,8 @@ def mesh_quality(
     -------
     dict
         ``vertices``, ``faces``, ``open_edges``, ``non_manifold_edges``, ``degenerate_faces``,
-        ``self_intersecting_faces`` (faces passing through another: :mod:`planemesh.intersections`) and, when planarity is measured, ``planar_vertices``, ``planar_rms``, ``planar_max`` (over
+        ``self_intersecting_faces`` (faces passing through another: :mod:`planemesh.intersections`; None without the
+        compiled kernels on a large mesh) and, when planarity is measured, ``planar_vertices``, ``planar_rms``, ``planar_max`` (over
         planar vertices), ``planar_rms_area`` (``gt_planar`` only: over uniform surface samples near
         the planes, so a sparse mesh is weighed by area, not by its few vertices) and
         ``normal_consistency`` (area-weighted mean |n_face . n_plane| over planar faces).
@@ -265,7 +266,7 @@ def mesh_quality(
         "open_edges": int((c == 1).sum()),
         "non_manifold_edges": int((c > 2).sum()),
         "degenerate_faces": degenerate_face_count(v, f),
-        "self_intersecting_faces": int(self_intersecting_faces(v, f).sum()) if len(f) else 0,
+        "self_intersecting_faces": self_intersecting_count(v, f),
     }
     if len(f) == 0:
         return out

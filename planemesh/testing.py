@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .intersections import faces_as_in, new_self_intersections
 from .limits import check_limit
 from .topology import build_topology, face_normals, orientation_conflict_mask, pinched_vertices, topology_summary
 
@@ -21,6 +22,10 @@ __all__ = [
     "hausdorff_distance",
     "surface_area",
     "assert_no_new_cracks",
+    "faces_as_in",
+    "new_self_intersections",
+    "assert_no_new_self_intersections",
+    "check_refinement",
     "topology_summary",
     "pinched_vertices",
 ]
@@ -131,3 +136,37 @@ def assert_no_new_cracks(vertices_in: np.ndarray, faces_in: np.ndarray, result) 
     na = edge_stats(len(result.vertices), result.faces)["non_manifold"]
     if na > nb:
         raise AssertionError(f"new non-manifold edges ({nb} -> {na})")
+
+
+def assert_no_new_self_intersections(vertices_in, faces_in, vertices_out, faces_out) -> None:
+    """No face of the output passes through another unless both are input faces as they were."""
+    pairs = new_self_intersections(vertices_in, faces_in, vertices_out, faces_out)
+    if len(pairs):
+        raise AssertionError(f"{len(pairs)} new self-intersecting face pairs, the first {pairs[:3].tolist()}")
+
+
+def check_refinement(vin, fin, planes, result, *, hausdorff_bound=None, sample=None) -> dict:
+    """Assert the invariants of a refinement and return a dict of measurements.
+
+    Planar vertices lie on their plane (within 1e-9 of the extent), no crack opens
+    (:func:`assert_no_new_cracks`), no face passes through another that did not before
+    (:func:`assert_no_new_self_intersections`), no new degenerate face or orientation conflict, and, with
+    ``hausdorff_bound``, the Hausdorff distance to the input (surface samples ``sample`` apart) within it.
+    """
+    scale = float(np.ptp(vin, axis=0).max())
+    eq = planes.as_array()
+    on = result.vertex_plane >= 0
+    k = result.vertex_plane[on]
+    dist = np.abs(np.einsum("ij,ij->i", result.vertices[on], eq[k, :3]) + eq[k, 3])
+    assert dist.size == 0 or dist.max() <= 1e-9 * scale, f"planar vertex {dist.max():.3g} off its plane"
+    assert_no_new_cracks(vin, fin, result)
+    assert_no_new_self_intersections(vin, fin, result.vertices, result.faces)
+    sb, sa = edge_stats(len(vin), fin), edge_stats(len(result.vertices), result.faces)
+    assert degenerate_face_count(result.vertices, result.faces) <= degenerate_face_count(vin, fin)
+    assert orientation_conflicts(len(result.vertices), result.faces) <= orientation_conflicts(len(vin), fin)
+    out = {"open_before": sb["open"], "open_after": sa["open"]}
+    if hausdorff_bound is not None:
+        h = hausdorff_distance((vin, fin), (result.vertices, result.faces), sample)
+        assert h <= hausdorff_bound, f"Hausdorff {h:.4g} > {hausdorff_bound:.4g}"
+        out["hausdorff"] = h
+    return out

@@ -5,13 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from planemesh import Plane, PlaneSet
-from planemesh.testing import (
-    assert_no_new_cracks,
-    degenerate_face_count,
-    edge_stats,
-    hausdorff_distance,
-    orientation_conflicts,
-)
+from planemesh.testing import check_refinement
+
+__all__ = ["check_refinement", "refine_bound", "transform_planes", "gt_planes_found"]
 
 
 def refine_bound(scene) -> float:
@@ -28,27 +24,6 @@ def transform_planes(planes, rot, t, s=1.0):
         # n . (s R x + t) + d' = 0  <=>  d' = s d - n . t
         out.append(Plane(id=p.id, normal=n, offset=s * p.offset - n @ t, points=pts, label=p.label))
     return PlaneSet(out, voxel_size=planes.voxel_size * s)
-
-
-def check_refinement(vin, fin, planes, result, *, hausdorff_bound=None, sample=None):
-    """Assert the invariants of a refinement; returns a dict of measurements."""
-    scale = float(np.ptp(vin, axis=0).max())
-    eq = planes.as_array()
-    # planar vertices exactly on their plane
-    on = result.vertex_plane >= 0
-    k = result.vertex_plane[on]
-    dist = np.abs(np.einsum("ij,ij->i", result.vertices[on], eq[k, :3]) + eq[k, 3])
-    assert dist.size == 0 or dist.max() <= 1e-9 * scale, f"planar vertex {dist.max():.3g} off its plane"
-    assert_no_new_cracks(vin, fin, result)
-    sb, sa = edge_stats(len(vin), fin), edge_stats(len(result.vertices), result.faces)
-    assert degenerate_face_count(result.vertices, result.faces) <= degenerate_face_count(vin, fin)
-    assert orientation_conflicts(len(result.vertices), result.faces) <= orientation_conflicts(len(vin), fin)
-    out = {"open_before": sb["open"], "open_after": sa["open"]}
-    if hausdorff_bound is not None:
-        h = hausdorff_distance((vin, fin), (result.vertices, result.faces), sample)
-        assert h <= hausdorff_bound, f"Hausdorff {h:.4g} > {hausdorff_bound:.4g}"
-        out["hausdorff"] = h
-    return out
 
 
 def gt_planes_found(gt_planes, gt_labels, points, predicted, *, angle_deg=3.0, dist=0.02) -> int:

@@ -33,6 +33,7 @@ on the stitched mesh, after the seams of one plane are merged:
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -51,12 +52,15 @@ from ..topology import (
     triangle_normals,
     vertex_faces,
 )
+from .guards import collapses_clear, crossed_by_stage
 from .snapping import snap_crease_rows
 from .stitch import StitchedMesh
 from .trimetrics import corner_min_angles, dot, fan_deviation, min_angles, point_triangle_distance, segment_distance
 
 __all__ = ["ConciseOptions", "plane_membership", "concise_seams", "point_triangle_distance", "min_angles"]
 
+
+log = logging.getLogger(__name__)
 
 _CHUNK = 1 << 16  # candidate collapses evaluated at once
 
@@ -408,6 +412,12 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     w, cost = reg.best_w[u], reg.best_cost[u]
     sel = _independent(_without_hubs(topo, opts.max_fan), u, cost, opts.tolerance, reg.rank)
     u, w, cost = u[sel], w[sel], cost[sel]
+    keep = collapses_clear(v, reg.faces, reg.alive, live, u, w)
+    reg.removable[u[~keep]] = False  # its collapse would make a face cross another: it stays
+    reg.best_cost[u[~keep]] = np.inf
+    u, w, cost = u[keep], w[keep], cost[keep]
+    if u.size == 0:
+        return 0
     target = np.full(n, -1, dtype=np.int64)
     target[u] = w
     ptr, vf = ring
@@ -433,20 +443,44 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
 
 
 def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOptions, input_vertices=None):
-    """Concise seams on a stitched refinement (see the module docstring).  A removed vertex is
-    measured from where the refinement put it: the concise-seams bound comes on top of the refinement's
+    """Concise seams on a stitched refinement (see the module docstring), passing no face through another: the
+    faces it changed are tested (:mod:`planemesh.intersections`) against every face, and where one crosses,
+    it runs again with the vertices within two rings of it frozen (three tries; then it is left out).
+
+    Returns ``(stitched, attribute_source, vertices removed, vertices moved onto creases)``.
+    """
+    freeze, topo = np.zeros(len(stitched.vertices), dtype=bool), None
+    for _ in range(3):
+        out, a, removed, snapped, kept_v, kept_f = _concise_once(
+            stitched, attr, planes, surfaces, opts, input_vertices, freeze
+        )
+        if out is stitched:
+            return stitched, attr, 0, 0
+        hot = crossed_by_stage(stitched, out, kept_v, kept_f)
+        if hot is None:
+            return out, a, removed, snapped
+        topo = topo or build_topology(len(stitched.vertices), stitched.faces)
+        freeze |= grow_rings(topo.adjacency, hot, 2)
+        log.info("concise seams: faces would cross; again with %d vertices frozen", freeze.sum())
+    log.warning("concise seams: faces would still cross after three tries; the stage is left out")
+    return stitched, attr, 0, 0
+
+
+def _concise_once(stitched, attr, planes, surfaces, opts: ConciseOptions, input_vertices, freeze):
+    """One run of the stage with ``freeze`` vertices kept as they are.  A removed vertex is measured from where the refinement put it: the concise-seams bound comes on top of the refinement's
     own distance to the input (a plane vertex projected from a noisy input would otherwise be stuck
     wherever its projection passed the tolerance, with needles around it).  Only within one ring of an
     open border is a vertex measured from its place in ``input_vertices`` (where given): a scan's
     ragged, noisy edge keeps its shape instead of being straightened into long thin ears between
     the border's remaining vertices.
 
-    Returns ``(stitched, attribute_source, vertices removed, vertices moved onto creases)``.
+    Returns ``(stitched, attribute source, removed, snapped, kept vertices (their ids in the input), kept
+    faces (the same))``, ``stitched`` itself where nothing can change.
     """
     v = np.array(stitched.vertices, dtype=np.float64, copy=True)
     f = stitched.faces
     if len(f) == 0 or len(planes) == 0:
-        return stitched, attr, 0, 0
+        return stitched, attr, 0, 0, None, None
     eq = planes.as_array()
     vp = stitched.vertex_plane
     scale = float(np.ptp(v, axis=0).max())
@@ -460,13 +494,13 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
     zone |= member[:, 0] >= 0
     zone &= (stitched.vertex_source >= 0) & (topo.vertex_face_count > 0)
     if not zone.any():
-        return stitched, attr, 0, 0
+        return stitched, attr, 0, 0, None, None
     cap = np.full(len(v), np.inf)
     np.minimum.at(cap, r, opts.cap_factor * opts.spacing[c])
-    # the region: faces within two rings of the zone; vertices with faces outside it stay
-    in_region = grow_rings(topo.adjacency, zone, 2)[f].any(axis=1)
-    frozen = np.zeros(len(v), dtype=bool)
-    frozen[f[~in_region].ravel()] = True
+    # the region: faces within two rings of the zone, vertices with faces outside it stay; the kernel holds every
+    # face all the same (a collapse's new faces are tested against all)
+    frozen = freeze | np.isin(np.arange(len(v)), f[~grow_rings(topo.adjacency, zone, 2)[f].any(axis=1)])
+    in_region = np.ones(len(f), dtype=bool)
     origin = v.copy()  # the crease snap moves vertices: the collapses after it are measured from before
     if input_vertices is not None:
         edge = np.zeros(len(v), dtype=bool)
@@ -519,7 +553,7 @@ def concise_seams(stitched, attr: np.ndarray, planes, surfaces, opts: ConciseOpt
         vertex_source=stitched.vertex_source[used],
         vertex_plane=vp[used],
     )
-    return out, attr[used], int(len(v) - used.sum()), n_snapped
+    return out, attr[used], int(len(v) - used.sum()), n_snapped, np.flatnonzero(used), np.flatnonzero(keep)
 
 
 def _position_rank(p) -> np.ndarray:

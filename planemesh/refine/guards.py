@@ -9,15 +9,20 @@ round, which :class:`PatchTracker` keeps.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from ..intersections import guard_pairs
 from ..native import corner_counts_kernel, select_faces_kernel
 from ..topology import face_normals, half_edges
-from .stitch import spliced_faces
+from .stitch import moved_positions, spliced_faces
 
 __all__ = [
     "PatchTracker",
     "FlipGuard",
     "EdgeGuard",
+    "IntersectionGuard",
+    "collapses_clear",
+    "crossed_by_stage",
     "spoiled_faces",
     "rows_differ",
     "corner_count",
@@ -218,3 +223,140 @@ class EdgeGuard:
         for r, e in zip(new_owner[owner_rows], he[he_bad]):
             hit.setdefault(int(r), []).extend(int(x) for x in e if x < n)
         return {i: np.unique(np.asarray(v, dtype=np.int64)) for i, v in hit.items()}
+
+
+class IntersectionGuard:
+    """Finds refined patches whose new faces, or the untouched faces their moved boundary carries, would pass
+    through another face (:mod:`planemesh.intersections`: exact, touching and coplanar overlap included).
+
+    It runs after :class:`FlipGuard` in each repair round, on the positions that guard settled (boundary
+    vertices on their plane unless pinned; without one, :func:`~planemesh.refine.stitch.moved_positions`), and
+    tests only what can have changed since the last round: the
+    new faces of patches that came, faces at vertices that moved, and faces no patch replaces any more,
+    against every face around them.  A pair of untouched faces whose vertices all stay where they were is
+    the input's own and never blamed.  The hit vertices of a patch are where to shrink it: its moved
+    boundary vertices in a blamed untouched face, and for a blamed new face its boundary corners, or the
+    patch's input vertex nearest to it where it has none.
+    """
+
+    def __init__(self, vertices, faces, track: PatchTracker, flip_guard: FlipGuard | None = None):
+        self.vertices, self.faces, self.track, self.flip = vertices, faces, track, flip_guard
+        self.last = np.array(vertices, dtype=np.float64, copy=True)
+        self.first = True
+
+    def hits(self, results) -> dict[int, np.ndarray]:
+        """{index into results: vertex ids to shrink around}; the tracker and the flip guard must have seen
+        ``results``."""
+        vertices, faces, track = self.vertices, self.faces, self.track
+        n = len(vertices)
+        pos = self.flip.pos if self.flip is not None else moved_positions(vertices, results)
+        changed = rows_differ(pos, self.last)
+        self.last = pos.copy()
+        if not results:
+            self.first = False
+            return {}
+        moved = rows_differ(pos, vertices)
+        kept_ids = np.flatnonzero(~track.removed)
+        new_f = spliced_faces(results, n)
+        owner = np.concatenate([np.full(len(x), i, dtype=np.int64) for i, x in enumerate(new_f)])
+        grid = [t.grid_points for _, t, *_ in results]
+        all_v = np.vstack([pos, *grid])
+        all_f = np.vstack([faces[kept_ids], *new_f])
+        n_kept = kept_ids.size
+        # what to test: everything new the first time; then the faces of patches that came, faces at vertices
+        # whose place changed, faces back from a patch that went
+        fresh = {id(t) for _, t in track.fresh}
+        interest = np.zeros(len(all_f), dtype=bool)
+        if self.first:
+            interest[n_kept:] = True
+        else:
+            is_fresh = np.array([id(t) in fresh for _, t, *_ in results], dtype=bool)
+            interest[n_kept:] = is_fresh[owner]
+            interest[:n_kept] |= track.returned[kept_ids]
+        self.first = False
+        ch = np.zeros(len(all_v), dtype=bool)
+        ch[:n] = changed
+        interest |= corner_count(ch, all_f) > 0
+        if not interest.any():
+            return {}
+        pairs = guard_pairs(all_v, all_f, faces_of_interest=interest)
+        if pairs.size == 0:
+            return {}
+        mv = np.zeros(len(all_v), dtype=bool)
+        mv[:n] = moved
+        still = np.zeros(len(all_f), dtype=bool)  # untouched faces whose vertices stay: as in the input
+        still[:n_kept] = corner_count(mv, all_f[:n_kept]) == 0
+        pairs = pairs[~(still[pairs[:, 0]] & still[pairs[:, 1]])]
+        if pairs.size == 0:
+            return {}
+        bad = np.unique(pairs.ravel())
+        self.last_pairs = pairs
+        return self._blame(results, all_v, all_f, bad[bad >= n_kept], bad[bad < n_kept], owner, n_kept, moved)
+
+    def _blame(self, results, all_v, all_f, bad_new, bad_kept, owner, n_kept, moved):
+        n = len(self.vertices)
+        hit: dict[int, list] = {}
+        if bad_kept.size:
+            # moved corners of blamed untouched faces: shrink every patch that moves them
+            mv_ids = np.zeros(n, dtype=bool)
+            corners = all_f[bad_kept].ravel()
+            mv_ids[corners[moved[corners]]] = True
+            for i, (_p, t, *_) in enumerate(results):
+                b = t.boundary_vertex_ids
+                mine = b[mv_ids[b]]
+                if mine.size:
+                    hit.setdefault(i, []).append(mine)
+        for i in np.unique(owner[bad_new - n_kept]).tolist():
+            rows = bad_new[owner[bad_new - n_kept] == i]
+            f = all_f[rows]
+            corners = f[f < n]
+            hit.setdefault(i, []).append(corners)
+            lone = rows[(f >= n).all(axis=1)]
+            if lone.size:  # faces of grid vertices only: the patch's input vertices nearest to them
+                patch = results[i][0]
+                ids = np.r_[patch.boundary_vertex_ids, patch.interior_vertex_ids]
+                _, near = cKDTree(self.vertices[ids]).query(all_v[all_f[lone]].mean(axis=1))
+                hit[i].append(ids[np.atleast_1d(near)])
+        return {i: np.unique(np.concatenate(v)) for i, v in hit.items()}
+
+
+def collapses_clear(v, all_faces, alive, live, u, w) -> np.ndarray:
+    """(U,) bool: which of the independent half-edge collapses u -> w (independent: their fans are disjoint)
+    make no new face pass through another.  ``all_faces`` (F, 3) with ``alive`` (F,) is the mesh, ``live``
+    the rows that hold every fan of a collapsing vertex (the concise seams' numpy path, the twin of the
+    collapse kernel's own check)."""
+    faces = all_faces[live]
+    target = np.full(len(v), -1, dtype=np.int64)
+    target[u] = w
+    has_u = target[faces] >= 0
+    moved = np.where(has_u, target[faces], faces)
+    touched = has_u.any(axis=1)
+    gone = touched & ((moved[:, 0] == moved[:, 1]) | (moved[:, 1] == moved[:, 2]) | (moved[:, 0] == moved[:, 2]))
+    after = all_faces.copy()
+    after[live] = moved
+    keep_row = alive.copy()
+    keep_row[live[gone]] = False
+    rows = np.flatnonzero(keep_row)
+    interest = np.zeros(len(after), dtype=bool)
+    interest[live[touched & ~gone]] = True
+    pairs = guard_pairs(v, after[rows], faces_of_interest=interest[rows])
+    if pairs.size == 0:
+        return np.ones(u.size, dtype=bool)
+    hot = np.isin(live, rows[pairs.ravel()])  # this round's rows of the crossing faces
+    return ~np.isin(u, faces[hot][has_u[hot]])
+
+
+def crossed_by_stage(before, after, kept_v, kept_f):
+    """The vertices (a (N,) bool mask, in ``before``'s ids) of the faces of ``after`` that a stage changed and
+    that pass through another face, or None where none does.  ``after`` keeps a subset of ``before``'s
+    vertices and faces, ``kept_v`` and ``kept_f`` their ids there; a face is the stage's where its corners
+    changed or moved."""
+    old = before.faces[kept_f]
+    changed = (kept_v[after.faces] != old).any(axis=1)
+    changed |= rows_differ(after.vertices, before.vertices[kept_v])[after.faces].any(axis=1)
+    pairs = guard_pairs(after.vertices, after.faces, faces_of_interest=changed)
+    if pairs.size == 0:
+        return None
+    hot = np.zeros(len(before.vertices), dtype=bool)
+    hot[np.r_[kept_v[after.faces[pairs.ravel()]].ravel(), old[pairs.ravel()].ravel()]] = True
+    return hot

@@ -260,7 +260,7 @@ class PatchRunner:
         if out.bad_vertex_ids.size and repairs < cfg.repair_iterations:
             if out.reason.startswith("pinched") and repairs < 2:
                 # a pinch costs the smaller fans at the vertex, not a ring of faces around it
-                remaining = drop_minor_fans(self.topology, face_ids, out.bad_vertex_ids)
+                remaining = drop_minor_fans(self.topology, face_ids, out.bad_vertex_ids, self.vertices)
             else:
                 rings = 1 + repairs // 2  # widen slowly: shrinking by many rings opens new defects
                 remaining = shrink_patch(self.topology, face_ids, out.bad_vertex_ids, rings=rings)

@@ -4,7 +4,7 @@ weld -> assign (:mod:`~planemesh.refine.assign`) -> patches (:mod:`~planemesh.re
 jobs (:mod:`~planemesh.refine.patch_queue`: topology, re-triangulation, shrinking, tiles) -> repair rounds
 (:mod:`~planemesh.refine.guards`: flips, non-manifold edges) -> snapping (:mod:`~planemesh.refine.snapping`:
 leftovers, creases, flaps) -> stitch (:mod:`~planemesh.refine.stitch`) -> seams (:mod:`~planemesh.refine.seams`)
--> :class:`~planemesh.refine.result.RefineResult`.
+-> bowl (:mod:`~planemesh.refine.bowl`) -> :class:`~planemesh.refine.result.RefineResult`.
 
 Example
 -------
@@ -29,21 +29,23 @@ import numpy as np
 from .._alloc import big_job
 from ..config import RefineConfig, RunOptions
 from ..errors import PlanesSchemaError
+from ..intersections import guard_pairs
 from ..io import as_mesh_arrays
 from ..limits import check_limit
 from ..planes import PlaneSet
 from ..progress import progress_bar
 from ..topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
 from .assign import Assignment, assign_vertices_to_planes
+from .bowl import bowl_planes
 from .concise import ConciseOptions, concise_seams
 from .flips import flip_to_delaunay
 from .forkpool import cores
-from .guards import EdgeGuard, FlipGuard, PatchTracker
+from .guards import EdgeGuard, FlipGuard, IntersectionGuard, PatchTracker
 from .patch_queue import PatchJob, PatchRunner, RefinedPatch, default_workers
 from .regions import exact_face_labels, planar_face_labels, plane_patches, shrink_patch, split_patches
 from .result import PatchReport, RefineResult, empty_result
 from .seams import attribute_source, merge_seams, regrade_planes
-from .snapping import leftover_targets, snap_leftovers
+from .snapping import leftover_targets, snap_leftovers, unsnap_crossings
 from .stitch import StitchedMesh, stitch_patches
 
 __all__ = ["refine", "resolve_voxel_size"]
@@ -160,6 +162,7 @@ def refine(
         extra = leftover_targets(vertices, topology, assignment, planes, config)
         snapped = snap_leftovers(vertices, faces, pairs, assignment.vertex_plane, planes, guard.scale2, extra=extra)
     stitched = stitch_patches(vertices, faces, pairs, snapped=snapped)
+    stitched, _ = unsnap_crossings(stitched, vertices, snapped)
     reports.extend(_refined_report(r, planes) for r in results)
     reports.sort(key=lambda r: (r.plane_index, -r.n_faces_before))
     attr = attribute_source(vertices, stitched, results)
@@ -169,6 +172,7 @@ def refine(
     if config.concise_seams:
         stitched, attr, n_concise = _thin(stitched, attr, planes, assignment, results, delta, vertices, config, workers)
         n_seam += n_concise
+    stitched = bowl_planes(stitched, planes.as_array(), config.plane_bowl)
     return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0)
 
 
@@ -198,10 +202,17 @@ def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, del
 def _delaunay_flips(stitched: StitchedMesh, planes: PlaneSet) -> StitchedMesh:
     """Flip the diagonals of flat quads of new faces on one plane (along creases too) to the Delaunay
     criterion (the collapses of the concise-seams stage leave fans that are not): nothing moves, no face
-    flips."""
+    flips, and a flip whose faces would cross another face is not made."""
     lab = exact_face_labels(stitched.vertices, stitched.faces, stitched.vertex_plane, planes.as_array())
-    faces, _ = flip_to_delaunay(stitched.vertices, stitched.faces, np.where(stitched.face_source < 0, lab, -1))
-    return dataclasses.replace(stitched, faces=faces)
+    flat = np.where(stitched.face_source < 0, lab, -1)
+    for _ in range(4):  # a flip whose faces would cross another face: its faces stay as they were
+        faces, _ = flip_to_delaunay(stitched.vertices, stitched.faces, flat)
+        changed = (faces != stitched.faces).any(axis=1)
+        pairs = guard_pairs(stitched.vertices, faces, faces_of_interest=changed)
+        if pairs.size == 0:
+            return dataclasses.replace(stitched, faces=faces)
+        flat[pairs.ravel()] = -1
+    return stitched
 
 
 def _concise_options(config: RefineConfig, assignment: Assignment, results, delta: float) -> ConciseOptions:
@@ -223,50 +234,69 @@ def _concise_options(config: RefineConfig, assignment: Assignment, results, delt
 
 def _repair(runner: PatchRunner, queue, results: list[RefinedPatch], reports, bar, face_normal):
     """Repair rounds: moving boundary vertices onto their plane must not flip or collapse the faces
-    around them, and new faces must not make an edge non-manifold.  A patch whose move would flip a
-    face keeps those boundary vertices where they are (pinned); a patch whose faces clash with an
-    edge, or that still flips after ``flip_repair_rounds`` rounds, is shrunk there and queued again,
-    then given up on.  Returns the final results and the flip guard (its ``scale2`` measures
-    "degenerate" for the snapping)."""
+    around them, and new faces must not make an edge non-manifold or pass through another face.  A patch
+    whose move would flip a face keeps those boundary vertices where they are (pinned); a patch whose faces
+    clash with an edge or cross another face, or that still flips after ``flip_repair_rounds`` rounds, is
+    shrunk there (by wider rings as its rounds add up) and queued again; a patch and the parts shrunk from it
+    share one count of rounds, and it is given up on after twice ``flip_repair_rounds``.  Returns the final
+    results and the flip guard (its ``scale2`` measures "degenerate" for the snapping)."""
     config, vertices, faces = runner.config, runner.vertices, runner.topology.faces
-    flip_round = 0
+    limit = config.flip_repair_rounds
+    rounds_of = np.zeros(len(faces), dtype=np.int64)  # repair rounds of the patch each input face was last in
     track = PatchTracker(len(faces))
     guard = FlipGuard(vertices, faces, face_normal, track)
     edge_guard = EdgeGuard(len(vertices), faces, track)
-    while True:
+    cross_guard = IntersectionGuard(vertices, faces, track, guard)
+    for _ in range(4 * limit + 8):
         track.update(results)
         flips = guard.hits(results)
         clashes = edge_guard.hits(results)
+        crossings = cross_guard.hits(results)  # new faces through others: shrunk there, as a clash is
+        for i, ids in crossings.items():
+            clashes[i] = np.union1d(clashes[i], ids) if i in clashes else ids
+        log.debug("repair round: %d patches flip, %d clash or cross", len(flips), len(clashes))
         if not flips and not clashes:
             return results, guard
-        flip_round += 1
         keep = []
         for i, item in enumerate(results):
             if i not in flips and i not in clashes:
                 keep.append(item)
                 continue
             patch, tri, repairs, why = item
-            if i not in clashes and flip_round <= config.flip_repair_rounds:
+            age = int(rounds_of[patch.face_ids].max()) + 1
+            rounds_of[patch.face_ids] = age
+            if i not in clashes and age <= limit:
                 # keep the boundary vertices whose move would flip a face where they are: the
                 # triangles keep their layout on the plane, the face outside keeps its side
                 keep.append(RefinedPatch(patch, tri.with_pinned(vertices, flips[i]), repairs, why))
                 continue
-            if flip_round > config.flip_repair_rounds:
-                reason = "would flip or degenerate neighbouring faces, or make an edge non-manifold"
+            if age > 2 * limit:
+                reason = "would flip or degenerate neighbouring faces, make an edge non-manifold or cross other faces"
                 runner.skip(reports, patch.plane_index, patch.face_ids, reason, repairs)
                 continue
             none = np.zeros(0, dtype=np.int64)
             hit = np.union1d(flips.get(i, none), clashes.get(i, none))
-            remaining = shrink_patch(runner.topology, patch.face_ids, hit, rings=1)
+            remaining = shrink_patch(runner.topology, patch.face_ids, hit, rings=1 + max(age - limit, 0) // 2)
             comps = split_patches(runner.topology, remaining)
             if not comps:
-                reason = "nothing left after shrinking away edge clashes"
+                reason = "nothing left after shrinking away edge clashes and crossings"
                 runner.skip(reports, patch.plane_index, patch.face_ids, reason, repairs)
+            why = "crossing" if i in crossings else "edge clash"
             for comp in comps:
-                queue.append(PatchJob(patch.plane_index, comp, repairs, "edge clash"))
+                queue.append(PatchJob(patch.plane_index, comp, repairs, why))
                 bar.total += 1
         results = keep
         runner.drain(queue, results, reports, bar)
+    # not settled (a hostile input): what still flips, clashes or crosses is left as it was
+    track.update(results)
+    bad = set(guard.hits(results)) | set(edge_guard.hits(results)) | set(cross_guard.hits(results))
+    for i in sorted(bad):
+        patch, _, repairs, _ = results[i]
+        runner.skip(reports, patch.plane_index, patch.face_ids, "repairs did not settle", repairs)
+    results = [r for i, r in enumerate(results) if i not in bad]
+    track.update(results)
+    guard.hits(results)
+    return results, guard
 
 
 def _refined_report(r: RefinedPatch, planes: PlaneSet) -> PatchReport:

@@ -403,12 +403,16 @@ def shrink_patch(
     return face_ids[~drop]
 
 
-def drop_minor_fans(topology: MeshTopology, face_ids: np.ndarray, vertex_ids: np.ndarray) -> np.ndarray:
+def drop_minor_fans(
+    topology: MeshTopology, face_ids: np.ndarray, vertex_ids: np.ndarray, vertices: np.ndarray | None = None
+) -> np.ndarray:
     """Faces of the patch left after unpinching it: at each of ``vertex_ids`` where the patch's faces
     form several fans (two holes, or a hole and the border, meeting at one vertex), the faces of every
     fan but the largest are left out; nothing else is (a ring of faces around the vertex would be).
 
-    The fans at a vertex are its patch faces connected through the patch edges at that vertex.
+    The fans at a vertex are its patch faces connected through the patch edges at that vertex.  Between
+    fans of one size, ``vertices`` (where given) decide by place (the fans' bounding boxes, by coordinates),
+    so that any numbering of the mesh keeps the same one.
     """
     face_ids = np.asarray(face_ids, dtype=np.int64)
     vertex_ids = np.unique(np.asarray(vertex_ids, dtype=np.int64))
@@ -435,7 +439,17 @@ def drop_minor_fans(topology: MeshTopology, face_ids: np.ndarray, vertex_ids: np
     # per vertex, the largest fan stays
     best = np.full(vertex_ids.size, -1, dtype=np.int64)
     best_size = np.zeros(vertex_ids.size, dtype=np.int64)
-    for i in np.argsort(-size[fan], kind="stable").tolist():
+    if vertices is None:
+        by = np.argsort(-size[fan], kind="stable")
+    else:  # ties by the fans' bounding boxes (their low corner, then their high one)
+        corners = vertices[faces[rows]]
+        box = np.full((fan.max() + 1, 6), np.inf)
+        for j in range(3):
+            np.minimum.at(box[:, j], fan, corners[:, :, j].min(axis=1))
+            np.minimum.at(box[:, 3 + j], fan, -corners[:, :, j].max(axis=1))
+        g = box[fan]
+        by = np.lexsort(tuple(g[:, j] for j in range(5, -1, -1)) + (-size[fan],))
+    for i in by.tolist():
         kv = key_v[i]
         if best[kv] < 0:
             best[kv], best_size[kv] = fan[i], size[fan[i]]

@@ -472,17 +472,24 @@ def triangulate_polygon(
         grid = np.vstack([grid, extra])
 
     pts = np.ascontiguousarray(np.vstack([xy, grid]), dtype=np.float64)
+    # the points and constraints in an order of their coordinates: where Delaunay ties (the grid's squares are
+    # cocircular), the same diagonals whatever the mesh's numbering or where its loops start
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    cseg = rank[np.asarray(seg, dtype=np.int64)]
+    cseg = cseg[np.lexsort((cseg[:, 1], cseg[:, 0]))]
     tri = cdt.Triangulation(cdt.VertexInsertionOrder.AUTO, cdt.IntersectingConstraintEdges.NOT_ALLOWED, 0.0)
     try:
-        tri.insert_vertices(pts)
-        tri.insert_edges(np.ascontiguousarray(seg, dtype=np.uint32))
+        tri.insert_vertices(np.ascontiguousarray(pts[order]))
+        tri.insert_edges(np.ascontiguousarray(cseg, dtype=np.uint32))
         tri.erase_outer_triangles_and_holes()
     except Exception as exc:  # the CDT library raises on overlapping/intersecting constraints
         return PatchProblem(f"constrained Delaunay failed: {exc}", np.zeros(0, dtype=np.int64))
     out_v = tri.vertices_array()
     if len(out_v) != len(pts):
         return PatchProblem("constrained Delaunay added vertices", np.zeros(0, dtype=np.int64))
-    tris = tri.triangles_array()["vertices"].astype(np.int64)
+    tris = order[tri.triangles_array()["vertices"].astype(np.int64)]
     expected = len(xy) + 2 * len(grid) + 2 * n_holes - 2
     if len(tris) != expected:
         return PatchProblem(

@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from ..planes import PlaneSet
 from ..topology import build_topology
 from .forkpool import fork_available, fork_map, state
-from .guards import EdgeGuard, PatchTracker
+from .guards import EdgeGuard, IntersectionGuard, PatchTracker
 from .regions import (
     PatchProblem,
     drop_minor_fans,
@@ -150,7 +150,7 @@ def _component(v, topo, planes: PlaneSet, delta: float, skip_flat: bool, kw, job
             if out.reason.startswith("pinched"):
                 # the concise-seams stage pinches big planes at dozens of vertices; a ring of faces around
                 # each would open new pinches, and after a few tries the whole plane kept its fans
-                rest = drop_minor_fans(topo, comp, out.bad_vertex_ids)
+                rest = drop_minor_fans(topo, comp, out.bad_vertex_ids, v)
             else:
                 rest = shrink_patch(topo, comp, out.bad_vertex_ids, rings=1)
             todo.extend((c, tries + 1) for c in split_patches(topo, rest))
@@ -159,14 +159,16 @@ def _component(v, topo, planes: PlaneSet, delta: float, skip_flat: bool, kw, job
 
 def _restitch(stitched: StitchedMesh, attr: np.ndarray, results):
     """``stitched`` with the re-triangulated components of ``results`` spliced in (those whose new
-    edges clash with faces outside them dropped): ``(stitched, attribute source)``, or None when
+    edges clash with faces outside them, or whose faces cross others, dropped): ``(stitched, attribute source)``, or None when
     nothing is left.  New (grid) vertices copy the attributes of the nearest vertex they replaced."""
     v, f = stitched.vertices, stitched.faces
     track = PatchTracker(len(f))
     edge_guard = EdgeGuard(len(v), f, track)
-    for _ in range(3):  # dropping a clashing component can only remove clashes
+    cross_guard = IntersectionGuard(v, f, track)
+    for _ in range(8):  # dropping a clashing component can only remove clashes
         track.update(results)
         clash = edge_guard.hits(results)
+        clash.update(cross_guard.hits(results))
         if not clash:
             break
         results = [r for i, r in enumerate(results) if i not in clash]

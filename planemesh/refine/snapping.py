@@ -1,8 +1,8 @@
 """Snapping what no refined patch took onto the planes: leftovers, creases and flaps.
 
 - **Leftovers**: assigned vertices no refined patch took (patches skipped, faces shed by repairs)
-  move onto their plane in place, where that flips or collapses none of their faces (else half, or
-  a quarter, of the way).
+  move onto their plane in place, where that flips or collapses none of their faces and makes no face
+  pass through another (else they stay).
 - **Creases**: unassigned vertices between two or three planes (where a wall meets the floor, a
   room's corner) move onto the planes' common line or point, within the planes' tolerances.
 - **Flaps**: small unassigned islands at open borders of the mesh, bordered by one plane, within
@@ -11,16 +11,26 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
+from ..intersections import guard_pairs
 from ..topology import build_topology, face_normals, gather_rows
 from .guards import corner_count, rows_differ, spoiled_faces
 from .islands import island_planes
 from .stitch import moved_positions
 
-__all__ = ["onto_planes", "snap_leftovers", "leftover_targets", "crease_targets", "crease_points", "snap_crease_rows"]
+__all__ = [
+    "onto_planes",
+    "snap_leftovers",
+    "unsnap_crossings",
+    "leftover_targets",
+    "crease_targets",
+    "crease_points",
+    "snap_crease_rows",
+]
 
 
 def onto_planes(points: np.ndarray, eq: np.ndarray) -> np.ndarray:
@@ -32,13 +42,15 @@ def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, 
     """Move assigned vertices that no refined patch took (skipped patches, faces shed by repairs)
     onto their plane, in place, where that flips or collapses none of their faces.
 
-    A vertex that cannot go all the way goes half, or a quarter, of the way where that is safe
-    (flatter, though not on the plane: it keeps no plane label).
+    A vertex that cannot go all the way stays where it is.  (A part of the way would keep a flat region flat
+    but tilt it: the terraces of a depth frame, exactly flat in camera coordinates, would become tilted flat
+    patches whose faces floating-point clients see crossing each other by rounding; see
+    :mod:`~planemesh.refine.bowl`.)
 
     ``extra = (ids, targets)``: more vertices to move the same way, to targets of their own
     (creases: :func:`crease_targets`); they keep no plane label.
 
-    Returns ``(ids, positions, plane)`` for :func:`stitch_patches` (plane -1 for part-way moves).
+    Returns ``(ids, positions, plane)`` for :func:`stitch_patches` (plane -1 for the extra ones).
     """
     pos = moved_positions(vertices, pairs)
     removed = np.zeros(len(faces), dtype=bool)
@@ -68,35 +80,79 @@ def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, 
     touch_l, cand_l = np.searchsorted(tv, touch), np.searchsorted(tv, cand)
     v_l, pos_l = vertices[tv], pos[tv]
     n_old = face_normals(v_l, touch_l)
-    ids, where, plane = [], [], []
-    left = np.ones(cand.size, dtype=bool)
-    for frac in (1.0, 0.5, 0.25):
-        goal = vertices[cand] + frac * (target - vertices[cand])
-        active = left.copy()
-        for _ in range(rounds):
-            trial = pos_l.copy()
-            trial[cand_l[active]] = goal[active]
-            bad = spoiled_faces(v_l, trial, touch_l, scale2, n_old=n_old)
-            if not bad.any():
-                break
-            offenders = np.isin(cand, touch[bad].ravel())
-            if not (offenders & active).any():
-                active[:] = False
-                break
-            active &= ~offenders
-        else:
-            active[:] = False
-        if active.any():
-            pos_l[cand_l[active]] = goal[active]
-            ids.append(cand[active])
-            where.append(goal[active])
-            plane.append(k[active] if frac == 1.0 else np.full(int(active.sum()), -1, dtype=np.int64))
-            left &= ~active
-        if not left.any():
+    active = np.ones(cand.size, dtype=bool)
+    for _ in range(rounds):
+        trial = pos_l.copy()
+        trial[cand_l[active]] = target[active]
+        bad = spoiled_faces(v_l, trial, touch_l, scale2, n_old=n_old)
+        if not bad.any():
             break
-    if not ids:
+        offenders = np.isin(cand, touch[bad].ravel())
+        if not (offenders & active).any():
+            return None
+        active &= ~offenders
+    else:
         return None
-    return np.concatenate(ids), np.vstack(where), np.concatenate(plane)
+    if not active.any():
+        return None
+    return cand[active], target[active], k[active]
+
+
+def revert_crossings(v: np.ndarray, faces: np.ndarray, home: np.ndarray, active: np.ndarray, rounds: int = 16) -> int:
+    """Send home (``v[i] = home[i]``, in place) the ``active`` vertices of faces that pass through another face
+    (:mod:`planemesh.intersections`), round after round until no face at an active vertex crosses one (where
+    ``home`` is free of crossings but the input's own, that is the bound).  Returns how many went home."""
+    back = 0
+    active &= rows_differ(v, home)  # a vertex that did not move changes no face
+    interest = corner_count(active, faces) > 0
+    for _ in range(rounds):
+        now = guard_pairs(v, faces, faces_of_interest=interest)
+        live = corner_count(active, faces[now.ravel()]).reshape(-1, 2).max(axis=1) > 0 if now.size else []
+        now = now[live] if now.size else now  # a pair of faces both home is the input's own
+        if now.size == 0:
+            return back
+        corners = faces[now.ravel()].ravel()
+        corners = np.unique(corners[active[corners]])
+        v[corners] = home[corners]
+        active[corners] = False
+        back += corners.size
+        # only faces at the vertices that went home changed: a crossing now involves one of them
+        went = np.zeros(len(v), dtype=bool)
+        went[corners] = True
+        interest = corner_count(went, faces) > 0
+    interest = corner_count(active, faces) > 0
+    rest = np.unique(faces[interest].ravel())  # not settled: every active vertex of the faces in question
+    rest = rest[active[rest]]
+    v[rest] = home[rest]
+    active[rest] = False
+    return back + rest.size
+
+
+def unsnap_crossings(stitched, input_vertices: np.ndarray, snapped, rounds: int = 16):
+    """Put back where they were the snapped vertices (:func:`snap_leftovers`) whose faces would pass through
+    another face: a pair of faces at snapped vertices that intersects (:mod:`planemesh.intersections`) sends
+    the snapped corners of both home, round after round until none is left (the mesh before the snapping,
+    where a pair of faces that both stayed is the input's own, is the bound).  Returns ``(stitched, vertices
+    put back)``.
+    """
+    if snapped is None or not len(snapped[0]):
+        return stitched, 0
+    src = stitched.vertex_source
+    where = np.full(len(input_vertices), -1, dtype=np.int64)
+    where[src[src >= 0]] = np.flatnonzero(src >= 0)
+    s = where[snapped[0]]
+    s = s[s >= 0]
+    v, f = stitched.vertices.copy(), stitched.faces
+    home = v.copy()
+    home[s] = input_vertices[src[s]]
+    active = np.zeros(len(v), dtype=bool)
+    active[s] = True
+    back = revert_crossings(v, f, home, active, rounds)
+    if back == 0:
+        return stitched, 0
+    vp = stitched.vertex_plane.copy()
+    vp[rows_differ(v, stitched.vertices)] = -1
+    return dataclasses.replace(stitched, vertices=v, vertex_plane=vp), back
 
 
 def leftover_targets(vertices, topology, assignment, planes, config):
@@ -182,7 +238,8 @@ def crease_points(points: np.ndarray, ks: np.ndarray, equations: np.ndarray, sur
 def snap_crease_rows(v, faces, member, frozen, eq, surfaces, scale: float, min_angle_deg: float = 20.0):
     """Move the vertices of plane A next to vertices of plane B onto the line A∩B (or the corner of three
     planes) where they lie within B's tolerance and no face of ``faces`` flips (the crisp creases of
-    :mod:`~planemesh.refine.concise`); only the vertices of the lower-index plane of a pair move.  ``member``:
+    :mod:`~planemesh.refine.concise`) and no face passes through another; only the vertices of the lower-index
+    plane of a pair move.  ``member``:
     the (N, 3) planes each vertex lies on (-1 padded); ``frozen`` vertices stay; ``v`` is changed in
     place.  Returns ``(ids that moved, how far each moved)``."""
     n = len(v)
@@ -246,4 +303,8 @@ def snap_crease_rows(v, faces, member, frozen, eq, surfaces, scale: float, min_a
         return none
     moved, where = ids[active], targets[active]
     v[moved] = where
+    going = np.zeros(n, dtype=bool)
+    going[moved] = True
+    if revert_crossings(v, faces, before, going):  # a move that would make faces cross stays undone
+        moved, where = moved[going[moved]], where[going[moved]]
     return moved, np.linalg.norm(where - before[moved], axis=1)

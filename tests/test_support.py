@@ -10,6 +10,7 @@ from conftest import real_path, scene
 
 from gsplane_cli.planemesh_cmd import main
 from planemesh import load_mesh, save_mesh, write_planes
+from planemesh.intersections import new_self_intersections
 from planemesh.refine.regions import patch_topology, split_patches
 from planemesh.support import NoSupportivePlaneError, SupportConfig, support_correct
 from planemesh.synth import grid_plane, scene_planes
@@ -94,6 +95,21 @@ def test_scene_stays_clean(table, corrected):
     assert after["open"] <= before["open"]  # no crack: completion and caps only close things
     assert degenerate_face_count(corrected.vertices, corrected.faces) == 0
     assert orientation_conflicts(len(corrected.vertices), corrected.faces) == 0
+
+
+def test_no_face_crosses_another(table, corrected):
+    """Completion, caps and bottoms pass no face through another (an object meets the scene only where it
+    stood: vertices at one place count as one), and each cap sits a hair above the completed plane."""
+    pairs = new_self_intersections(table.vertices, table.faces, corrected.vertices, corrected.faces, weld=True)
+    # allowed: a cap over its own object's flat bottom, and a face hanging from a completed plane along an
+    # edge (the side of the table top) touching the completed faces there
+    fo = corrected.face_object[pairs]
+    pairs = pairs[~((fo[:, 0] >= 0) & (fo[:, 0] == fo[:, 1]))]
+    for plane in corrected.planes:
+        on = np.abs(plane.signed_distance(corrected.vertices)) <= 1e-12 * table.extent
+        c = on[corrected.faces[pairs.ravel()]].sum(axis=1).reshape(-1, 2)
+        pairs = pairs[~(((c[:, 0] == 3) & (c[:, 1] >= 2)) | ((c[:, 1] == 3) & (c[:, 0] >= 2)))]
+    assert len(pairs) == 0, pairs[:5]
 
 
 def test_remove_and_move_objects(table, corrected):

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from ..config import RefineConfig
 from ..fitting import robust_sigma
+from ..intersections import guard_pairs
 from ..refine.regions import PatchProblem, PatchTopology, patch_topology, shrink_patch, split_patches
 from ..refine.retriangulate import signed_area
 from ..topology import build_topology, face_normals
@@ -377,6 +378,9 @@ def correct_plane(state: CorrectionState, side: PlaneSide, pf, config: SupportCo
                 log.warning(
                     "plane %d: a patch of %d faces was left as it was: %s", plane.id, patch_faces.size, pt.reason
                 )
+        if not isinstance(pt, PatchProblem) and _completion_crosses(state, patch_faces, pt, side, comp):
+            pt = PatchProblem("its completion would cross other faces", np.zeros(0, dtype=np.int64))
+            log.warning("plane %d: a patch of %d faces was left as it was: %s", plane.id, patch_faces.size, pt.reason)
         if isinstance(pt, PatchProblem):
             entry.status = f"skipped: {pt.reason}"
             report.area_after += float(areas[p_idx])
@@ -388,6 +392,34 @@ def correct_plane(state: CorrectionState, side: PlaneSide, pf, config: SupportCo
     if done:
         _apply(state, side, done, report, delta, rconf)
     state.reports.append(report)
+
+
+def _covered(faces: np.ndarray, on: np.ndarray, at_least: int = 2) -> np.ndarray:
+    """(F,) bool: faces with at least ``at_least`` vertices among a completion's (``on``).  With two, a face
+    hangs from the completed plane along an edge (the side of a table top, stitched to it), on one side of the
+    plane: it touches the completed faces there and crosses none; with three, it lies in the plane with them
+    (a sliver along the outline, under the completed faces)."""
+    mask = np.zeros(int(max(faces.max(initial=-1), on.max(initial=-1))) + 1, dtype=bool)
+    mask[on] = True
+    return mask[faces].sum(axis=1) >= at_least
+
+
+def _completion_crosses(state: CorrectionState, patch_faces, done: Completion, side: PlaneSide, comp) -> bool:
+    """Whether the completed patch's faces, with its vertices on the plane, would pass through a face of the
+    scene around it (objects standing on the plane aside: they are lifted off it when detached; and the faces
+    stitched to the completion along an edge, :func:`_covered`)."""
+    v = np.vstack([state.vertices, done.points])
+    on = np.unique(done.faces)
+    v[on] -= np.outer(v[on] @ side.up + side.offset, side.up)
+    keep = comp < 0
+    keep[patch_faces] = False
+    keep &= ~_covered(state.faces, on)
+    f = np.vstack([state.faces[keep], done.faces])
+    moved = np.zeros(len(v), dtype=bool)
+    moved[on[on < len(state.vertices)]] = True
+    interest = moved[f].any(axis=1)
+    interest[int(keep.sum()) :] = True
+    return len(guard_pairs(v, f, faces_of_interest=interest, weld=True)) > 0
 
 
 def _apply(state: CorrectionState, side: PlaneSide, done, report: PlaneReport, delta, rconf) -> None:

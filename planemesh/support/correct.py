@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
 
 from ..config import RefineConfig, RunOptions
 from ..errors import PlanesSchemaError
+from ..intersections import faces_as_in, guard_pairs
 from ..io import as_mesh_arrays
 from ..planes import PlaneSet
 from ..refine.pipeline import refine
@@ -18,6 +20,8 @@ from .objects import PlaneSide
 from .types import NoSupportivePlaneError, SupportConfig, SupportResult
 
 __all__ = ["support_correct"]
+
+log = logging.getLogger(__name__)
 
 
 def _plane_up(state: CorrectionState, k: int, plane) -> tuple[np.ndarray, float, np.ndarray] | None:
@@ -67,8 +71,44 @@ def _correct_all(start: CorrectionState, planes, chosen, *, auto, config, rconf,
         got = _plane_up(state, k, planes[k])
         if got is None:
             continue
+        before = state.copy()
         correct_plane(state, PlaneSide.of(k, planes[k], got[0], got[1]), got[2], config, rconf, delta)
+        crossing = _crossing(before, state, planes[k])
+        if len(crossing):
+            # the completion, a cap or a bottom would pass through other faces: the plane stays as it was
+            log.warning(
+                "plane %d: left as it was: its completion and caps would make %d face pairs cross",
+                planes[k].id,
+                len(crossing),
+            )
+            report = state.reports[-1]
+            for entry in report.patches:
+                if entry.status == "completed":
+                    entry.status = "skipped: its completion and caps would cross other faces"
+            report.area_after, report.objects = report.area_before, []
+            before.reports.append(report)
+            state = before
     return state
+
+
+def _crossing(before: CorrectionState, state: CorrectionState, plane) -> np.ndarray:
+    """The face pairs of ``state`` that intersect and were not a pair of ``before`` (vertices at one place count
+    as one: an object meets the scene where it stood), less the contacts of a face in the corrected plane with a
+    face that has an edge in it (the side of a table top stitched to the completed top touches it along that
+    edge from one side, and crosses nothing) and the pairs within one object (its cap over its own flat
+    bottom)."""
+    changed = ~faces_as_in(before.vertices, before.faces, state.vertices, state.faces)
+    pairs = guard_pairs(state.vertices, state.faces, faces_of_interest=changed, weld=True) if changed.any() else []
+    if not len(pairs):
+        return pairs
+    v = state.vertices
+    eps = 1e-12 * max(float(np.ptp(v, axis=0).max()), 1e-300)
+    on = np.abs(plane.signed_distance(v)) <= eps
+    count = on[state.faces[pairs.ravel()]].sum(axis=1).reshape(-1, 2)
+    touch = ((count[:, 0] == 3) & (count[:, 1] >= 2)) | ((count[:, 1] == 3) & (count[:, 0] >= 2))
+    fo = state.face_object[pairs]
+    inside = (fo[:, 0] >= 0) & (fo[:, 0] == fo[:, 1])  # a cap doubling its object's flat bottom (objects.py)
+    return pairs[~touch & ~inside]
 
 
 def _not_supportive(state: CorrectionState, config: SupportConfig) -> list:

@@ -17,7 +17,9 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from ..config import RefineConfig
+from ..intersections import guard_pairs
 from ..planes import Plane
+from ..refine.guards import rows_differ
 from ..refine.regions import PatchProblem, chain_cycles, planar_face_labels
 from ..refine.retriangulate import auto_grid_spacing, signed_area, triangulate_polygon
 from ..topology import build_topology, face_adjacency_pairs, face_normals, half_edges, orientation_conflict_mask
@@ -186,6 +188,68 @@ def _own_vertices(state, index: int, plane_index: int) -> None:
     state.vertices, state.faces = v, f
 
 
+CAP_LIFT = 1e-10  # caps of detached objects lie this much of the scene's size above their plane
+
+
+def _lift(state, index: int, caps: list, side: PlaneSide, lift: float) -> None:
+    """Caps up by ``lift``, the rest of object ``index`` to at least twice that above the plane."""
+    f, fo = state.faces, state.face_object
+    on_cap = np.unique(np.vstack(caps)) if caps else np.zeros(0, dtype=np.int64)
+    state.vertices[on_cap] += lift * side.up
+    ov = np.setdiff1d(np.unique(f[fo == index]), on_cap)
+    h = side.height(state.vertices[ov])
+    low = h < 2 * lift
+    state.vertices[ov[low]] += np.outer(2 * lift - h[low], side.up)
+
+
+def _clear_caps(state, home, index: int, caps: list, footprint: float, unsealed: list, side, lift: float):
+    """Caps that pass through the scene's faces go: a stitched cap whole (the contact stays open, as it was), a
+    bottom from the footprint (stitched to nothing) by its crossing faces; where the lift itself would make
+    faces cross, the object stays where it was.  Returns ``(caps, footprint)``."""
+    n_cap = sum(len(c) for c in caps)
+    first = len(state.faces) - n_cap
+    loose = bool(unsealed) and unsealed[-1].startswith("open object")
+    for _ in range(3 if loose else 1):
+        bad = _crosses(state, home, len(state.faces) - n_cap, index)
+        bad = bad[bad >= first]
+        if not caps or bad.size == 0:
+            break
+        if not loose:
+            state.vertices[: len(home)] = home
+            state.faces, state.face_object = state.faces[:first], state.face_object[:first]
+            caps, footprint, n_cap = [], 0.0, 0
+            unsealed.append("its cap would cross other faces")
+            _lift(state, index, caps, side, lift)
+            break
+        t = state.vertices[state.faces[bad]]
+        footprint -= 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+        keep = np.ones(len(state.faces), dtype=bool)
+        keep[bad] = False
+        state.faces, state.face_object = state.faces[keep], state.face_object[keep]
+        n_cap -= bad.size
+        caps = [state.faces[first:]] if n_cap else []
+    if _crosses(state, home, len(state.faces), index).size:
+        state.vertices[: len(home)] = home
+    return caps, max(footprint, 0.0)
+
+
+def _crosses(state, home: np.ndarray, first_new: int, index: int) -> np.ndarray:
+    """The faces of the pairs where a face from ``first_new`` on, or one at a vertex that moved from ``home``,
+    passes through a face of the scene (vertices at one place count as one: the object meets the scene where it stood).  A cap
+    against the object's own faces is not counted: an overhanging bottom, flat on the plane, that the cap
+    doubles inside the closed object (the benchmarks count those)."""
+    f = state.faces
+    moved = np.zeros(len(state.vertices), dtype=bool)
+    moved[: len(home)] = rows_differ(state.vertices[: len(home)], home)
+    interest = moved[f].any(axis=1)
+    interest[first_new:] = True
+    if not interest.any():
+        return np.zeros(0, dtype=np.int64)
+    pairs = guard_pairs(state.vertices, f, faces_of_interest=interest, weld=True)
+    pairs = pairs[~(state.face_object[pairs] == index).all(axis=1)]
+    return np.unique(pairs.ravel())
+
+
 def _contact_loops(bnd: np.ndarray, unsealed: list) -> list[np.ndarray]:
     if not len(bnd):
         return []
@@ -265,6 +329,7 @@ def _footprint_bottom(state, obj_faces, side: PlaneSide, delta, rconf):
 def detach_and_seal(state, index: int, side: PlaneSide, delta: float, rconf: RefineConfig) -> SupportObject:
     """Give object ``index`` its own vertices and cap its contact loops on the plane."""
     _own_vertices(state, index, side.index)
+    home = state.vertices.copy()  # where the object's vertices were, to go back to where a cap would cross
     obj_faces = state.faces[state.face_object == index]
     bnd = boundary_half_edges(obj_faces)
     caps, unsealed, footprint = [], [], 0.0
@@ -293,6 +358,15 @@ def detach_and_seal(state, index: int, side: PlaneSide, delta: float, rconf: Ref
         f = np.vstack([f, cap_all])
         fo = np.r_[fo, np.full(len(cap_all), index, dtype=np.int64)]
     state.faces, state.face_object = f, fo
+    # the object stands a hair above the plane (1e-10 of the scene's size, its extent or its distance from the
+    # origin: a million times the rounding of its coordinates, far below any noise): its caps on the plane would
+    # overlap the completed plane under them face against face, and its vertices on the plane would touch it.
+    # Caps and bottoms go up by that much, the rest of the object to at least twice that (a bottom not
+    # stitched to the object's faces stays clear of them)
+    v_all = state.vertices
+    lift = CAP_LIFT * max(float(np.ptp(v_all, axis=0).max()), float(np.abs(v_all).max()), 1e-300)
+    _lift(state, index, caps, side, lift)
+    caps, footprint = _clear_caps(state, home, index, caps, footprint, unsealed, side, lift)
     # closed: every edge of the object used by exactly two faces, consistently oriented
     of = f[fo == index]
     t = build_topology(len(state.vertices), of)

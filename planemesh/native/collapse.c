@@ -197,6 +197,7 @@ typedef struct {
     double *near;
     i64 *face_tick; /* per face: the tick of the collapse whose fan holds it (its crossing check skips those) */
     Grid grid;      /* the faces' boxes, for that check */
+    int8_t *face_axis; /* each face's projection axis, -2 until known (again after a collapse changes it) */
 } Ctx;
 
 enum { SLOTS = 8 };
@@ -812,9 +813,11 @@ static int collapse_crosses(Ctx *c, i64 u, i64 w, i64 m) {
         for (int j = 0; j < 3; j++) made[3 * k + j] = t[j] == u ? w : t[j];
         k++;
     }
+    int ax[64];
+    for (i64 a = 0; a < k; a++) ax[a] = face_axis(c->v, made + 3 * a);
     for (i64 a = 0; a < k; a++)
         for (i64 b = a + 1; b < k; b++)
-            if (faces_cross(c->v, made + 3 * a, made + 3 * b)) return 1;
+            if (faces_cross(c->v, made + 3 * a, made + 3 * b, ax[a], ax[b])) return 1;
     for (i64 a = 0; a < k; a++) {
         double lo[3], hi[3];
         i64 c0[3], c1[3];
@@ -827,7 +830,8 @@ static int collapse_crosses(Ctx *c, i64 u, i64 w, i64 m) {
                     for (i64 q = 0; cell && q < cell->n; q++) {
                         i64 g = cell->ids[q];
                         if (!c->alive[g] || c->face_tick[g] == c->tick) continue;
-                        if (faces_cross(c->v, made + 3 * a, faces + 3 * g)) return 1;
+                        if (c->face_axis[g] == -2) c->face_axis[g] = (int8_t)face_axis(c->v, faces + 3 * g);
+                        if (faces_cross(c->v, made + 3 * a, faces + 3 * g, ax[a], c->face_axis[g])) return 1;
                     }
                 }
     }
@@ -880,13 +884,15 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
     c.fan_version = calloc(nn, sizeof(i64));
     c.slot_of = malloc(nn * sizeof(i64));
     c.face_tick = calloc((size_t)(nf > 0 ? nf : 1), sizeof(i64));
+    c.face_axis = malloc((size_t)(nf > 0 ? nf : 1));
+    if (c.face_axis) memset(c.face_axis, 0xfe, (size_t)(nf > 0 ? nf : 1)); /* -2 */
     for (int j = 0; j < 2; j++) {
         c.mark[j] = calloc(nn, sizeof(i64));
         c.slot[j] = malloc(nn * sizeof(int));
         if (!c.mark[j] || !c.slot[j]) goto done;
     }
     if (!c.cost || !c.target || !c.head || !c.next || !c.stamp || !c.in_fan || !c.version || !c.deg || !c.dirty ||
-        !c.refused || !c.refused_at || !c.fan_version || !c.slot_of || !c.face_tick || grow(&c, 64, 64))
+        !c.refused || !c.refused_at || !c.fan_version || !c.slot_of || !c.face_tick || !c.face_axis || grow(&c, 64, 64))
         goto done;
     i64 rows = 0;
     for (i64 i = 0; i < n; i++) c.slot_of[i] = removable[i] && !frozen[i] ? rows++ : -1;
@@ -968,6 +974,7 @@ i64 concise_collapse(i64 n, i64 nf, const double *v, const double *origin, const
             for (int j = 0; j < 3; j++)
                 if (t[j] == u) t[j] = w;
             c.deg[w]++;
+            c.face_axis[f] = -2;
             if (grid_add(&c.grid, v, t, f)) goto oom;
         }
         /* u's corners go to w's list (the dead ones are pruned below) */
@@ -1034,6 +1041,7 @@ done:
     free(c.fan_version);
     free(c.slot_of);
     free(c.face_tick);
+    free(c.face_axis);
     grid_free(&c.grid);
     free(c.near);
     free(c.near_w);

@@ -369,9 +369,16 @@ static int faces_intersect(const double *v, const i64 *f, const i64 *g, int axis
     return 0;
 }
 
-/* the faces f and g (vertex ids into v) intersect, by the rules at the top of this file: for callers that test
- * a few pairs (the collapse kernel's check of a collapse's new faces) */
-int faces_cross(const double *v, const i64 *f, const i64 *g) {
+/* the projection axis of face f (vertex ids into v), or -1 for a face with a repeated vertex or no area */
+int face_axis(const double *v, const i64 *f) {
+    if (f[0] == f[1] || f[1] == f[2] || f[0] == f[2]) return -1;
+    return projection_axis(corner(v, f, 0), corner(v, f, 1), corner(v, f, 2));
+}
+
+/* the faces f and g (vertex ids into v, their axes af and ag from face_axis) intersect, by the rules at the top
+ * of this file: for callers that test a few pairs (the collapse kernel's check of a collapse's new faces) */
+int faces_cross(const double *v, const i64 *f, const i64 *g, int af, int ag) {
+    if (af < 0 || ag < 0) return 0;
     for (int k = 0; k < 3; k++) { /* boxes apart: no common point */
         double lf = fmin(v[3 * f[0] + k], fmin(v[3 * f[1] + k], v[3 * f[2] + k]));
         double hf = fmax(v[3 * f[0] + k], fmax(v[3 * f[1] + k], v[3 * f[2] + k]));
@@ -379,10 +386,6 @@ int faces_cross(const double *v, const i64 *f, const i64 *g) {
         double hg = fmax(v[3 * g[0] + k], fmax(v[3 * g[1] + k], v[3 * g[2] + k]));
         if (hf < lg || hg < lf) return 0;
     }
-    if (f[0] == f[1] || f[1] == f[2] || f[0] == f[2] || g[0] == g[1] || g[1] == g[2] || g[0] == g[2]) return 0;
-    int af = projection_axis(corner(v, f, 0), corner(v, f, 1), corner(v, f, 2));
-    int ag = projection_axis(corner(v, g, 0), corner(v, g, 1), corner(v, g, 2));
-    if (af < 0 || ag < 0) return 0;
     return faces_intersect(v, f, g, af, ag);
 }
 

@@ -54,7 +54,9 @@ int64_t select_faces(int64_t nf, int64_t n, const int64_t *faces, const uint8_t 
 /* intersect.c: the self-intersecting face pairs of a mesh, exact predicates (planemesh.intersections) */
 int64_t self_intersections(int64_t nv, const double *v, int64_t nf, const int64_t *faces, const uint8_t *query,
                            int64_t cap, int64_t *pairs, int64_t threads);
-/* intersect.c, for the collapse kernel (not wrapped): faces f and g (vertex ids into v) intersect */
-int faces_cross(const double *v, const int64_t *f, const int64_t *g);
+/* intersect.c, for the collapse kernel (not wrapped): a face's projection axis (-1: no area), and whether faces
+ * f and g (vertex ids into v, with their axes) intersect */
+int face_axis(const double *v, const int64_t *f);
+int faces_cross(const double *v, const int64_t *f, const int64_t *g, int af, int ag);
 
 #endif

@@ -231,9 +231,8 @@ class IntersectionGuard:
 
     It runs after :class:`FlipGuard` in each repair round, on the positions that guard settled (boundary
     vertices on their plane unless pinned; without one, :func:`~planemesh.refine.stitch.moved_positions`), and
-    tests only what can have changed since the last round: the
-    new faces of patches that came, faces at vertices that moved, and faces no patch replaces any more,
-    against every face around them.  A pair of untouched faces whose vertices all stay where they were is
+    tests only what can have changed since the last round: the new faces of patches that came, faces at
+    vertices that moved, and faces no patch replaces any more, against every face around them.  A pair of untouched faces whose vertices all stay where they were is
     the input's own and never blamed.  The hit vertices of a patch are where to shrink it: its moved
     boundary vertices in a blamed untouched face, and for a blamed new face its boundary corners, or the
     patch's input vertex nearest to it where it has none.
@@ -290,7 +289,6 @@ class IntersectionGuard:
         if pairs.size == 0:
             return {}
         bad = np.unique(pairs.ravel())
-        self.last_pairs = pairs
         return self._blame(results, all_v, all_f, bad[bad >= n_kept], bad[bad < n_kept], owner, n_kept, moved)
 
     def _blame(self, results, all_v, all_f, bad_new, bad_kept, owner, n_kept, moved):

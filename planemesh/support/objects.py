@@ -209,12 +209,12 @@ def _clear_caps(state, home, index: int, caps: list, footprint: float, unsealed:
     n_cap = sum(len(c) for c in caps)
     first = len(state.faces) - n_cap
     loose = bool(unsealed) and unsealed[-1].startswith("open object")
-    for _ in range(3 if loose else 1):
-        bad = _crosses(state, home, len(state.faces) - n_cap, index)
+    for trial in range(4 if loose else 1):
+        bad = _crosses(state, home, first, index)
         bad = bad[bad >= first]
         if not caps or bad.size == 0:
             break
-        if not loose:
+        if not loose or trial == 3:
             state.vertices[: len(home)] = home
             state.faces, state.face_object = state.faces[:first], state.face_object[:first]
             caps, footprint, n_cap = [], 0.0, 0
@@ -235,9 +235,9 @@ def _clear_caps(state, home, index: int, caps: list, footprint: float, unsealed:
 
 def _crosses(state, home: np.ndarray, first_new: int, index: int) -> np.ndarray:
     """The faces of the pairs where a face from ``first_new`` on, or one at a vertex that moved from ``home``,
-    passes through a face of the scene (vertices at one place count as one: the object meets the scene where it stood).  A cap
-    against the object's own faces is not counted: an overhanging bottom, flat on the plane, that the cap
-    doubles inside the closed object (the benchmarks count those)."""
+    passes through a face of the scene (vertices at one place count as one: the object meets the scene where
+    it stood).  A cap against the object's own faces is not counted: an overhanging bottom, flat on the plane,
+    that the cap doubles inside the closed object (the benchmarks count those)."""
     f = state.faces
     moved = np.zeros(len(state.vertices), dtype=bool)
     moved[: len(home)] = rows_differ(state.vertices[: len(home)], home)

@@ -457,6 +457,12 @@ static void *search_run(void *arg) {
             i64 e = s;
             while (e < S->s1 && ent[e].key == ent[s].key) e++;
             i64 key = ent[s].key, cz = key % side, cy = (key / side) % side, cx = key / side / side;
+            int any = !query;
+            for (i64 p = s; p < e && !any; p++) any = query[ent[p].face] != 0;
+            if (!any) { /* no face of interest in the cell: none of its pairs is asked for */
+                s = e;
+                continue;
+            }
             for (i64 p = s; p < e; p++)
                 for (i64 q = p + 1; q < e; q++)
                     if (!query || query[ent[p].face] || query[ent[q].face]) test_pair(S, ent[p].face, ent[q].face, cx, cy, cz);

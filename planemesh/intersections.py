@@ -91,7 +91,7 @@ def self_intersecting_pairs(vertices, faces, *, faces_of_interest=None, weld: bo
         raise ValueError(f"faces: an index outside 0..{len(v) - 1}")
     kernel = self_intersections_kernel()
     if kernel is None:
-        if len(f) > _PYTHON_FACES:
+        if not _decidable(len(f)):
             raise RuntimeError(
                 f"self-intersections of {len(f):,} faces need the compiled kernels (planemesh --version tells)"
             )
@@ -111,11 +111,17 @@ def self_intersecting_pairs(vertices, faces, *, faces_of_interest=None, weld: bo
 _GUARD_WARNED = False
 
 
+def _decidable(n_faces: int) -> bool:
+    """Whether the pairs of a mesh of ``n_faces`` can be decided here: by the compiled kernel, or for a small mesh
+    in rational arithmetic."""
+    return self_intersections_kernel() is not None or n_faces <= _PYTHON_FACES
+
+
 def guard_pairs(vertices, faces, *, faces_of_interest=None, weld: bool = False) -> np.ndarray:
     """:func:`self_intersecting_pairs` for the guards of refine and support-correct: where the compiled kernel is
     missing and the mesh is too large for the rational path, no pairs (the guards are off), with one warning."""
     global _GUARD_WARNED
-    if self_intersections_kernel() is None and len(np.asarray(faces).reshape(-1, 3)) > _PYTHON_FACES:
+    if not _decidable(len(np.asarray(faces).reshape(-1, 3))):
         if not _GUARD_WARNED:
             _GUARD_WARNED = True
             log.warning("the compiled kernels are missing: refine cannot check its faces for self-intersections")
@@ -127,7 +133,7 @@ def self_intersecting_count(vertices, faces) -> int | None:
     """How many faces pass through another (:func:`self_intersecting_faces`), or None where that cannot be
     decided here (no compiled kernel, a mesh too large for the rational path)."""
     f = np.asarray(faces).reshape(-1, 3)
-    if self_intersections_kernel() is None and len(f) > _PYTHON_FACES:
+    if not _decidable(len(f)):
         return None
     return int(self_intersecting_faces(vertices, f).sum()) if len(f) else 0
 

@@ -52,7 +52,7 @@ from ..topology import (
     triangle_normals,
     vertex_faces,
 )
-from .guards import collapses_clear, crossed_by_stage
+from .guards import collapsed_faces, collapses_clear, crossed_by_stage
 from .snapping import snap_crease_rows
 from .stitch import StitchedMesh
 from .trimetrics import corner_min_angles, dot, fan_deviation, min_angles, point_triangle_distance, segment_distance
@@ -426,10 +426,7 @@ def _collapse_round(v, reg: _Region, opts: ConciseOptions) -> int:
     ring_cost = np.repeat(cost, np.diff(ptr)[u])
     for j in range(3):
         np.maximum.at(reg.err, tri[:, j], ring_cost)
-    has_u = target[faces] >= 0
-    touched = has_u.any(axis=1)
-    moved = np.where(has_u, target[faces], faces)
-    gone = touched & ((moved[:, 0] == moved[:, 1]) | (moved[:, 1] == moved[:, 2]) | (moved[:, 0] == moved[:, 2]))
+    _, moved, touched, gone = collapsed_faces(faces, target)
     reg.faces[live] = moved
     reg.source[live[touched]] = -1
     reg.alive[live[gone]] = False
@@ -500,7 +497,6 @@ def _concise_once(stitched, attr, planes, surfaces, opts: ConciseOptions, input_
     # the region: faces within two rings of the zone, vertices with faces outside it stay; the kernel holds every
     # face all the same (a collapse's new faces are tested against all)
     frozen = freeze | np.isin(np.arange(len(v)), f[~grow_rings(topo.adjacency, zone, 2)[f].any(axis=1)])
-    in_region = np.ones(len(f), dtype=bool)
     origin = v.copy()  # the crease snap moves vertices: the collapses after it are measured from before
     if input_vertices is not None:
         edge = np.zeros(len(v), dtype=bool)
@@ -508,9 +504,9 @@ def _concise_once(stitched, attr, planes, surfaces, opts: ConciseOptions, input_
         edge = grow_rings(topo.adjacency, edge, 1) & (stitched.vertex_source >= 0)
         origin[edge] = input_vertices[stitched.vertex_source[edge]]
     reg = _Region(
-        faces=f[in_region].copy(),
-        source=stitched.face_source[in_region].copy(),
-        alive=np.ones(int(in_region.sum()), dtype=bool),
+        faces=f.copy(),
+        source=stitched.face_source.copy(),
+        alive=np.ones(len(f), dtype=bool),
         removable=zone & ~frozen,
         frozen=frozen,
         member=member,
@@ -535,14 +531,8 @@ def _concise_once(stitched, attr, planes, surfaces, opts: ConciseOptions, input_
             reg.source[moved[reg.faces].any(axis=1)] = -1  # their faces are new ones now
             reg.reset(moved)
             _rounds(v, reg, opts)
-    faces = f.copy()
-    source = stitched.face_source.copy()
-    idx = np.flatnonzero(in_region)
-    faces[idx] = reg.faces
-    source[idx] = reg.source
-    keep = np.ones(len(f), dtype=bool)
-    keep[idx[~reg.alive]] = False
-    faces, source = faces[keep], source[keep]
+    keep = np.flatnonzero(reg.alive)
+    faces, source = reg.faces[keep], reg.source[keep]
     used = np.zeros(len(v), dtype=bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
@@ -553,7 +543,7 @@ def _concise_once(stitched, attr, planes, surfaces, opts: ConciseOptions, input_
         vertex_source=stitched.vertex_source[used],
         vertex_plane=vp[used],
     )
-    return out, attr[used], int(len(v) - used.sum()), n_snapped, np.flatnonzero(used), np.flatnonzero(keep)
+    return out, attr[used], int(len(v) - used.sum()), n_snapped, np.flatnonzero(used), keep
 
 
 def _position_rank(p) -> np.ndarray:

@@ -22,6 +22,7 @@ __all__ = [
     "EdgeGuard",
     "IntersectionGuard",
     "collapses_clear",
+    "collapsed_faces",
     "crossed_by_stage",
     "spoiled_faces",
     "rows_differ",
@@ -318,6 +319,16 @@ class IntersectionGuard:
         return {i: np.unique(np.concatenate(v)) for i, v in hit.items()}
 
 
+def collapsed_faces(faces: np.ndarray, target: np.ndarray):
+    """``faces`` after half-edge collapses u -> ``target[u]`` (-1: the vertex stays): ``(has_u (F, 3) corners
+    that collapse, moved (F, 3) the faces after, touched (F,) faces that change, gone (F,) faces that vanish)``."""
+    has_u = target[faces] >= 0
+    moved = np.where(has_u, target[faces], faces)
+    touched = has_u.any(axis=1)
+    gone = touched & ((moved[:, 0] == moved[:, 1]) | (moved[:, 1] == moved[:, 2]) | (moved[:, 0] == moved[:, 2]))
+    return has_u, moved, touched, gone
+
+
 def collapses_clear(v, all_faces, alive, live, u, w) -> np.ndarray:
     """(U,) bool: which of the independent half-edge collapses u -> w (independent: their fans are disjoint)
     make no new face pass through another.  ``all_faces`` (F, 3) with ``alive`` (F,) is the mesh, ``live``
@@ -326,10 +337,7 @@ def collapses_clear(v, all_faces, alive, live, u, w) -> np.ndarray:
     faces = all_faces[live]
     target = np.full(len(v), -1, dtype=np.int64)
     target[u] = w
-    has_u = target[faces] >= 0
-    moved = np.where(has_u, target[faces], faces)
-    touched = has_u.any(axis=1)
-    gone = touched & ((moved[:, 0] == moved[:, 1]) | (moved[:, 1] == moved[:, 2]) | (moved[:, 0] == moved[:, 2]))
+    has_u, moved, touched, gone = collapsed_faces(faces, target)
     after = all_faces.copy()
     after[live] = moved
     keep_row = alive.copy()

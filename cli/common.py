@@ -24,6 +24,7 @@ __all__ = [
     "EXIT_INTERRUPTED",
     "BadInput",
     "Parser",
+    "RaisingParser",
     "positive",
     "non_negative",
     "count",
@@ -51,6 +52,13 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+class RaisingParser(Parser):
+    """A parser whose errors raise :class:`BadInput` (``prog: message``): for commands run in-process."""
+
+    def error(self, message: str):
+        raise BadInput(f"{self.prog}: {message}")
 
 
 def _number(text: str, *, lo: float, strict: bool) -> float:

@@ -14,11 +14,13 @@ import sys
 import time
 from pathlib import Path
 
+from .batch_cmd import add_batch, cmd_batch
 from .common import (
     EXIT_BAD_INPUT,
     EXIT_OK,
     BadInput,
     Parser,
+    RaisingParser,
     add_common_options,
     at_least_one,
     check_outputs,
@@ -31,8 +33,9 @@ from .common import (
     run_command,
     write_json,
 )
+from .evaluate_cmd import add_evaluate, cmd_evaluate
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "execute"]
 
 
 def _add_refine(sub) -> None:
@@ -180,40 +183,6 @@ def _add_detect(sub) -> None:
     add_common_options(d)
 
 
-def _add_evaluate(sub) -> None:
-    from planemesh.metrics import evaluate
-
-    e = sub.add_parser(
-        "evaluate",
-        help="scene-wise, planar-wise and mesh-quality metrics of a mesh against a GT mesh",
-        description="Scene-wise Accuracy / Completion / Precision / Recall / F-score (NeuralRecon-PlanarRecon "
-        "protocol, 2 cm voxels, at 5 cm and 2 cm), planar-wise Fidelity / Accuracy / Chamfer on the top-k GT planes "
-        "(AirPlanes protocol, needs --gt-planes and --pred-planes), mesh quality (counts, planar RMS, normal "
-        "consistency, open / non-manifold edges, degenerate faces).",
-    )
-    e.add_argument("pred", help="predicted mesh")
-    e.add_argument("gt", help="ground-truth mesh")
-    e.add_argument("--gt-planes", metavar="JSON", help="planes.json of the GT mesh")
-    e.add_argument("--pred-planes", metavar="JSON", help="planes.json of the prediction (e.g. the refined mesh's)")
-    k_default = list(default_of(evaluate, "k"))
-    e.add_argument("--k", type=int, nargs="+", default=k_default, help=f"top-k GT planes (default: {k_default})")
-    e.add_argument(
-        "--sampling",
-        choices=["surface", "vertices"],
-        default=default_of(evaluate, "sampling"),
-        help="points for scene-wise metrics (default: %(default)s)",
-    )
-    e.add_argument(
-        "--plane-tol",
-        type=positive,
-        default=default_of(evaluate, "plane_tol"),
-        metavar="T",
-        help="face-to-plane tolerance (default: %(default)s)",
-    )
-    e.add_argument("--json", metavar="JSON", help="write all metrics as JSON")
-    add_common_options(e)
-
-
 def _add_support_correct(sub) -> None:
     from planemesh.support import SupportConfig
     from planemesh.support.types import EXTENTS
@@ -266,14 +235,14 @@ def _add_export_planes(sub) -> None:
     add_common_options(x)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = Parser(
+def build_parser(parser_class=Parser) -> argparse.ArgumentParser:
+    parser = parser_class(
         prog="planemesh",
         description="Clean, flat, light planar regions on any triangle mesh (GSPlane mesh layout refinement).",
     )
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for add in (_add_refine, _add_detect, _add_evaluate, _add_support_correct, _add_export_planes):
+    for add in (_add_refine, _add_detect, add_evaluate, _add_support_correct, _add_export_planes, add_batch):
         add(sub)
     return parser
 
@@ -431,58 +400,6 @@ def _cmd_detect(args) -> int:
     return EXIT_OK
 
 
-def _cmd_evaluate(args) -> int:
-    import planemesh
-    from planemesh.metrics import evaluate
-
-    if any(k <= 0 for k in args.k):
-        raise BadInput(f"--k: expected positive integers, got {args.k}")
-    outputs = [Path(args.json)] if args.json else []
-    inputs = [Path(p) for p in (args.pred, args.gt, args.gt_planes, args.pred_planes) if p]
-    check_outputs(inputs, outputs)
-    gt_planes = planemesh.read_planes(args.gt_planes) if args.gt_planes else None
-    pred_planes = planemesh.read_planes(args.pred_planes) if args.pred_planes else None
-    pred = planemesh.load_mesh(args.pred)
-    gt = planemesh.load_mesh(args.gt)
-    res = evaluate(
-        pred,
-        gt,
-        gt_planes=gt_planes,
-        pred_planes=pred_planes,
-        k=tuple(args.k),
-        plane_tol=args.plane_tol,
-        sampling=args.sampling,
-    )
-    res["input"] = {"pred": args.pred, "gt": args.gt, "gt_planes": args.gt_planes, "pred_planes": args.pred_planes}
-    if args.json:
-        write_json(args.json, res)  # one file, written atomically: nothing else to stage
-    if not args.quiet:
-        sc = res["scene"]
-        print(f"{args.pred} vs {args.gt}")
-        print(f"  scene    acc {sc['acc']:.4f}  comp {sc['comp']:.4f}  chamfer {sc['chamfer']:.4f}")
-        for t in ("5cm", "2cm"):
-            if f"fscore@{t}" in sc:
-                print(
-                    f"  @{t:<4}    prec {sc[f'prec@{t}']:.3f}  recall {sc[f'recall@{t}']:.3f}  F {sc[f'fscore@{t}']:.3f}"
-                )
-        for key, pm in res.get("planar", {}).items():
-            print(
-                f"  planar {key:<4} fidelity {pm['fidelity_cm']:.2f} cm  accuracy {pm['accuracy_cm']:.2f} cm  "
-                f"chamfer {pm['chamfer_cm']:.2f} cm ({pm['n_gt_planes']} GT planes)"
-            )
-        for who in ("pred", "gt"):
-            q = res["quality"][who]
-            line = (
-                f"  {who:<5}    vertices {q['vertices']:,}  faces {q['faces']:,}  open {q['open_edges']:,}  "
-                f"non-manifold {q['non_manifold_edges']:,}  degenerate {q['degenerate_faces']:,}  "
-                f"self-intersecting {'?' if q['self_intersecting_faces'] is None else format(q['self_intersecting_faces'], ',')}"
-            )
-            if "planar_rms" in q:
-                line += f"  planar rms {q['planar_rms']:.4g}  normals {q['normal_consistency']:.4f}"
-            print(line)
-    return EXIT_OK
-
-
 def _parse_ids(text: str):
     if text.strip().lower() == "auto":
         return "auto"
@@ -563,10 +480,21 @@ def _cmd_export_planes(args) -> int:
 _COMMANDS = {
     "refine": _cmd_refine,
     "detect": _cmd_detect,
-    "evaluate": _cmd_evaluate,
+    "evaluate": cmd_evaluate,
     "export-planes": _cmd_export_planes,
     "support-correct": _cmd_support_correct,
+    "batch": cmd_batch,
 }
+
+
+def execute(argv: list[str]) -> int:
+    """Run one ``planemesh`` command in this process as the command line runs it, but raising instead of
+    printing: :class:`~gsplane_cli.common.BadInput` (a bad flag too) or a ``PlaneMeshError`` for bad input,
+    anything else as it comes.  :mod:`planemesh.batch` runs its steps through it; logging is the caller's."""
+    args = build_parser(RaisingParser).parse_args(argv)
+    if args.command in (None, "batch"):
+        raise BadInput(f"expected one of {', '.join(c for c in _COMMANDS if c != 'batch')}, got {args.command}")
+    return _COMMANDS[args.command](args)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,7 +18,9 @@ _STATE = None  # what a forked worker inherits
 
 
 def fork_available() -> bool:
-    return "fork" in multiprocessing.get_all_start_methods()
+    """Whether a pool can be forked here: a fork start method, and not in a daemonic process (a Dask or
+    multiprocessing worker may not have children; the work then runs in this process)."""
+    return "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
 
 
 def cores() -> int:

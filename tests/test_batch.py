@@ -35,7 +35,10 @@ def _write_scenes(folder: Path, n: int, *, voxel: float = 0.04, corrupt: bool = 
     for i in range(n):
         sc = room_scene(KINDS[i % len(KINDS)], voxel=voxel, seed=i)
         planemesh.save_mesh(folder / f"s{i}.ply", sc.vertices, sc.faces)
-        planemesh.write_planes(scene_planes(sc, seed=i), folder / f"s{i}.planes.json")
+        # every other scene's member points in an npz beside its planes.json
+        planemesh.write_planes(
+            scene_planes(sc, seed=i), folder / f"s{i}.planes.json", points_inline_max=10 ** ((i + 1) % 2 * 6)
+        )
         row = f"scene_{i},s{i}.ply,s{i}.planes.json"
         if gt:
             planemesh.save_mesh(folder / f"s{i}_gt.ply", sc.clean_vertices, sc.faces)
@@ -157,15 +160,22 @@ def test_a_cluster_batch_equals_single_runs_records_the_corrupt_scene_and_resume
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     assert resume_s < first_s
 
-    # a changed input is redone, the others are not
+    # a changed input is redone, the others are not: a planes.json, or the npz of its member points
     planes = tmp_path / "data" / "s1.planes.json"
     doc = json.loads(planes.read_text())
     doc["voxel_size"] = 0.05
     planes.write_text(json.dumps(doc))
+    points = {p.get("points_file") for p in json.loads((tmp_path / "data" / "s3.planes.json").read_text())["planes"]}
+    points.discard(None)
+    (npz,) = points
+    arrays = dict(np.load(tmp_path / "data" / npz))
+    first_key = sorted(arrays)[0]
+    arrays[first_key] = arrays[first_key] + 1e-4
+    np.savez(tmp_path / "data" / npz, **arrays)
     third = _batch(manifest, "-o", out, "--scheduler", cluster.address, "--resume", "-q")
     assert third.returncode == 3
     rows3 = {r["name"]: r for r in json.loads((out / "summary.json").read_text())}
-    assert rows3["scene_1"]["status"] == "ok" and rows3["scene_0"]["status"] == "skipped"
+    assert [rows3[f"scene_{i}"]["status"] for i in range(4)] == ["skipped", "ok", "skipped", "ok"]
     assert rows3["scene_1"]["key"] != rows2["scene_1"]["key"]
 
 
@@ -310,3 +320,8 @@ def test_bad_settings_and_folder_manifests(tmp_path):
     assert scene.name == "kitchen" and scene.planes.endswith("planes.json")
     res = _batch(folder, "-o", folder, timeout=60)
     assert res.returncode == 2 and "lies where the batch writes" in res.stderr
+    # an output folder inside the scene folder is not taken for a scene the next time
+    for extra in ([], ["--resume"]):
+        res = _batch(folder, "-o", folder / "out", "-q", *extra, timeout=DEADLINE)
+        assert res.returncode == 0, res.stderr
+    assert [r["status"] for r in json.loads((folder / "out" / "summary.json").read_text())] == ["skipped"]

@@ -4,7 +4,7 @@ A CSV has a header; ``name`` and ``mesh`` are required, ``planes``, ``gt`` and `
 (an empty cell is a missing file), and paths are relative to the manifest's folder.  A folder holds one
 sub-folder per scene: its one mesh file (any suffix of :data:`planemesh.io.MESH_SUFFIXES`), optionally
 ``planes.json``, and optionally a ground truth ``gt.<suffix>`` with its ``gt_planes.json``.  Hidden
-entries (a leading dot) are ignored.
+entries (a leading dot) and batch output folders (holding a ``summary.json``) are ignored.
 
 Everything that can be known without reading a mesh is checked here, and the first fault found is one
 :class:`ManifestError` line naming the manifest, the row (or folder) and the field: a missing or unknown
@@ -137,7 +137,9 @@ def _from_csv(path: Path) -> list[tuple[Scene, str]]:
 
 def _from_folder(path: Path) -> list[tuple[Scene, str]]:
     out = []
-    for sub in sorted(p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".")):
+    subs = [p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    # a batch's own output folder inside the scene folder is not a scene (its summary.json says what it is)
+    for sub in sorted(p for p in subs if not (p / "summary.json").is_file()):
         where = f"folder {sub.name}"
         _check_name(sub.name, path, where)
         files = [p for p in sub.iterdir() if p.is_file() and not p.name.startswith(".")]

@@ -146,11 +146,32 @@ def file_digest(path: str) -> str:
     return h.hexdigest()
 
 
+def _companions(planes_json: str) -> list[str]:
+    """The existing files a planes.json's planes name as ``points_file`` (their points are part of the input)."""
+    try:
+        with open(planes_json, "rb") as fh:
+            doc = json.loads(fh.read(64 << 20))
+        names = {
+            p["points_file"] for p in doc["planes"] if isinstance(p, dict) and isinstance(p.get("points_file"), str)
+        }
+    except (OSError, ValueError, KeyError, TypeError):  # unreadable: the scene fails on it, its bytes are hashed
+        return []
+    base = Path(planes_json).parent
+    return [str(base / n) for n in sorted(names) if (base / n).is_file()]
+
+
 def scene_key(scene: Scene, plan: Plan) -> str:
-    """The content key of a scene's work: its input files' contents by role, the steps, their flags and the
-    planemesh version (not the paths: a moved dataset is the same work)."""
+    """The content key of a scene's work: its input files' contents by role (a planes.json with the ``.npz``
+    files of its points), the steps, their flags and the planemesh version (not the paths: a moved dataset is
+    the same work)."""
+    inputs = {}
+    for role, p in sorted(scene.inputs().items()):
+        inputs[role] = file_digest(p)
+        if role in ("planes", "gt_planes"):
+            for q in _companions(p):
+                inputs[f"{role}:{Path(q).name}"] = file_digest(q)
     doc = {
-        "inputs": {role: file_digest(p) for role, p in sorted(scene.inputs().items())},
+        "inputs": inputs,
         "steps": list(plan.steps),
         "args": [[s, list(w)] for s, w in plan.args],
         "png": plan.png,

@@ -27,8 +27,6 @@ from .summary import write_summary
 
 __all__ = ["run", "local_client"]
 
-log = logging.getLogger("planemesh")
-
 
 def _distributed():
     try:
@@ -137,8 +135,16 @@ def run(
     plan = make_plan(steps, step_args, png=png)
     out = Path(out)
     _check_outdir(out, scenes, None if isinstance(manifest, (list, tuple)) else manifest)
-    if client is None and scheduler is None:
-        _distributed()  # a missing extra is bad input, before any hashing
+    _distributed()  # a missing extra is bad input, before any hashing
+    connected = _connect(scheduler) if client is None and scheduler else None  # a bad address fails first
+    try:
+        return _run(scenes, out, plan, client or connected, workers, resume, progress)
+    finally:
+        if connected is not None:
+            connected.close()
+
+
+def _run(scenes: list[Scene], out: Path, plan, client, workers, resume: bool, progress: bool) -> list[dict]:
     keys = _keys(scenes, plan)
     rows: dict[str, dict] = {}
     if resume:
@@ -148,10 +154,15 @@ def run(
                 rows[s.name] = {**done, "status": "skipped", "error": None}
     todo = [(s, k) for s, k in zip(scenes, keys) if s.name not in rows]
     out.mkdir(parents=True, exist_ok=True)
+    local = local_client(workers) if todo and client is None else None
     try:
         if todo:
-            _run_on_dask(todo, out, plan, rows, client, scheduler, workers, progress, len(scenes))
+            _run_on_dask(todo, out, plan, rows, client or local, progress, len(scenes))
     except KeyboardInterrupt:
+        if local is not None:  # its workers are stopped: what they left half-written can go
+            local.close()
+            local = None
+            shutil.rmtree(out / STAGING, ignore_errors=True)
         for s, k in zip(scenes, keys):  # scenes that were committed while the run was stopping
             late = None if s.name in rows else finished_row(out, s, k)
             if late is not None:
@@ -161,16 +172,16 @@ def run(
             f"{len(rows)} of {len(scenes)} scenes done (in {out / 'summary.json'}); run again with --resume "
             "to finish the rest"
         ) from None
+    finally:
+        if local is not None:
+            local.close()  # and the local cluster it made
     ordered = [rows[s.name] for s in scenes]
     write_summary(out, ordered)
     return ordered
 
 
-def _run_on_dask(todo, out: Path, plan, rows: dict, client, scheduler, workers, progress, n_total) -> None:
+def _run_on_dask(todo, out: Path, plan, rows: dict, client, progress, n_total) -> None:
     """Run the ``todo`` scenes, putting each finished scene's row into ``rows`` as it comes."""
-    own = client is None
-    if own:
-        client = _connect(scheduler) if scheduler else local_client(workers)
     distributed = _distributed()
     n_skipped = len(rows)
     tag = uuid.uuid4().hex[:8]
@@ -201,10 +212,8 @@ def _run_on_dask(todo, out: Path, plan, rows: dict, client, scheduler, workers, 
         bar.close()
         if not finished:
             client.cancel(list(futures), force=True)
-        if own:
-            client.close()  # and the local cluster it made
-        if finished or own:  # what dead or stopped workers left half-written (none of ours runs now)
-            shutil.rmtree(out / STAGING, ignore_errors=True)
+    # every task has ended: what dead workers left half-written can go
+    shutil.rmtree(out / STAGING, ignore_errors=True)
 
 
 def _row_of(future, scene: Scene) -> dict:

@@ -34,6 +34,7 @@ from .common import (
     write_json,
 )
 from .evaluate_cmd import add_evaluate, cmd_evaluate
+from .view_cmd import add_view, cmd_view
 
 __all__ = ["main", "build_parser", "execute"]
 
@@ -242,7 +243,7 @@ def build_parser(parser_class=Parser) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for add in (_add_refine, _add_detect, add_evaluate, _add_support_correct, _add_export_planes, add_batch):
+    for add in (_add_refine, _add_detect, add_evaluate, _add_support_correct, _add_export_planes, add_batch, add_view):
         add(sub)
     return parser
 
@@ -484,6 +485,7 @@ _COMMANDS = {
     "export-planes": _cmd_export_planes,
     "support-correct": _cmd_support_correct,
     "batch": cmd_batch,
+    "view": cmd_view,
 }
 
 
@@ -492,8 +494,9 @@ def execute(argv: list[str]) -> int:
     printing: :class:`~gsplane_cli.common.BadInput` (a bad flag too) or a ``PlaneMeshError`` for bad input,
     anything else as it comes.  :mod:`planemesh.batch` runs its steps through it; logging is the caller's."""
     args = build_parser(RaisingParser).parse_args(argv)
-    if args.command in (None, "batch"):
-        raise BadInput(f"expected one of {', '.join(c for c in _COMMANDS if c != 'batch')}, got {args.command}")
+    if args.command in (None, "batch", "view"):
+        steps = ", ".join(c for c in _COMMANDS if c not in ("batch", "view"))
+        raise BadInput(f"expected one of {steps}, got {args.command}")
     return _COMMANDS[args.command](args)
 
 

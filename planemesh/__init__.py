@@ -35,6 +35,15 @@ from .topology import MeshTopology, build_topology
 
 __version__ = "0.1.0"
 
+
+def view(items, planes=None, **kw):
+    """Show meshes, a ``RefineResult`` or a ``SupportResult`` in the browser; returns the server handle
+    (:func:`planemesh.viewer.view`, needs the extra ``[view]``)."""
+    from .viewer import view as _view
+
+    return _view(items, planes, **kw)
+
+
 __all__ = [
     "Assignment",
     "Camera",
@@ -75,5 +84,6 @@ __all__ = [
     "split_patches",
     "stitch_patches",
     "support_correct",
+    "view",
     "write_planes",
 ]

@@ -24,6 +24,7 @@ __all__ = [
     "PatchCompletion",
     "PlaneReport",
     "SupportResult",
+    "along_plane",
 ]
 
 EXTENTS = ("region", "hull", "rectangle")
@@ -128,6 +129,15 @@ class SupportObject:
             "closed": self.closed,
             "removed": self.removed,
         }
+
+
+def along_plane(offset, up) -> np.ndarray:
+    """``offset`` (3,) with its component along the plane normal ``up`` removed: how an object moves on its
+    plane (:meth:`SupportResult.move_object`, the viewer's object moves)."""
+    offset = np.asarray(offset, dtype=np.float64).reshape(3)
+    up = np.asarray(up, dtype=np.float64).reshape(3)
+    up = up / np.linalg.norm(up)
+    return offset - (offset @ up) * up
 
 
 @dataclass
@@ -272,7 +282,7 @@ class SupportResult:
         offset = np.asarray(offset, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(offset)):
             raise ValueError(f"offset: expected 3 finite numbers, got {offset.tolist()}")
-        along = offset - (offset @ obj.up) * obj.up
+        along = along_plane(offset, obj.up)
         ids = np.unique(self.faces[self.face_object == index])
         v = self.vertices.copy()
         v[ids] += along

@@ -228,11 +228,12 @@ def _chrome(url: str, *args, timeout: float = 120) -> subprocess.CompletedProces
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, "")
 
 
-@pytest.mark.skipif(
-    CHROME is None, reason="chromium-headless-shell not installed (apt-get install chromium-headless-shell)"
-)
 def test_the_browser_draws_both_meshes_and_lists_them(tmp_path, refined):
     from PIL import Image
+
+    if CHROME is None:  # CI installs it (.ci/run): there a missing browser is a failure, not a skip
+        assert not os.environ.get("CI"), "chromium-headless-shell is not installed"
+        pytest.skip("chromium-headless-shell not installed (apt-get install chromium-headless-shell)")
 
     server = _Server(SAMPLE, refined[0], "--planes", SAMPLE_PLANES, "--report", refined[1])
     try:

@@ -196,6 +196,8 @@ class Viewer:
                             color=rgb.get(lab, (150, 150, 150)),
                             wireframe=self.wireframe,
                             side="double",
+                            cast_shadow=False,  # no shadow pass: half the drawing, and software WebGL keeps up
+                            receive_shadow=False,
                         )
                     )
         self.handles[name] = handles
@@ -205,7 +207,7 @@ class Viewer:
         import trimesh
 
         mesh = trimesh.Trimesh(layer.vertices.astype(np.float32), layer.faces, vertex_colors=rgb, process=False)
-        return self.server.scene.add_mesh_trimesh(node, mesh)
+        return self.server.scene.add_mesh_trimesh(node, mesh, cast_shadow=False, receive_shadow=False)
 
     def _draw_extras(self) -> None:
         """The Gaussians as point clouds, the training cameras as frusta with their images."""

@@ -13,6 +13,8 @@ __all__ = ["add_view", "cmd_view"]
 
 
 def add_view(sub) -> None:
+    from planemesh.viewer.layers import DEFAULT_MAX_FACES
+
     v = sub.add_parser(
         "view",
         help="look at meshes, planes and objects in the browser (viser)",
@@ -33,7 +35,7 @@ def add_view(sub) -> None:
     v.add_argument(
         "--max-faces",
         type=at_least_one,
-        default=1_000_000,
+        default=DEFAULT_MAX_FACES,
         metavar="N",
         help="faces sent per mesh; bigger meshes are decimated for display only (default: %(default)s)",
     )

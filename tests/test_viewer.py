@@ -246,6 +246,12 @@ def test_the_browser_draws_both_meshes_and_lists_them(tmp_path, refined):
         assert name in dom, name
     img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     h, w, _ = img.shape
+    # the background: the commonest colour on the image's border (a corner may sit in a notice's shadow)
+    edge = np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]])
+    colours, counts = np.unique(edge, axis=0, return_counts=True)
+    bg = colours[counts.argmax()]
+    assert (bg > 200).all(), f"background {bg} is not viser's light grey-white"
     canvas = img[h // 5 : h - h // 10, w // 6 : w - w // 3]  # the 3D view, clear of the notices and the panel
-    drawn = (np.abs(canvas - canvas[0, 0]).sum(axis=2) > 30).mean()
+    drawn = (np.abs(canvas - bg).sum(axis=2) > 30).mean()
+    assert drawn < 0.95, f"{drawn:.1%} of the view differs from the background: not a 3D view"
     assert drawn > 0.05, f"only {drawn:.1%} of the view is drawn"

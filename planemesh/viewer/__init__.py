@@ -22,7 +22,7 @@ import os
 import numpy as np
 
 from ..errors import MissingDependencyError
-from .layers import Layer
+from .layers import DEFAULT_MAX_FACES, Layer
 from .sources import Scene, ViewerInputError, layer_of_mesh, read_inputs
 
 __all__ = ["view", "scene_of", "read_inputs", "Scene", "Layer", "ViewerInputError"]
@@ -79,7 +79,7 @@ def _is_arrays(x) -> bool:
     return isinstance(x, tuple) and len(x) == 2 and all(isinstance(a, np.ndarray) for a in x)
 
 
-def view(items, planes=None, *, host: str = "127.0.0.1", port: int = 0, max_faces: int = 1_000_000):
+def view(items, planes=None, *, host: str = "127.0.0.1", port: int = 0, max_faces: int = DEFAULT_MAX_FACES):
     """Serve ``items`` (see :func:`scene_of`) and return the running :class:`~planemesh.viewer.server.Viewer`
     (``.url``, ``.close()``); ``port=0`` picks a free port."""
     try:

@@ -23,8 +23,13 @@ from ..planes import PlaneSet
 from ..render import plane_colors
 from ..topology import compact_vertices
 
+# faces sent per mesh before display decimation: software WebGL (headless Chromium's swiftshader) draws a
+# 200k-face room in about half a minute from the server's start, 300k in one to three (BENCHMARKS.md, the viewer)
+DEFAULT_MAX_FACES = 200_000
+
 __all__ = [
     "Layer",
+    "DEFAULT_MAX_FACES",
     "MODES",
     "REFINED_RGB",
     "KEPT_RGB",

@@ -25,7 +25,7 @@ def plane_rows(planes: PlaneSet | None, report: dict | None, layers=()) -> list[
 
     From ``report`` (``planemesh refine --report``): the patches' areas before (3D) and after, the vertices
     assigned and left, the patch counts and reasons.  Without one: the areas of the faces on the plane in the
-    first and the last mesh shown (before / after), the other fields None.
+    first and the last mesh shown (before / after; only before where one mesh is shown), the other fields None.
     """
     if planes is None:
         return []
@@ -54,7 +54,8 @@ def plane_rows(planes: PlaneSet | None, report: dict | None, layers=()) -> list[
             row["skipped"] = "; ".join(r for r in reasons if r)
         elif meshes:
             row["area before"] = _areas(meshes[0], k)
-            row["area after"] = _areas(meshes[-1], k)
+            if len(meshes) > 1:  # one mesh: there is no "after"
+                row["area after"] = _areas(meshes[-1], k)
         rows.append(row)
     return rows
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlaneMeshError
-from .layers import MODES, Layer, colours, display_mesh, legend, split_by_label, up_direction
+from .layers import DEFAULT_MAX_FACES, MODES, Layer, colours, display_mesh, legend, split_by_label, up_direction
 from .panel import plane_rows, rows_markdown
 from .sources import Scene
 
@@ -93,7 +93,7 @@ def export_glb(layers: list[Layer], offsets: dict[str, np.ndarray], hidden: set[
 class Viewer:
     """A running ``planemesh view`` server: ``url``, ``close()``; the GUI state is per server."""
 
-    def __init__(self, scene: Scene, *, host: str = "127.0.0.1", port: int = 8080, max_faces: int = 1_000_000):
+    def __init__(self, scene: Scene, *, host: str = "127.0.0.1", port: int = 8080, max_faces: int = DEFAULT_MAX_FACES):
         import viser
 
         port = free_port(host, port)

@@ -94,6 +94,12 @@ def _add_fit(sub) -> None:
     )
     f.add_argument("--priors", metavar="DIR", help="use planes.json + point_labels.npy from gsplane-train priors")
     f.add_argument("--iterations", type=at_least_one, help="override the preset's iteration count (schedule scaled)")
+    f.add_argument(
+        "--basis",
+        choices=["3dgs", "2dgs"],
+        help="Gaussian basis: 3dgs (3D Gaussians) or 2dgs (2D Gaussian surfels: ray-surfel depth, planar surfels take "
+        "their plane's normal, depth-distortion and normal-consistency losses) (default: the preset's, 3dgs)",
+    )
     f.add_argument("--backend", choices=["torch", "gsplat"], help="renderer (default: the preset's)")
     f.add_argument("--device", help="torch device (default: the preset's; cuda needs a GPU)")
     f.add_argument("--no-planar", action="store_true", help="ablation: every Gaussian free, no DGR")
@@ -225,6 +231,7 @@ def _fit_config(args):
     if args.iterations is not None and args.iterations != cfg.iterations:
         cfg = cfg.with_iterations(args.iterations)
     over = {
+        "basis": args.basis,
         "backend": args.backend,
         "device": args.device,
         "depth_weight": args.depth_weight,

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-__all__ = ["Schedule", "TrainConfig", "PRESETS", "PRESET_NOTES", "CPU_SMALL_SCHEDULE"]
+__all__ = ["Schedule", "TrainConfig", "PRESETS", "PRESET_NOTES", "CPU_SMALL_SCHEDULE", "BASES"]
+
+BASES = ("3dgs", "2dgs")
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,15 @@ class TrainConfig:
         several dB on real captures), ``"black"`` or ``"white"`` (3DGS's two).
     checkpoint_every
         save a checkpoint every n iterations (0 = only at the end).
+    basis
+        the Gaussian basis: ``"3dgs"`` (3D Gaussians, Kerbl et al. 2023) or ``"2dgs"`` (2D Gaussian surfels, Huang
+        et al. 2024: ray-surfel depth, a planar surfel's normal is its plane's; :mod:`gsplane_train.surfels`).
+    lambda_dist
+        2DGS: weight of the depth-distortion loss (the paper's 1000 for bounded scenes).
+    lambda_normal
+        2DGS: weight of the normal-consistency loss (the paper's 0.05).
+    dist_from, normal_from
+        2DGS: the two losses start at these fractions of the iterations (2DGS: 3k and 7k of 30k).
     backend
         renderer, ``"torch"`` or ``"gsplat"``.
     device
@@ -140,6 +151,11 @@ class TrainConfig:
     test_every: int = 8
     background: str = "mean"
     checkpoint_every: int = 500
+    basis: str = "3dgs"
+    lambda_dist: float = 1000.0
+    lambda_normal: float = 0.05
+    dist_from: float = 0.1
+    normal_from: float = 7 / 30
     backend: str = "torch"
     device: str = "cpu"
     seed: int = 0

@@ -1,6 +1,6 @@
 """Mesh extraction (TSDF fusion of rendered depth) and export: mesh.ply, planes.json, 3DGS .ply.
 
-TSDF: every view's expected depth (normalised by alpha, kept where alpha > 0.3) and colour are
+TSDF: every view's expected depth (normalised by alpha; surfels: the median depth; kept where alpha > 0.3) and colour are
 fused into an open3d ``UniformTSDFVolume`` (its ``ScalableTSDFVolume`` extracted nothing in one
 test here) over the bounding box of the Gaussians, then marching cubes; connected components
 smaller than ``min_component`` of the largest are dropped.
@@ -79,7 +79,7 @@ def extract_mesh(
         out, _ = trainer.render_view(k)
         cam = trainer.views[k].camera
         alpha = out.alpha.cpu().numpy()
-        depth = np.where(alpha > min_alpha, out.depth.cpu().numpy() / np.maximum(alpha, 1e-6), 0.0).astype(np.float32)
+        depth = np.where(alpha > min_alpha, trainer.surface_depth(out).cpu().numpy(), 0.0).astype(np.float32)
         color = (out.rgb.clamp(0, 1).cpu().numpy() * 255).astype(np.uint8)
         rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
             o3d.geometry.Image(np.ascontiguousarray(color)), o3d.geometry.Image(np.ascontiguousarray(depth)),
@@ -139,15 +139,20 @@ _PLY_FIELDS = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "o
 
 
 def write_gaussians_ply(model, path) -> None:
-    """The Gaussians as a binary little-endian 3DGS ``.ply`` (written atomically)."""
+    """The Gaussians as a binary little-endian 3DGS ``.ply`` (written atomically); surfels with their world
+    rotations and a third log-scale of a hundredth of their smaller axis (flat discs to a 3DGS viewer)."""
     with torch.no_grad():
+        q = model.world_quats()
+        log_s = model.log_scales.double()
+        if model.surfel:
+            log_s = torch.cat([log_s[:, :2], log_s[:, :2].amin(1, keepdim=True) - np.log(100.0)], dim=1)
         cols = [
             model.means().double(),
             torch.zeros(len(model), 3, dtype=torch.float64),
             model.f_dc.double(),
             model.opacity_logits.double()[:, None],
-            model.log_scales.double(),
-            (model.quats / model.quats.norm(dim=1, keepdim=True).clamp_min(1e-12)).double(),
+            log_s,
+            (q / q.norm(dim=1, keepdim=True).clamp_min(1e-12)).double(),
         ]
     data = torch.cat([c.cpu() for c in cols], dim=1).numpy().astype("<f4")
     header = "ply\nformat binary_little_endian 1.0\n" + f"element vertex {len(data)}\n"

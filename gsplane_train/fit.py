@@ -162,7 +162,7 @@ def _fit(ds, out, written: _Written, config: TrainConfig, priors_dir, resume, re
         planes, labels = _priors(ds, out, priors_dir, written, progress)
         ds = _with_stereo_depth(ds, Path(priors_dir) if priors_dir else out / "priors")
     times["priors"] = _priors_seconds(out, priors_dir, time.perf_counter() - t0, fresh=state is None)
-    model = init_model(ds, labels, planes, planar=config.planar, seed=config.seed)
+    model = init_model(ds, labels, planes, planar=config.planar, seed=config.seed, basis_kind=config.basis)
     trainer = Trainer(ds, model, config)
     if state is not None:
         trainer.restore(state, where=ckpt)

@@ -10,6 +10,12 @@ One set of tensors holds all Gaussians; ``plane_id`` (-1 = free) says which para
 gives the centre, so densification and pruning index every tensor the same way, and the
 Dynamic Gaussian Re-classifier turns a planar Gaussian free by writing its current centre
 into ``xyz`` and setting ``plane_id`` to -1.
+
+Surfels (``surfel=True``, the 2DGS basis, :mod:`gsplane_train.surfels`): two scale axes (``scales()``'s third
+column is 0), and a planar surfel's normal *is* its plane's normal: its rotation is the minimal rotation taking
++z onto the plane's normal (from the current basis points, so it follows them) times a rotation about that
+normal by one free in-plane angle, stored as the quaternion's ``(w, z)`` components (``x`` and ``y`` are unused
+for a planar surfel).  DGR writes the surfel's world rotation into ``quats`` when it frees it.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from torch import nn
 
 from .render import SH_C0, quat_to_rotmat
 
-__all__ = ["GaussianModel", "affine_weights"]
+__all__ = ["GaussianModel", "affine_weights", "quat_multiply"]
 
 # per-Gaussian parameters, in this order everywhere
 PARAMS = ("xyz", "w", "log_scales", "quats", "opacity_logits", "f_dc")
@@ -64,10 +70,18 @@ class GaussianModel(nn.Module):
         ``[K, 3]`` plane normals: planar Gaussians start flat, their short axis on the normal.
     opacity
         initial opacity.
+    surfel
+        2D Gaussian surfels (two scale axes; planar ones take their plane's normal) instead of 3D Gaussians.
+    point_normals
+        ``[N, 3]`` initial normals of the free surfels (e.g. from the points' neighbourhoods; default +z).
     """
 
-    def __init__(self, xyz, colors, plane_id, basis, scale, *, normals=None, opacity: float = 0.1):
+    def __init__(
+        self, xyz, colors, plane_id, basis, scale, *, normals=None, opacity: float = 0.1, surfel: bool = False,
+        point_normals=None,
+    ):  # fmt: skip
         super().__init__()
+        self.surfel = bool(surfel)
         xyz = torch.as_tensor(np.asarray(xyz), dtype=torch.float32)
         n = len(xyz)
         plane_id = torch.as_tensor(np.asarray(plane_id), dtype=torch.long)
@@ -82,7 +96,9 @@ class GaussianModel(nn.Module):
         log_s = torch.log(scale)[:, None].repeat(1, 3)
         quats = torch.zeros(n, 4)
         quats[:, 0] = 1.0
-        if normals is not None and planar.any():
+        if surfel and point_normals is not None:
+            quats[~planar] = _quat_z_to(torch.as_tensor(np.asarray(point_normals), dtype=torch.float32)[~planar])
+        if normals is not None and planar.any() and not surfel:  # a planar surfel's frame is its plane's
             nrm = torch.as_tensor(np.asarray(normals), dtype=torch.float32)[plane_id[planar]]
             quats[planar] = _quat_z_to(nrm)  # local z axis along the normal
             log_s[planar, 2] = torch.log(scale[planar] * 0.1)
@@ -118,7 +134,32 @@ class GaussianModel(nn.Module):
         return torch.where(planar[:, None], on_plane, self.xyz)
 
     def scales(self) -> torch.Tensor:
-        return torch.exp(self.log_scales)
+        """``[N, 3]`` standard deviations (a surfel's third is 0)."""
+        s = torch.exp(self.log_scales)
+        if self.surfel:
+            return torch.cat([s[:, :2], torch.zeros_like(s[:, 2:])], dim=1)
+        return s
+
+    def plane_normals(self) -> torch.Tensor:
+        """``[K, 3]`` unit normals of the current basis points (the orientation of :meth:`plane_equations`)."""
+        F = self.basis
+        n = torch.linalg.cross(F[:, 1] - F[:, 0], F[:, 2] - F[:, 0], dim=1)
+        return n / n.norm(dim=1, keepdim=True).clamp_min(1e-12)
+
+    def world_quats(self) -> torch.Tensor:
+        """``[N, 4]`` rotations in the world (w, x, y, z): ``quats``, except for planar surfels, whose rotation is
+        built from their plane's normal and their in-plane angle (the module's docstring)."""
+        planar = self.planar_mask
+        if not self.surfel or not planar.any():
+            return self.quats
+        n = self.plane_normals()[self.plane_id.clamp_min(0)]
+        n = n * torch.where(n[:, 2:3] < 0, -1.0, 1.0)  # the disc's frame; its facing is the renderer's
+        frame = torch.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], torch.zeros_like(n[:, 0])], dim=1)
+        frame = frame / frame.norm(dim=1, keepdim=True)
+        angle = self.quats[:, [0, 3]]
+        angle = angle / angle.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        spin = torch.stack([angle[:, 0], torch.zeros_like(angle[:, 0]), torch.zeros_like(angle[:, 0]), angle[:, 1]], 1)
+        return torch.where(planar[:, None], quat_multiply(frame, spin), self.quats)
 
     def opacities(self) -> torch.Tensor:
         return torch.sigmoid(self.opacity_logits)
@@ -134,7 +175,7 @@ class GaussianModel(nn.Module):
         return np.c_[n, -(n * F[:, 0]).sum(axis=1)]
 
     def covariances(self) -> torch.Tensor:
-        rot = quat_to_rotmat(self.quats)
+        rot = quat_to_rotmat(self.world_quats())
         m = rot * self.scales()[:, None, :]
         return m @ m.transpose(1, 2)
 
@@ -166,8 +207,18 @@ class GaussianModel(nn.Module):
         if mask.any():
             with torch.no_grad():
                 self.xyz.data[mask] = self.means()[mask]
+                self.quats.data[mask] = self.world_quats()[mask]
                 self.plane_id[mask] = -1
         return int(mask.sum())
+
+
+def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton products ``a b`` of quaternions ``[N, 4]`` (w, x, y, z): the rotation ``b`` first, then ``a``."""
+    aw, av = a[:, :1], a[:, 1:]
+    bw, bv = b[:, :1], b[:, 1:]
+    w = aw * bw - (av * bv).sum(1, keepdim=True)
+    v = aw * bv + bw * av + torch.linalg.cross(av, bv, dim=1)
+    return torch.cat([w, v], dim=1)
 
 
 def _quat_z_to(n: torch.Tensor) -> torch.Tensor:

@@ -20,6 +20,12 @@ because the nearer splats are composited first.  Normals are each Gaussian's sho
 coordinates, turned towards the camera.
 ``depth`` and ``normal`` are returned unnormalised; divide by ``alpha`` for per-pixel values.
 
+Against gsplat's documented rules (``tests/test_gsplat_parity.py`` checks the rest, on the CPU, against its
+pure-torch reference): the same projection, eps2d blur, 1/255 cut and transmittance stop; on purpose, alpha is
+clamped at 0.99 (3DGS's value; gsplat's kernels use 0.999), a pixel stops before a Gaussian that would take T
+*below* 1e-4 (gsplat: to 1e-4 or below, which only differs at equality), and the footprint is the
+opacity-aware box rather than gsplat's 3.33-sigma radius per axis.
+
 Colours are per-Gaussian RGB (spherical harmonics of degree 0, stored as the DC coefficient as
 3DGS files do); view-dependent colour is left out of this CPU-first implementation.
 """
@@ -30,7 +36,20 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["RenderCamera", "RenderOutput", "render", "quat_to_rotmat", "SH_C0", "available_backends"]
+__all__ = [
+    "RenderCamera",
+    "RenderOutput",
+    "render",
+    "project_gaussians",
+    "quat_to_rotmat",
+    "SH_C0",
+    "available_backends",
+    "pixel_pairs",
+    "composite_order",
+    "transmittance",
+    "exclusive_segment_cumsum",
+    "segment_starts",
+]
 
 SH_C0 = 0.28209479177387814
 
@@ -74,7 +93,9 @@ class RenderCamera:
 class RenderOutput:
     """``rgb [H, W, 3]``, ``alpha [H, W]``, ``depth [H, W]`` and ``normal [H, W, 3]`` (both weighted
     sums: divide by alpha), ``means2d [N, 2]`` (pixel positions, gradients kept for densification),
-    ``radii [N]`` (pixels, 0 = not drawn) and ``n_pairs``."""
+    ``radii [N]`` (pixels, 0 = not drawn) and ``n_pairs``; surfels (:mod:`gsplane_train.surfels`) also give
+    ``median_depth [H, W]`` (where the transmittance falls to 0.5; 0 where nothing is drawn) and
+    ``distortion [H, W]`` (the depth distortion per pixel)."""
 
     rgb: torch.Tensor
     alpha: torch.Tensor
@@ -83,6 +104,8 @@ class RenderOutput:
     means2d: torch.Tensor
     radii: torch.Tensor
     n_pairs: int
+    median_depth: torch.Tensor | None = None
+    distortion: torch.Tensor | None = None
 
 
 def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
@@ -159,7 +182,16 @@ def render(
     return _render_torch(means, quats, scales, opacities, colors, camera, background, near, max_radius, max_pairs)
 
 
-def _project(means, quats, scales, camera, near):
+def project_gaussians(means, quats, scales, camera: RenderCamera, near: float = 0.01):
+    """EWA projection of 3D Gaussians: ``(mean2d [N, 2], conic [N, 3] (a, b, c of the blurred 2D covariance's
+    inverse), z [N] (camera depth), radius [N] (3 sigma of the larger axis, pixels), extent [N, 2] (per-axis
+    pixel standard deviations), valid [N] (in front of ``near``), normal [N, 3] (world shortest axis towards the
+    camera))``.
+
+    The same conventions as gsplat's ``fully_fused_projection`` (pinhole, eps2d 0.3 px, the tangent point clamped
+    to 1.3x the field of view); it differs on purpose in the radius (3 sigma of the larger eigenvalue, where gsplat
+    takes 3.33 sigma per axis) and in culling (the opacity-aware box of the rasterizer, not the radius).
+    """
     R, t = camera.R.to(means), camera.t.to(means)
     pc = means @ R.T + t
     x, y, z = pc.unbind(-1)
@@ -198,7 +230,7 @@ def _project(means, quats, scales, camera, near):
 def _render_torch(means, quats, scales, opacities, colors, camera, background, near, max_radius, max_pairs):
     dev, dt = means.device, means.dtype
     H, W = camera.height, camera.width
-    mean2d, conic, z, radius, extent, valid, normal = _project(means, quats, scales, camera, near)
+    mean2d, conic, z, radius, extent, valid, normal = project_gaussians(means, quats, scales, camera, near)
     cap = max_radius or max(4, max(H, W) // 4)
     r = radius.clamp(max=cap)
     # the box where alpha can reach 1/255: Mahalanobis distance sqrt(2 ln(255 o)) along each axis
@@ -220,25 +252,9 @@ def _render_torch(means, quats, scales, opacities, colors, camera, background, n
         rgb = bg.expand(H, W, 3) + 0.0 * colors.sum()
         return RenderOutput(rgb, zero, zero, zero[..., None].expand(H, W, 3), mean2d, radii, 0)
     with torch.no_grad():  # which pairs, in which order: no gradients needed
-        gid = torch.repeat_interleave(torch.arange(len(means), device=dev), counts)
-        start = torch.cumsum(counts, 0) - counts
-        local = torch.arange(total, device=dev) - start[gid]
-        px = x0[gid] + local % bw[gid]
-        py = y0[gid] + torch.div(local, bw[gid], rounding_mode="floor")
+        gid, px, py = pixel_pairs(x0, y0, bw, counts)
         alpha = _pair_alpha(px, py, mean2d.detach()[gid], conic.detach()[gid], opacities.detach()[gid])
-        keep = alpha >= 1.0 / 255.0
-        if int(keep.sum()) > max_pairs:
-            keep &= alpha >= torch.topk(alpha[keep], max_pairs).values[-1]
-        gid, pix, alpha = gid[keep], (py * W + px)[keep], alpha[keep]
-        # sort by (pixel, depth)
-        zrank = torch.empty(len(means), dtype=torch.long, device=dev)
-        zrank[torch.argsort(z.detach())] = torch.arange(len(means), device=dev)
-        order = torch.argsort(pix * len(means) + zrank[gid])
-        gid, pix, alpha = gid[order], pix[order], alpha[order]
-        # early termination as 3DGS: a pixel stops before the Gaussian that would take its
-        # transmittance below 1e-4 (T only falls, so the survivors are a prefix of each pixel)
-        alive = _transmittance(alpha, pix) * (1.0 - alpha) >= 1e-4
-        gid, pix = gid[alive], pix[alive]
+        gid, pix = composite_order(gid, py * W + px, alpha, z.detach(), max_pairs)
         pxc = (pix % W).to(dt) + 0.5
         pyc = torch.div(pix, W, rounding_mode="floor").to(dt) + 0.5
     # the differentiable part: one gather of everything per Gaussian, one scatter of everything per pixel
@@ -254,7 +270,7 @@ def _render_torch(means, quats, scales, opacities, colors, camera, background, n
     # (a fifth of a training step on a real facade), the split's backward is one concatenation
     g_m2, g_conic, g_op, g_col, g_z, g_normal1, g_ncam, g_num = per_g.split([2, 3, 1, 3, 1, 4, 3, 1], dim=1)
     alpha = _pair_alpha(pxc, pyc, g_m2, g_conic, g_op[:, 0], centred=True)
-    T = _transmittance(alpha, pix)
+    T = transmittance(alpha, pix)
     w = T * alpha
     ray = torch.stack([(pxc - camera.cx) / camera.fx, (pyc - camera.cy) / camera.fy, torch.ones_like(pxc)], dim=1)
     den = (g_ncam * ray).sum(-1)
@@ -286,15 +302,55 @@ def _pair_alpha(px, py, m2, cg, op, centred=False):
     return (op * torch.exp(power.clamp(max=0.0))).clamp(max=0.99)
 
 
-def _transmittance(alpha: torch.Tensor, pix: torch.Tensor) -> torch.Tensor:
-    """Per pair, the product of (1 - alpha) of the pairs before it in its pixel (sorted by pixel)."""
-    la = torch.log1p(-alpha.to(torch.float64))
-    cs = torch.cumsum(la, 0) - la  # exclusive prefix sum over the whole array
+def pixel_pairs(x0: torch.Tensor, y0: torch.Tensor, bw: torch.Tensor, counts: torch.Tensor):
+    """``(gid, px, py)`` of every pixel in each Gaussian's box: ``counts`` (its box's pixels, 0 = not drawn)
+    pixels from ``(x0, y0)`` in rows of ``bw``.  Shared by both rasterizers."""
+    total = int(counts.sum())
+    gid = torch.repeat_interleave(torch.arange(len(counts), device=counts.device), counts)
+    start = torch.cumsum(counts, 0) - counts
+    local = torch.arange(total, device=counts.device) - start[gid]
+    px = x0[gid] + local % bw[gid]
+    py = y0[gid] + torch.div(local, bw[gid], rounding_mode="floor")
+    return gid, px, py
+
+
+def composite_order(gid: torch.Tensor, pix: torch.Tensor, alpha: torch.Tensor, depth: torch.Tensor, max_pairs: int):
+    """The (pixel, Gaussian) pairs a pixel composites, as ``(gid, pix)`` sorted by pixel, then by the
+    Gaussians' ``depth``: alpha at least 1/255, at most ``max_pairs`` (the lowest alphas dropped first), and,
+    as 3DGS, each pixel stopped before the Gaussian that would take its transmittance below 1e-4 (T only
+    falls, so the survivors are a prefix of each pixel).  Shared by both rasterizers."""
+    n = len(depth)
+    keep = alpha >= 1.0 / 255.0
+    if int(keep.sum()) > max_pairs:
+        keep &= alpha >= torch.topk(alpha[keep], max_pairs).values[-1]
+    gid, pix, alpha = gid[keep], pix[keep], alpha[keep]
+    zrank = torch.empty(n, dtype=torch.long, device=depth.device)
+    zrank[torch.argsort(depth)] = torch.arange(n, device=depth.device)
+    order = torch.argsort(pix * n + zrank[gid])
+    gid, pix, alpha = gid[order], pix[order], alpha[order]
+    alive = transmittance(alpha, pix) * (1.0 - alpha) >= 1e-4
+    return gid[alive], pix[alive]
+
+
+def segment_starts(pix: torch.Tensor) -> torch.Tensor:
+    """Bool mask of the first pair of each pixel (pairs sorted by pixel)."""
     first = torch.ones_like(pix, dtype=torch.bool)
     first[1:] = pix[1:] != pix[:-1]
+    return first
+
+
+def exclusive_segment_cumsum(x: torch.Tensor, pix: torch.Tensor) -> torch.Tensor:
+    """Per pair, the sum of ``x`` over the pairs before it in its pixel (pairs sorted by pixel)."""
+    cs = torch.cumsum(x, 0) - x  # exclusive prefix sum over the whole array
+    first = segment_starts(pix)
     seg = torch.cumsum(first.long(), 0) - 1
-    base = cs[first][seg]
-    return torch.exp(cs - base).to(alpha.dtype)
+    return cs - cs[first][seg]
+
+
+def transmittance(alpha: torch.Tensor, pix: torch.Tensor) -> torch.Tensor:
+    """Per pair, the product of (1 - alpha) of the pairs before it in its pixel (sorted by pixel), summed
+    as logarithms in float64."""
+    return torch.exp(exclusive_segment_cumsum(torch.log1p(-alpha.to(torch.float64)), pix)).to(alpha.dtype)
 
 
 def _render_gsplat(means, quats, scales, opacities, colors, camera, background, near):  # pragma: no cover - CUDA only

@@ -27,6 +27,7 @@ from .data import Dataset
 from .model import GaussianModel
 from .render import RenderCamera, render
 from .strategy import Strategy
+from .surfels import distortion_map, normal_consistency, render_surfels
 
 __all__ = ["Trainer", "ssim", "psnr", "init_model", "read_checkpoint"]
 
@@ -64,14 +65,23 @@ def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 def init_model(
-    ds: Dataset, point_labels: np.ndarray | None, planes, *, planar: bool = True, seed: int = 0
+    ds: Dataset,
+    point_labels: np.ndarray | None,
+    planes,
+    *,
+    planar: bool = True,
+    seed: int = 0,
+    basis_kind: str = "3dgs",
 ) -> GaussianModel:
-    """Gaussians on the dataset's points; points labelled with a plane become planar (projected onto it)."""
+    """Gaussians on the dataset's points; points labelled with a plane become planar (projected onto it).
+    ``basis_kind="2dgs"``: surfels, the free ones facing along their 8 nearest points' normal (the smallest axis of
+    their covariance), the planar ones in their plane."""
     from scipy.spatial import cKDTree
 
     pts = np.asarray(ds.points, dtype=np.float64)
     k = min(4, len(pts))
-    d, _ = cKDTree(pts).query(pts, k=k)
+    tree = cKDTree(pts)
+    d, _ = tree.query(pts, k=k)
     scale = (
         np.sqrt(np.mean(np.asarray(d).reshape(len(pts), -1)[:, 1:] ** 2, axis=1)) if k > 1 else np.full(len(pts), 0.01)
     )
@@ -93,9 +103,21 @@ def init_model(
         pts[on] -= ((pts[on] * n).sum(1) + d_off)[:, None] * n  # project onto the plane (the paper)
     colors = np.asarray(ds.colors, dtype=np.float64) / 255.0
     torch.manual_seed(seed)
+    surfel = basis_kind == "2dgs"
     return GaussianModel(
-        pts, colors, pid, basis if len(basis) else np.zeros((1, 3, 3)), scale, normals=normals if len(normals) else None
-    )
+        pts, colors, pid, basis if len(basis) else np.zeros((1, 3, 3)), scale, normals=normals if len(normals) else None,
+        surfel=surfel, point_normals=_point_normals(tree, pts) if surfel else None,
+    )  # fmt: skip
+
+
+def _point_normals(tree, pts: np.ndarray, k: int = 8) -> np.ndarray:
+    """Each point's normal: the least-variance direction of its ``k`` nearest points (+z with fewer points)."""
+    if len(pts) < 3:
+        return np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    _, idx = tree.query(pts, k=min(k, len(pts)))
+    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
+    _, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
+    return vec[:, :, 0]
 
 
 def _basis_of(plane) -> np.ndarray:
@@ -209,11 +231,24 @@ class Trainer:
         m = self.model
         v = self.views[k]
         means = m.means()
-        out = render(
-            means, m.quats, m.scales(), m.opacities(), m.colors(), v.camera,
-            background=self.background, backend=self.cfg.backend,
-        )  # fmt: skip
+        if self.cfg.basis == "2dgs":
+            out = render_surfels(
+                means, m.world_quats(), m.scales(), m.opacities(), m.colors(), v.camera,
+                background=self.background, backend=self.cfg.backend, distortion_near=0.1 * self.extent,
+            )  # fmt: skip
+        else:
+            out = render(
+                means, m.quats, m.scales(), m.opacities(), m.colors(), v.camera,
+                background=self.background, backend=self.cfg.backend,
+            )  # fmt: skip
         return out, means
+
+    def surface_depth(self, out) -> torch.Tensor:
+        """The depth a mesh is fused from (normalised; 0 where nothing is drawn): surfels' median depth (where
+        the surface is: 2DGS), 3D Gaussians' expected depth."""
+        if out.median_depth is not None:
+            return out.median_depth
+        return torch.where(out.alpha > 0, out.depth / out.alpha.clamp_min(1e-6), torch.zeros_like(out.depth))
 
     def loss(self, k: int):
         out, means = self.render_view(k)
@@ -229,6 +264,12 @@ class Trainer:
             if ok.any():
                 d = out.depth[ok] / out.alpha[ok]
                 loss = loss + self.cfg.depth_weight * (d - v.depth[ok]).abs().mean()
+        if self.cfg.basis == "2dgs":  # the surfels' geometric losses, on their published schedule
+            c, t = self.cfg, self.step / max(1, self.cfg.iterations)
+            if c.lambda_dist > 0 and t >= c.dist_from:
+                loss = loss + c.lambda_dist * distortion_map(out)
+            if c.lambda_normal > 0 and t >= c.normal_from:
+                loss = loss + c.lambda_normal * normal_consistency(out, v.camera)
         return loss, out, means
 
     def train(self, *, progress: bool = False, checkpoint: Path | None = None) -> None:
@@ -336,6 +377,9 @@ class Trainer:
 
         if not isinstance(state, dict) or not isinstance(state.get("model"), dict):
             raise CheckpointError("not a gsplane-train checkpoint (no model state)")
+        basis = (state.get("config") or {}).get("basis", "3dgs") if isinstance(state.get("config"), dict) else "3dgs"
+        if basis != self.cfg.basis:
+            raise CheckpointError(f"config.basis: the checkpoint trained {basis}, this run asks for {self.cfg.basis}")
         sd = state["model"]
         m = self.model
         names = ("xyz", "w", "log_scales", "quats", "opacity_logits", "f_dc", "basis")

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 
 from planemesh.progress import progress_bar
 
-from .config import TrainConfig
+from .config import BASES, TrainConfig
 from .data import Dataset
 from .model import GaussianModel
 from .render import RenderCamera, render
@@ -144,6 +144,13 @@ class Trainer:
     def __init__(self, ds: Dataset, model: GaussianModel, config: TrainConfig):
         self.cfg = config
         self.ds = ds
+        if config.basis not in BASES:
+            raise ValueError(f"basis: expected one of {', '.join(BASES)}, got {config.basis!r}")
+        if model.surfel != (config.basis == "2dgs"):
+            raise ValueError(
+                f"basis: the model holds {'surfels' if model.surfel else '3D Gaussians'} and the configuration asks "
+                f"for {config.basis} (init_model(..., basis_kind=config.basis))"
+            )
         self.device = torch.device(config.device)
         random.seed(config.seed)
         torch.manual_seed(config.seed)

@@ -214,3 +214,23 @@ def test_gsplat_2dgs_backend_matches_torch():  # pragma: no cover - needs CUDA
     b = render_surfels(*args, cam, backend="gsplat")
     assert (a.rgb - b.rgb).abs().mean() < 0.01 and (a.alpha - b.alpha).abs().mean() < 0.01
     assert (a.normal - b.normal).abs().mean() < 0.02
+
+
+def test_a_trainer_refuses_a_model_of_the_other_basis():
+    from dataclasses import replace
+
+    from gsplane_train.config import PRESETS
+    from gsplane_train.data import load_dataset
+    from gsplane_train.train import Trainer, init_model
+
+    ds = load_dataset(TINY)
+    gaussians = init_model(ds, None, None, planar=False)
+    with pytest.raises(ValueError, match="basis: the model holds 3D Gaussians"):
+        Trainer(ds, gaussians, replace(PRESETS["smoke"], basis="2dgs"))
+    with pytest.raises(ValueError, match="basis: expected one of 3dgs, 2dgs"):
+        Trainer(ds, gaussians, replace(PRESETS["smoke"], basis="4dgs"))
+    surfels = init_model(ds, None, None, planar=False, basis_kind="2dgs")
+    assert surfels.surfel and Trainer(ds, surfels, replace(PRESETS["smoke"], basis="2dgs")).model is surfels
+    # free surfels start facing along their points' local normal, not all along +z
+    n = quat_to_rotmat(surfels.world_quats())[:, :, 2]
+    assert (n[:, 2].abs() < 0.9).float().mean() > 0.3

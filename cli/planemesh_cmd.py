@@ -394,6 +394,11 @@ def _cmd_detect(args) -> int:
         commit(outs)
     if not args.quiet:
         print(f"{mesh_path} -> {out_path}: {len(found.planes)} planes in {time.perf_counter() - t0:.2f} s")
+        if found.up is not None:
+            print(f"  up ({', '.join(f'{x:+.3f}' for x in found.up)}) from {found.extra.get('up_from', 'the planes')}")
+        q = found.extra.get("depth_quantisation")
+        if q:
+            print(f"  a depth frame: steps of {q['a']:.3g} z^{q['power']:.2f} (far geometry searched on points)")
         for p, reg in zip(found.planes, found.regions):
             flag = "  supportive" if p.supportive else ""
             n = ", ".join(f"{x:+.3f}" for x in p.normal)

@@ -38,8 +38,10 @@ from .config import RunOptions
 from .errors import ConfigError
 from .fitting import fit_plane_lstsq, robust_sigma
 from .io import as_mesh_arrays
+from .noise import depth_quantisation, vertex_tolerance
 from .planes import Plane, PlaneSet, spread_basis
 from .progress import progress_bar
+from .terraces import camera_up, merge_one_surface, point_planes
 from .topology import (
     build_topology,
     edge_components,
@@ -85,6 +87,10 @@ class DetectConfig:
     object_height : float or None
         Geometry rising this far above a hole marks an object standing on the plane.
         None: 5 x median edge length.
+    far_range : bool
+        Read a depth quantisation law from the data (:mod:`planemesh.noise`: a sensor frame in camera
+        coordinates) and, where there is one, search the faces growing left on points, with tolerances that
+        follow the depth (:mod:`planemesh.terraces`).  Meshes without one are not affected.
     """
 
     angle_deg: float = 20.0
@@ -97,6 +103,7 @@ class DetectConfig:
     up: tuple | None = None
     horizontal_deg: float = 20.0
     object_height: float | None = None
+    far_range: bool = True
 
     def __post_init__(self) -> None:
         def number(name, lo, hi, *, none=False, open_lo=False):
@@ -115,6 +122,8 @@ class DetectConfig:
         number("object_height", 0.0, math.inf, none=True, open_lo=True)
         number("min_area", 0.0, math.inf, none=True)
         number("min_area_fraction", 0.0, 1.0)
+        if not isinstance(self.far_range, bool):
+            raise ConfigError(f"DetectConfig.far_range: expected True or False, got {self.far_range!r}")
         for name, lo in (("normal_smoothing", 0), ("max_points", 3)):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < lo:
@@ -344,6 +353,12 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
         bar.update(pos - shown)
     finally:
         bar.close()
+    noise = depth_quantisation(vertices[np.unique(faces)]) if config.far_range else None
+    if noise is not None:  # a sensor frame: its far geometry on points, with tolerances that follow the depth
+        tol_v = vertex_tolerance(vertices, delta, noise)  # the sensor noise (a voxel) plus half a step
+        first = len(regions)
+        regions += point_planes(vertices, faces, adj, free, tol_v, area, min_area, _is_curved)
+        regions = merge_one_surface(regions, vertices, faces, tol_v, area, config.merge_angle_deg, first)
     regions = _merge_coplanar(regions, adj, vertices, faces, area, config, tau, topo, delta)
     out = []
     face_plane = np.full(len(faces), -1, dtype=np.int64)
@@ -353,9 +368,10 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
     out.sort(key=lambda r: -r.area)
     for k, r in enumerate(out):
         face_plane[r.face_ids] = k
-    out, up = _mark_supportive(out, vertices, faces, topo, face_plane, config, delta)
+    out, up, evidence = _mark_supportive(out, vertices, faces, topo, face_plane, config, delta, noise is not None)
     planes = PlaneSet([_to_plane(k, r, vertices, faces, config) for k, r in enumerate(out)], voxel_size=delta)
-    return DetectResult(planes, out, face_plane, up, delta)
+    extra = {"up_from": evidence} | ({"depth_quantisation": noise.as_dict()} if noise is not None else {})
+    return DetectResult(planes, out, face_plane, up, delta, extra)
 
 
 def scene_size(points: np.ndarray) -> float:
@@ -460,7 +476,7 @@ def _merge_coplanar(regions, adj, vertices, faces, area, config, tau, topo=None,
     return merged
 
 
-def _mark_supportive(regions, vertices, faces, topo, face_plane, config, delta):
+def _mark_supportive(regions, vertices, faces, topo, face_plane, config, delta, camera_frame=False):
     """Supportive planes: geometry around their holes rises to one side (objects standing on them)."""
 
     height = config.object_height if config.object_height is not None else 5.0 * delta
@@ -503,6 +519,7 @@ def _mark_supportive(regions, vertices, faces, topo, face_plane, config, delta):
     facing = np.array([float(face_normals(vertices, faces[r.face_ids]).sum(axis=0) @ r.equation[:3]) for r in regions])
     eqs = [r.equation * (side[k] if side[k] else (1.0 if facing[k] >= 0 else -1.0)) for k, r in enumerate(regions)]
     cand = np.flatnonzero(side != 0)
+    evidence = "given (up)" if up is not None else "none"
     if up is None and cand.size:
         # up: the direction shared by the largest area of candidate supportive planes
         normals = np.array([eqs[k][:3] for k in cand])
@@ -510,7 +527,9 @@ def _mark_supportive(regions, vertices, faces, topo, face_plane, config, delta):
         close = normals @ normals.T >= math.cos(math.radians(config.horizontal_deg))
         best = int(np.argmax(close.astype(float) @ areas))
         votes = (normals[close[best]] * areas[close[best], None]).sum(axis=0)
-        up = votes / np.linalg.norm(votes)
+        up, evidence = votes / np.linalg.norm(votes), "supportive planes (objects stand on them)"
+    if config.up is None and camera_frame:
+        up, evidence = camera_up(up, evidence, [eqs[k][:3] for k in range(len(regions))], [r.area for r in regions])
     cos_h = math.cos(math.radians(config.horizontal_deg))
     out = []
     lowest = None
@@ -541,7 +560,7 @@ def _mark_supportive(regions, vertices, faces, topo, face_plane, config, delta):
             elif abs(c) <= math.sin(math.radians(config.horizontal_deg)):
                 label = "wall"
         out.append(DetectedPlane(eq, r.face_ids, r.area, r.rms, supportive, label))
-    return out, up
+    return out, up, evidence
 
 
 def _hole_vertices(vertices, topo, face_ids):

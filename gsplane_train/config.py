@@ -121,7 +121,8 @@ class TrainConfig:
         the Gaussian basis: ``"3dgs"`` (3D Gaussians, Kerbl et al. 2023) or ``"2dgs"`` (2D Gaussian surfels, Huang
         et al. 2024: ray-surfel depth, a planar surfel's normal is its plane's; :mod:`gsplane_train.surfels`).
     lambda_dist
-        2DGS: weight of the depth-distortion loss (the paper's 1000 for bounded scenes).
+        2DGS: weight of the depth-distortion loss (the paper's 100 for unbounded scenes: a room seen from inside;
+        its 1000 for bounded ones, objects seen from around, leaves a cpu-small room's surfels half as opaque).
     lambda_normal
         2DGS: weight of the normal-consistency loss (the paper's 0.05).
     dist_from, normal_from
@@ -152,7 +153,7 @@ class TrainConfig:
     background: str = "mean"
     checkpoint_every: int = 500
     basis: str = "3dgs"
-    lambda_dist: float = 1000.0
+    lambda_dist: float = 100.0
     lambda_normal: float = 0.05
     dist_from: float = 0.1
     normal_from: float = 7 / 30

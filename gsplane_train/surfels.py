@@ -20,10 +20,12 @@ before the transmittance would fall below 1e-4, the weights differentiable throu
 Outputs: RGB, alpha, the expected depth (a weighted sum: divide by alpha), the rendered normal (weighted sum of
 the surfels' normals, each turned towards the camera), the **median depth** (the depth of the pair at which the
 transmittance falls to 0.5: where the surface is) and the **depth distortion** per pixel,
-``Σ_ij w_i w_j |m_i - m_j|`` over the pairs' mapped depths ``m = 1 - z_n / z`` (the paper's Eq. 13; ``z_n`` the
-distortion's near depth), summed in compositing order as ``2 Σ_i w_i (m_i A_i - B_i)`` with ``A_i``, ``B_i`` the
-exclusive sums of ``w`` and ``w m`` before ``i`` (as 2DGS and gsplat do: exact where the pairs' depths are in
-order).
+``Σ_ij w_i w_j (m_i - m_j)²`` over the pairs' mapped depths ``m = 1 - z_n / z`` (``z_n`` the distortion's near
+depth), summed in one pass as ``2 Σ_i w_i (m_i² A_i - 2 m_i B_i + C_i)`` with ``A_i``, ``B_i``, ``C_i`` the
+exclusive sums of ``w``, ``w m`` and ``w m²`` before ``i`` (exact in any order).  The paper's Eq. 13 prints
+``|m_i - m_j|``; its weights (1000 bounded, 100 unbounded) go with the squared form its implementation uses (with
+the absolute value at 1000 the loss drives a room's surfels transparent within 200 iterations: 0.16 mean alpha
+against 0.46 without it on ``tiny_0``; squared at 100: 0.42).
 
 Differences from gsplat's ``rasterization_2dgs`` on purpose (``tests/test_gsplat_parity.py`` compares the
 rest): alpha is clamped at 0.99 (3DGS's value; gsplat's CUDA kernels use 0.999); the filter is centred on the
@@ -221,7 +223,8 @@ def render_surfels(
     m = 1.0 - distortion_near / depth.clamp_min(1e-6)
     A = exclusive_segment_cumsum(w, pix)
     B = exclusive_segment_cumsum(w * m, pix)
-    dist = torch.zeros(H * W, device=dev, dtype=dt).index_add(0, pix, 2.0 * w * (m * A - B))
+    C = exclusive_segment_cumsum(w * m * m, pix)
+    dist = torch.zeros(H * W, device=dev, dtype=dt).index_add(0, pix, 2.0 * w * (m * m * A - 2.0 * m * B + C))
     return RenderOutput(
         rgb.reshape(H, W, 3),
         acc.reshape(H, W),
@@ -280,8 +283,10 @@ def _render_gsplat_2dgs(
     """gsplat's ``rasterization_2dgs`` with the torch rasterizer's inputs and outputs (CUDA only).  gsplat's
     normal of a surfel is its rotation's third column times its third scale, so the third scale is passed as 1
     (nothing else reads it); it renders the expected depth normalised by alpha (multiplied back), a pair's depth as
-    its centre's, and the distortion of camera depths: scaled here by ``distortion_near / z²`` at the median
-    depth, the slope of our map ``m = 1 - z_n / z`` there."""
+    its centre's, and the distortion as the absolute differences of camera depths (its "L1 version"): scaled here
+    by ``(distortion_near / z²)² z`` at the median depth ``z``, the squared slope of our map ``m = 1 - z_n / z``
+    times one depth's worth of differences: the same order of magnitude as the torch backend's, not the same
+    function."""
     try:
         from gsplat import rasterization_2dgs
     except ImportError:
@@ -312,5 +317,5 @@ def _render_gsplat_2dgs(
     return RenderOutput(
         rgb, alpha, img[..., 3] * alpha, normals[0], means2d,  # gsplat turns the normals into the world frame
         radii.amax(-1) if radii.dim() == 2 else radii, -1, med,
-        distort[0, ..., 0] * (distortion_near / zref.detach() ** 2),
+        distort[0, ..., 0] * (distortion_near / zref.detach() ** 2) ** 2 * zref.detach(),
     )  # fmt: skip

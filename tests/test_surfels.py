@@ -68,7 +68,7 @@ def test_two_surfels_on_a_ray_give_the_papers_distortion_and_the_median_depth():
     m1, m2 = 1 - 0.5 / 1.0, 1 - 0.5 / 3.0
     assert abs(float(out.alpha[4, 4]) - (w1 + w2)) < 1e-12
     assert abs(float(out.depth[4, 4]) - (w1 * 1.0 + w2 * 3.0)) < 1e-12
-    assert abs(float(out.distortion[4, 4]) - 2 * w1 * w2 * (m2 - m1)) < 1e-12  # Σ_ij w_i w_j |m_i - m_j|
+    assert abs(float(out.distortion[4, 4]) - 2 * w1 * w2 * (m2 - m1) ** 2) < 1e-12  # Σ_ij w_i w_j (m_i - m_j)²
     # median: the transmittance after the first surfel is 0.6 > 0.5, so the second one's depth
     assert abs(float(out.median_depth[4, 4]) - 3.0) < 1e-9
 

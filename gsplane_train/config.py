@@ -121,8 +121,11 @@ class TrainConfig:
         the Gaussian basis: ``"3dgs"`` (3D Gaussians, Kerbl et al. 2023) or ``"2dgs"`` (2D Gaussian surfels, Huang
         et al. 2024: ray-surfel depth, a planar surfel's normal is its plane's; :mod:`gsplane_train.surfels`).
     lambda_dist
-        2DGS: weight of the depth-distortion loss (the paper's 100 for unbounded scenes: a room seen from inside;
-        its 1000 for bounded ones, objects seen from around, leaves a cpu-small room's surfels half as opaque).
+        2DGS: weight of the depth-distortion loss; 0 (off) on the short CPU schedules, the paper's 100 for unbounded
+        scenes (a room seen from inside) in the ``paper`` preset.  2DGS starts it at 3k of 30k iterations, when
+        the surfels have formed; at 10% of cpu-small's 1300 they have not, and the loss leaves them less opaque:
+        on the 64-view tiny room, held-out coverage 0.74 against 0.84 and TSDF F@5cm 0.936 against 0.986
+        (BENCHMARKS.md, *Training*).
     lambda_normal
         2DGS: weight of the normal-consistency loss (the paper's 0.05).
     dist_from, normal_from
@@ -153,7 +156,7 @@ class TrainConfig:
     background: str = "mean"
     checkpoint_every: int = 500
     basis: str = "3dgs"
-    lambda_dist: float = 100.0
+    lambda_dist: float = 0.0
     lambda_normal: float = 0.05
     dist_from: float = 0.1
     normal_from: float = 7 / 30
@@ -180,6 +183,7 @@ PRESETS = {
         backend="gsplat",
         device="cuda",
         depth_weight=0.0,
+        lambda_dist=100.0,
     ),
     "smoke": TrainConfig(
         schedule=Schedule(

@@ -49,6 +49,7 @@ __all__ = [
     "transmittance",
     "exclusive_segment_cumsum",
     "segment_starts",
+    "gsplat_module",
 ]
 
 SH_C0 = 0.28209479177387814
@@ -87,6 +88,15 @@ class RenderCamera:
     @property
     def centre(self) -> torch.Tensor:
         return -self.R.T @ self.t
+
+    def matrices(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The 4x4 world-to-camera matrix and the 3x3 intrinsics, in ``like``'s dtype and device (gsplat's
+        ``viewmats`` and ``Ks``, one camera)."""
+        viewmat = torch.eye(4, device=like.device, dtype=like.dtype)
+        viewmat[:3, :3] = self.R.to(like)
+        viewmat[:3, 3] = self.t.to(like)
+        K = torch.tensor([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=like.dtype)
+        return viewmat, K.to(like.device)
 
 
 @dataclass
@@ -353,20 +363,23 @@ def transmittance(alpha: torch.Tensor, pix: torch.Tensor) -> torch.Tensor:
     return torch.exp(exclusive_segment_cumsum(torch.log1p(-alpha.to(torch.float64)), pix)).to(alpha.dtype)
 
 
-def _render_gsplat(means, quats, scales, opacities, colors, camera, background, near):  # pragma: no cover - CUDA only
+def gsplat_module():
+    """``gsplat``, or MissingDependencyError saying how to install it (both backends' wrappers)."""
     try:
-        from gsplat import rasterization
+        import gsplat
     except ImportError:
         from .errors import MissingDependencyError
 
         raise MissingDependencyError(
             'the gsplat backend needs gsplat and CUDA: pip install "gsplane[gsplat]"'
         ) from None
+    return gsplat
+
+
+def _render_gsplat(means, quats, scales, opacities, colors, camera, background, near):  # pragma: no cover - CUDA only
+    rasterization = gsplat_module().rasterization
     dev = means.device
-    viewmat = torch.eye(4, device=dev, dtype=means.dtype)
-    viewmat[:3, :3] = camera.R.to(means)
-    viewmat[:3, 3] = camera.t.to(means)
-    K = torch.tensor([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]], device=dev, dtype=means.dtype)
+    viewmat, K = camera.matrices(means)
     rot = quat_to_rotmat(quats)
     axis = torch.gather(rot, 2, scales.argmin(dim=1)[:, None, None].expand(-1, 3, 1)).squeeze(2)
     view_dir = means - camera.centre.to(means)

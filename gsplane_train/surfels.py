@@ -43,6 +43,7 @@ from .render import (
     RenderOutput,
     composite_order,
     exclusive_segment_cumsum,
+    gsplat_module,
     pixel_pairs,
     quat_to_rotmat,
     transmittance,
@@ -71,10 +72,7 @@ def surfel_projection(means, quats, scales, camera: RenderCamera, near: float = 
     valid = z > near
     zs = torch.where(valid, z, torch.ones_like(z))
     rot = quat_to_rotmat(quats)
-    K = torch.tensor([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]], dtype=means.dtype).to(
-        means.device
-    )
-    KR = K @ R
+    KR = camera.matrices(means)[1] @ R
     tu = rot[:, :, 0] * scales[:, 0:1]
     tv = rot[:, :, 1] * scales[:, 1:2]
     mean2d = torch.stack([camera.fx * x / zs + camera.cx, camera.fy * y / zs + camera.cy], dim=-1)
@@ -287,19 +285,9 @@ def _render_gsplat_2dgs(
     by ``(distortion_near / z²)² z`` at the median depth ``z``, the squared slope of our map ``m = 1 - z_n / z``
     times one depth's worth of differences: the same order of magnitude as the torch backend's, not the same
     function."""
-    try:
-        from gsplat import rasterization_2dgs
-    except ImportError:
-        from .errors import MissingDependencyError
-
-        raise MissingDependencyError(
-            'the gsplat backend needs gsplat and CUDA: pip install "gsplane[gsplat]"'
-        ) from None
+    rasterization_2dgs = gsplat_module().rasterization_2dgs
     dev = means.device
-    viewmat = torch.eye(4, device=dev, dtype=means.dtype)
-    viewmat[:3, :3] = camera.R.to(means)
-    viewmat[:3, 3] = camera.t.to(means)
-    K = torch.tensor([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]], device=dev, dtype=means.dtype)
+    viewmat, K = camera.matrices(means)
     sc = torch.cat([scales[:, :2], torch.ones_like(scales[:, :1])], dim=1)
     img, alpha, normals, _, distort, median, meta = rasterization_2dgs(
         means, quats, sc, opacities, colors, viewmat[None], K[None], camera.width, camera.height,

@@ -86,9 +86,10 @@ def test_terraced_far_walls_are_found_labelled_and_refined_flat(seed):
         if name != "floor":
             assert p.label == "wall", (name, p.label)
     assert _match(res.planes, *FLOOR).label == "floor"
-    # without the far-range pass the back wall at 7 m (steps of 14 cm) is not one plane
+    # without the far-range pass this frame's planes are found too (its walls are plain enough for smoothed
+    # normals), but nothing gives up: no floor, no walls
     off = planemesh.detect_planes((v, f), config=planemesh.DetectConfig(far_range=False))
-    assert _match(off.planes, *BACK) is None or _match(off.planes, *BACK) is not _match(res.planes, *BACK)
+    assert off.up is None and {p.label for p in off.planes} == {"plane"}
     ref = planemesh.refine((v, f), res.planes)
     src = ref.vertex_source >= 0
     left_where_they_were = np.zeros(len(v), bool)  # input vertices kept as they were, on no plane

@@ -5,8 +5,9 @@
 The measure: sequential RANSAC at 1 cm on the input (3,000 triples per plane, seeded) gives its 4 largest
 planes; the input vertices within 3 cm of any of them are the near-plane vertices; after ``detect_planes`` and
 ``refine`` with its planes, the share of them still in the output at the same coordinates (on no plane: left
-where they were).  Run with the far-range pass (``DetectConfig.far_range``, the default) and without it, side
-by side, with the planes found, the up direction and its evidence, and the seconds of each step.
+where they were).  The same with the noise-aware RANSAC of :func:`near_planes` beside it.  Run with the
+far-range handling (``DetectConfig.far_range`` and ``RefineConfig.far_range``, the defaults) and without it,
+side by side, with the planes found, the up direction and its evidence, and the seconds of each step.
 """
 
 from __future__ import annotations
@@ -23,17 +24,20 @@ sys.path.insert(0, str(ROOT))
 
 import planemesh  # noqa: E402
 from planemesh.io import load_mesh  # noqa: E402
+from planemesh.noise import depth_quantisation, vertex_tolerance  # noqa: E402
 
 REAL = ROOT.parent / "shared" / "data" / "real"
 DEFAULT = ["kinect_five_people.ply", "kinect_table_mug.ply", "kinect_room_capture0001.ply"]
 
 
-def ransac_planes(v: np.ndarray, k: int = 4, thr: float = 0.01, iters: int = 3000, seed: int = 0) -> list:
+def ransac_planes(v: np.ndarray, k: int = 4, thr=0.01, iters: int = 3000, seed: int = 0) -> list:
+    """The ``k`` largest planes by sequential RANSAC: ``thr`` a distance, or one per vertex (N,)."""
     rng = np.random.default_rng(seed)
+    thr = np.broadcast_to(np.asarray(thr, dtype=np.float64), (len(v),))
     left = np.arange(len(v))
     out = []
     for _ in range(k):
-        p = v[left]
+        p, t = v[left], thr[left]
         best, count = None, -1
         for _ in range(iters):
             s = p[rng.choice(len(p), 3, replace=False)]
@@ -42,28 +46,38 @@ def ransac_planes(v: np.ndarray, k: int = 4, thr: float = 0.01, iters: int = 300
             if ln < 1e-12:
                 continue
             n /= ln
-            c = int((np.abs(p @ n - n @ s[0]) < thr).sum())
+            c = int((np.abs(p @ n - n @ s[0]) < t).sum())
             if c > count:
                 best, count = np.r_[n, -n @ s[0]], c
         out.append(best)
-        left = left[np.abs(p @ best[:3] + best[3]) >= thr]
+        left = left[np.abs(p @ best[:3] + best[3]) >= t]
     return out
+
+
+def near_planes(v: np.ndarray, noise_aware: bool) -> np.ndarray:
+    """(N,) the input vertices near the 4 largest planes: RANSAC at 1 cm, vertices within 3 cm (the plain
+    measure); or, ``noise_aware``, RANSAC at 1 cm plus the depth noise read from the frame (2.5 sigma at each
+    vertex's depth, :func:`planemesh.noise.vertex_tolerance`) and vertices within 2 cm more than that.  At
+    range the plain measure's largest "planes" are depth levels: every pixel of one quantisation step, across
+    people and furniture alike, lies within 1 cm of a plane of constant depth."""
+    thr = 0.01
+    if noise_aware:
+        thr = vertex_tolerance(v, 0.01, depth_quantisation(v))
+    near = np.zeros(len(v), bool)
+    for p in ransac_planes(v, thr=thr):
+        near |= np.abs(v @ p[:3] + p[3]) < np.asarray(thr) + 0.02
+    return near
 
 
 def left_where_they_were(v, f, far_range: bool) -> dict:
     t0 = time.perf_counter()
     det = planemesh.detect_planes((v, f), config=planemesh.DetectConfig(far_range=far_range))
     t1 = time.perf_counter()
-    res = planemesh.refine((v, f), det.planes)
+    res = planemesh.refine((v, f), det.planes, config=planemesh.RefineConfig(far_range=far_range))
     t2 = time.perf_counter()
-    near = np.zeros(len(v), bool)
-    for p in ransac_planes(v):
-        near |= np.abs(v @ p[:3] + p[3]) < 0.03
     row = np.dtype((np.void, 24))
     kept = np.isin(np.ascontiguousarray(v).view(row).ravel(), np.ascontiguousarray(res.vertices).view(row).ravel())
-    return {
-        "left": float((near & kept).sum() / max(near.sum(), 1)),
-        "near": int(near.sum()),
+    out = {
         "planes": len(det.planes),
         "up": det.up,
         "up_from": det.extra.get("up_from"),
@@ -71,21 +85,27 @@ def left_where_they_were(v, f, far_range: bool) -> dict:
         "refine_s": t2 - t1,
         "vertices_out": len(res.vertices),
     }
+    for name, aware in (("plain", False), ("noise", True)):
+        near = near_planes(v, aware)
+        out[name] = (float((near & kept).sum() / max(near.sum(), 1)), int(near.sum()))
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("meshes", nargs="*", default=[str(REAL / m) for m in DEFAULT])
     args = ap.parse_args()
-    print("| frame | far-range pass | near-plane vertices left | planes | up (evidence) | detect s | refine s |")
-    print("|---|---|---|---|---|---|---|")
+    print("| frame | far-range handling | near-plane vertices left (plain) | (noise-aware) | planes | up (evidence) "
+          "| detect s | refine s |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
     for path in args.meshes:
         m = load_mesh(path)
         for on in (False, True):
             r = left_where_they_were(m.vertices, m.faces, on)
             up = "-" if r["up"] is None else "(" + ", ".join(f"{x:+.2f}" for x in r["up"]) + f") {r['up_from']}"
-            print(f"| {Path(path).stem} | {'on' if on else 'off'} | {r['left']:.1%} of {r['near']:,} | {r['planes']} "
-                  f"| {up} | {r['detect_s']:.1f} | {r['refine_s']:.1f} |", flush=True)  # fmt: skip
+            (pl, pn), (nl, nn) = r["plain"], r["noise"]
+            print(f"| {Path(path).stem} | {'on' if on else 'off'} | {pl:.1%} of {pn:,} | {nl:.1%} of {nn:,} "
+                  f"| {r['planes']} | {up} | {r['detect_s']:.1f} | {r['refine_s']:.1f} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -398,7 +398,10 @@ def _cmd_detect(args) -> int:
             print(f"  up ({', '.join(f'{x:+.3f}' for x in found.up)}) from {found.extra.get('up_from', 'the planes')}")
         q = found.extra.get("depth_quantisation")
         if q:
-            print(f"  a depth frame: steps of {q['a']:.3g} z^{q['power']:.2f} (far geometry searched on points)")
+            noise = f", noise {q['noise_steps']:.2f} steps" if q.get("noise_steps") else ""
+            print(
+                f"  a depth frame: steps of {q['a']:.3g} z^{q['power']:.2f}{noise} (noisy geometry searched on points)"
+            )
         for p, reg in zip(found.planes, found.regions):
             flag = "  supportive" if p.supportive else ""
             n = ", ".join(f"{x:+.3f}" for x in p.normal)
@@ -440,7 +443,9 @@ def _cmd_support_correct(args) -> int:
     mesh, planes = _mesh_and_planes(mesh_path, planes_path, quiet=args.quiet)
     config = SupportConfig(
         extent=args.extent,
-        refine=planemesh.RefineConfig(voxel_size=args.voxel_size, grid_spacing=args.grid_spacing, concise_seams=False),
+        refine=planemesh.RefineConfig(
+            voxel_size=args.voxel_size, grid_spacing=args.grid_spacing, concise_seams=False, far_range=False
+        ),
         up=up,
     )
     where = planes_path or mesh_path

@@ -157,6 +157,13 @@ class RefineConfig:
         the vertices are duplicates, so a few stray coincident vertices of a surface
         mesh are not welded into a non-manifold edge.
 
+    far_range : bool
+        Where the mesh is a depth sensor's frame in its camera coordinates with quantised depth
+        (:func:`planemesh.noise.depth_quantisation`), distances to a plane's surface are measured in units
+        of the depth noise at each vertex, so τ is tight near the sensor and wide on a far, terraced wall,
+        beyond 12δ of noise normals are not asked to agree, and planar vertices go onto their planes along
+        their rays from the camera (where the depth error is).  Other meshes are not affected.
+
     How the work runs (processes, strictness, progress bars) is not an algorithm setting:
     see :class:`RunOptions`.
     """
@@ -199,6 +206,7 @@ class RefineConfig:
     seam_tolerance_factor: float = 1.0
     weld_duplicates: bool | None = None
     plane_bowl: float = 1e-10
+    far_range: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):

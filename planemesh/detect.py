@@ -38,10 +38,9 @@ from .config import RunOptions
 from .errors import ConfigError
 from .fitting import fit_plane_lstsq, robust_sigma
 from .io import as_mesh_arrays
-from .noise import depth_quantisation, vertex_tolerance
 from .planes import Plane, PlaneSet, spread_basis
 from .progress import progress_bar
-from .terraces import camera_up, merge_one_surface, point_planes
+from .terraces import bent_or_curved, camera_up, merge_one_surface, point_planes, sensor_frame
 from .topology import (
     build_topology,
     edge_components,
@@ -311,6 +310,7 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
     )
     if len(faces) == 0 or not delta > 0:
         return empty
+    noise, delta, tol_v, noisy = sensor_frame(vertices, np.unique(faces), topo.edges, delta, config.far_range)
     tau = config.max_distance if config.max_distance is not None else 3.0 * delta
     cos_min = math.cos(math.radians(config.angle_deg))
     vn = vertex_normals(vertices, faces, adjacency=topo.adjacency, smooth=config.normal_smoothing)
@@ -326,12 +326,17 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
     adj = _face_adjacency(topo)
     valid = area > 0
     free = valid.copy()
+    # where the depth noise exceeds the spacing (sigma over pitch * z), normals see terraces: a second pass seeds
+    # there on points alone (terraces.py), over what growing on normals, tried everywhere first, left
+    normals_ok = valid & ~noisy[faces].any(axis=1)
+    grow_free = valid.copy()
     tried = ~valid
     in_region = np.zeros(len(faces), dtype=bool)  # work arrays of _grow
     scratch = np.full(len(faces), -1, dtype=np.int64)
     seeds = np.argsort(-flatness, kind="stable")
     seeds = seeds[flatness[seeds] >= math.cos(math.radians(config.angle_deg / 2))]
     regions = []
+    curved = _is_curved if noise is None else bent_or_curved(_is_curved, tol_v, vertices)
     min_area = resolve_min_area(config, vertices[np.unique(faces)])
     bar = progress_bar(enabled=run.progress, total=len(seeds), desc="detect planes", unit="seed")
     pos = 0
@@ -344,21 +349,18 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
                 continue
             bar.update(pos - shown)
             shown = pos
-            region, plane = _grow(s, adj, fn, cent, tri, area, free, cos_min, tau, in_region, scratch)
+            region, plane = _grow(s, adj, fn, cent, tri, area, grow_free, cos_min, tau, in_region, scratch)
             tried[region] = True
             a = float(area[region].sum())
-            if a >= min_area and region.size >= 3 and not _is_curved(vertices[np.unique(faces[region])], plane, delta):
-                free[region] = False
+            if a >= min_area and region.size >= 3 and not curved(vertices[np.unique(faces[region])], plane, delta):
+                free[region] = grow_free[region] = False
                 regions.append((region, plane))
         bar.update(pos - shown)
     finally:
         bar.close()
-    noise = depth_quantisation(vertices[np.unique(faces)]) if config.far_range else None
     if noise is not None:  # a sensor frame: its far geometry on points, with tolerances that follow the depth
-        tol_v = vertex_tolerance(vertices, delta, noise)  # the sensor noise (a voxel) plus half a step
-        first = len(regions)
-        regions += point_planes(vertices, faces, adj, free, tol_v, area, min_area, _is_curved)
-        regions = merge_one_surface(regions, vertices, faces, tol_v, area, config.merge_angle_deg, first)
+        regions += point_planes(vertices, faces, adj, free, tol_v, area, min_area, curved, seeds=~normals_ok)
+        regions = merge_one_surface(regions, vertices, faces, tol_v, area, max(config.merge_angle_deg, 15.0), 0)
     regions = _merge_coplanar(regions, adj, vertices, faces, area, config, tau, topo, delta)
     out = []
     face_plane = np.full(len(faces), -1, dtype=np.int64)

@@ -15,30 +15,38 @@ that far from the surface along its ray) on top of the base tolerance.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["DepthQuantisation", "depth_quantisation", "vertex_tolerance"]
+__all__ = ["DepthQuantisation", "angular_pitch", "depth_quantisation", "noise_scale", "vertex_tolerance"]
 
 
 @dataclass(frozen=True)
 class DepthQuantisation:
     """``step(z) = a z^power`` (mesh units), fitted on ``bins`` depth bins spanning ``z_range``; ``rms_log`` is
-    the fit's RMS residual in natural log units (0.1: steps within about 10% of the law)."""
+    the fit's RMS residual in natural log units (0.1: steps within about 10% of the law); ``noise_steps`` the depth
+    noise read from local residuals, in steps (:func:`depth_noise`; None: the quantisation's alone)."""
 
     a: float
     power: float
     bins: int
     z_range: tuple[float, float]
     rms_log: float
+    noise_steps: float | None = None
 
     def step(self, z: np.ndarray) -> np.ndarray:
         return self.a * np.maximum(np.asarray(z, dtype=np.float64), 0.0) ** self.power
 
+    def noise(self, z: np.ndarray) -> np.ndarray:
+        """The depth noise (a standard deviation along the ray) at depth ``z``: ``noise_steps`` steps where it
+        was measured, never under the quantisation's own (a uniform error over a step: ``step / sqrt(12)``)."""
+        steps = 1.0 / np.sqrt(12.0) if self.noise_steps is None else max(self.noise_steps, 1.0 / np.sqrt(12.0))
+        return steps * self.step(z)
+
     def as_dict(self) -> dict:
         return {"a": self.a, "power": self.power, "bins": self.bins, "z_range": list(self.z_range),
-                "rms_log": self.rms_log}  # fmt: skip
+                "rms_log": self.rms_log, "noise_steps": self.noise_steps}  # fmt: skip
 
 
 def depth_quantisation(vertices: np.ndarray, *, min_levels: int = 3, min_bins: int = 3) -> DepthQuantisation | None:
@@ -81,13 +89,99 @@ def depth_quantisation(vertices: np.ndarray, *, min_levels: int = 3, min_bins: i
     power = float(coef[1])
     if not 0.5 <= power <= 3.0 or rms > 0.35:
         return None
-    return DepthQuantisation(float(np.exp(coef[0])), power, len(zs), (float(min(zs)), float(max(zs))), rms)
+    model = DepthQuantisation(float(np.exp(coef[0])), power, len(zs), (float(min(zs)), float(max(zs))), rms)
+    steps = depth_noise(v, model, edges)
+    return model if steps is None else replace(model, noise_steps=steps)
+
+
+def _local_sigma(design, w, cut, iterations: int = 4) -> np.ndarray:
+    """(S,) robust scale (1.4826 MAD) of the residuals of each neighbourhood's inverse-depth plane: ``design``
+    (S, k, 3), ``w`` (S, k), Tukey-reweighted at ``cut`` (S,)."""
+    wt = np.ones(w.shape)
+    coef = np.zeros((len(w), 3))
+    for _ in range(iterations):
+        ata = np.einsum("ski,skj,sk->sij", design, design, wt) + 1e-12 * np.eye(3)
+        atb = np.einsum("ski,sk,sk->si", design, w, wt)
+        coef = np.linalg.solve(ata, atb[:, :, None])[:, :, 0]
+        r = (w - np.einsum("ski,si->sk", design, coef)) / cut[:, None]
+        wt = np.where(np.abs(r) < 1.0, (1.0 - r * r) ** 2, 0.0)
+    r = w - np.einsum("ski,si->sk", design, coef)
+    return 1.4826 * np.median(np.abs(r), axis=1)
+
+
+def depth_noise(vertices, model: DepthQuantisation, edges, *, samples: int = 3000, sizes=(32, 128, 512), seed: int = 0):
+    """The depth noise in quantisation steps (a standard deviation along the ray), read from local residuals, or
+    None.
+
+    Neighbourhoods are the ``sizes`` nearest vertices in the image (``x/z``, ``y/z``: the frame is organized)
+    around ``samples`` vertices; each gets a robust plane in inverse depth (:mod:`planemesh.terraces` says
+    why), Tukey-weighted at three steps.  In each depth bin of ``edges`` the median residual scale (the
+    median over the sizes: a sensor's error is correlated over neighbouring pixels, so a small neighbourhood
+    sees less of it, and a big one takes in more edges) is the noise there; the law is fitted
+    in log-log over the bins with 20 samples or more.  A sensor's noise is often several steps at range (its
+    depth flickers between levels), where the quantisation law alone would allow half a step.
+    """
+    from scipy.spatial import cKDTree
+
+    z = vertices[:, 2]
+    img = vertices[:, :2] / z[:, None]
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(z), size=min(samples, len(z)), replace=False)
+    design_all = np.c_[img, np.ones(len(z))]
+    tree = cKDTree(img)
+    k_max = min(max(sizes), len(z))
+    _, nb = tree.query(img[pick], k=k_max)
+    zp = z[pick]
+    cut = 3.0 * model.step(zp) / zp**2  # three steps, in w
+    sig = []
+    for k in sizes:
+        ids = nb[:, : min(k, k_max)]
+        sig.append(_local_sigma(design_all[ids], 1.0 / z[ids], cut) * zp**2)  # back to a distance along the ray
+    zs, ss = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (zp >= a) & (zp < b)
+        if sel.sum() >= 20:
+            zs.append(np.sqrt(a * b))
+            ss.append(float(np.median([np.median(s[sel]) for s in sig])))
+    ratio = np.asarray(ss) / model.step(np.asarray(zs))
+    ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
+    if ratio.size < 3:
+        return None
+    # one number, the noise in steps, robust to the bins where edges dominate (a law with its own power
+    # follows them: near bins full of silhouettes gave a power of -4)
+    return float(np.clip(np.median(ratio), 1.0 / np.sqrt(12.0), 3.0))
 
 
 def vertex_tolerance(vertices: np.ndarray, base: float, model: DepthQuantisation | None) -> np.ndarray:
-    """Per-vertex distance tolerance: ``base`` plus half the quantisation step at the vertex's depth (``base``
-    everywhere without a model)."""
+    """Per-vertex distance tolerance: ``base`` plus the depth noise at the vertex's depth, 2.5 sigma and at
+    least half a step (``base`` everywhere without a model)."""
     n = len(vertices)
     if model is None:
         return np.full(n, float(base))
-    return float(base) + 0.5 * model.step(np.asarray(vertices)[:, 2])
+    z = np.asarray(vertices)[:, 2]
+    return float(base) + np.maximum(2.5 * model.noise(z), 0.5 * model.step(z))
+
+
+def noise_scale(points: np.ndarray, base: float, model: DepthQuantisation | None) -> np.ndarray:
+    """(P,) how much noisier the surface is at each point than ``base``: ``max(1, (vertex_tolerance - base) /
+    base)``, 1 everywhere without a model.  Refine measures distances to a plane's surface in these units, so
+    one τ per plane is tight on a near table and wide on a far wall."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if model is None or not base > 0:
+        return np.ones(len(p))
+    return np.maximum(1.0, (vertex_tolerance(p, base, model) - base) / base)
+
+
+def angular_pitch(vertices: np.ndarray, edges: np.ndarray) -> float:
+    """The frame's spacing as an angle seen from the camera: the median over edges of their length across the
+    ray (the part along it is depth noise) over their distance from the camera.  ``pitch * z`` is the spacing
+    of the vertices at depth ``z``; a median edge length, on a terraced frame, is mostly terrace risers."""
+    if len(edges) == 0:
+        return 0.0
+    a, b = vertices[edges[:, 0]], vertices[edges[:, 1]]
+    mid = 0.5 * (a + b)
+    r = np.linalg.norm(mid, axis=1)
+    ok = r > 0
+    e, ray = (b - a)[ok], mid[ok] / r[ok, None]
+    across = np.linalg.norm(e - np.einsum("ij,ij->i", e, ray)[:, None] * ray, axis=1)
+    return float(np.median(across / r[ok])) if ok.any() else 0.0

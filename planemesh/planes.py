@@ -235,6 +235,18 @@ class Plane:
         pts = np.asarray(points, dtype=np.float64)
         return pts - np.outer(self.signed_distance(pts), self.normal)
 
+    def project_along_rays(self, points: np.ndarray, min_cos: float = 0.2) -> np.ndarray:
+        """(N, 3) points moved along their rays from the origin (a depth sensor's centre: where a depth error
+        is) onto the plane; orthogonally where the ray meets it at a cosine under ``min_cos`` or behind.  On a
+        depth frame every vertex stays on its pixel: a face seen from the camera cannot turn over."""
+        pts = np.asarray(points, dtype=np.float64)
+        out, along = self.project(pts), pts @ self.normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = -self.offset / along
+        ok = (np.abs(along) >= min_cos * np.linalg.norm(pts, axis=1)) & (t > 0) & np.isfinite(t)
+        out[ok] = pts[ok] * t[ok, None]
+        return out
+
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """An orthonormal frame ``(origin, u, v)`` on the plane with ``u x v = n``.
 

@@ -2,22 +2,23 @@
 
 :func:`planemesh.detect_planes` grows regions over faces whose smoothed normals agree with the region's plane.
 On a sensor frame at range that finds only islands: a wall 5 m from a Kinect is a staircase of 7 cm terraces
-and its face normals point along the terrace edges.  Where a depth quantisation law was read from the data
-(:mod:`planemesh.noise`), the faces that growing left are searched again on their vertices alone:
+whose depth flickers between levels, and its face normals point along the terrace edges.  Where a depth
+quantisation law was read from the data (:mod:`planemesh.noise`, :func:`sensor_frame`), the faces that growing
+left are searched again on their vertices alone, seeded where the depth noise exceeds the vertex spacing:
 
 1. A seed face (in order of depth, far first: the near geometry had its chance with normals) gives a
-   neighbourhood of at least ``neighbourhood`` faces over shared edges, grown until its depths span three
-   quantisation steps (or to 8 times that size); a robust least-squares plane of its vertices (Tukey weights at
-   ``τ_v``, each vertex's tolerance: the base tolerance plus half the quantisation step at its depth) is the
-   surface's plane: terraces are within half a step of it, spread evenly about it.
+   neighbourhood of at least ``neighbourhood`` faces over shared edges.  Its plane is a linear regression of
+   inverse depth on the image coordinates (:class:`_InverseDepth`: a disparity sensor's error is in ``1/z``),
+   Tukey-weighted at ``τ_v``, each vertex's tolerance (the voxel plus 2.5 sigma of the depth noise at its
+   depth); it is kept when ``min_inliers`` of the neighbourhood are within their tolerance of it.
 2. The region is the connected set of faces, among those left, whose vertices are all within their ``τ_v``
-   of the plane, grown from the seed; it is refitted (area-weighted least squares) and grown again, twice.
-3. It is kept when it has ``min_area`` and is not curved (the quadric test, with the region's median
-   tolerance as its noise).
-4. A kept region and any other region (from growing or from here) that are one surface merge: normals within
-   ``merge_angle_deg`` and each one's vertices, at the median, within their tolerance of the other's plane.
-   A real step (a door frame 3 cm proud of a near wall, a table top over the floor) is further from the other
-   plane than the tolerance at its depth, and stays apart.
+   of the plane, grown from the seed; it is refitted (area-weighted) and grown again, twice.
+3. It is kept when it has ``min_area`` and is neither a strip (narrower than its tolerance: a strip's plane
+   turns about its long axis), bent (:func:`_bent`) nor curved (the smooth-mesh quadric test), at its noise.
+4. Regions (from growing or from here) that are one surface merge: normals within ``merge_angle_deg`` and
+   each one's vertices, at the median, within their tolerance of the other's plane.  A real step (a door frame
+   3 cm proud of a near wall, a table top over the floor) is further from the other plane than the tolerance
+   at its depth, and stays apart.
 """
 
 from __future__ import annotations
@@ -25,66 +26,86 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .fitting import fit_plane_lstsq
+from .noise import angular_pitch, depth_quantisation, vertex_tolerance
 from .topology import gather_rows
 
-__all__ = ["point_planes", "merge_one_surface", "camera_up"]
+__all__ = ["point_planes", "merge_one_surface", "camera_up", "bent_or_curved", "sensor_frame"]
 
 
-def _neighbourhood(seed, adj, allowed, size, depth, span) -> np.ndarray:
-    """Faces around ``seed`` over shared edges, among ``allowed`` ones, breadth first: at least ``size`` of
-    them and, up to 8 times that, until their depths span ``span`` (three quantisation steps: a neighbourhood
-    on one terrace cannot tell the surface's plane from the terrace's)."""
+def _neighbourhood(seed, adj, allowed, size) -> np.ndarray:
+    """At least ``size`` faces around ``seed`` over shared edges, among ``allowed`` ones, breadth first."""
     seen = np.zeros(adj.shape[0], dtype=bool)
     seen[seed] = True
     out = [np.array([seed])]
     frontier = out[0]
     total = 1
-    lo = hi = float(depth[seed])
-    while frontier.size and (total < size or (hi - lo < span and total < 8 * size)):
+    while frontier.size and total < size:
         nb = gather_rows(adj, frontier)[0]
         nb = np.unique(nb[allowed[nb] & ~seen[nb]])
         seen[nb] = True
         out.append(nb)
         total += nb.size
         frontier = nb
-        if nb.size:
-            lo, hi = min(lo, float(depth[nb].min())), max(hi, float(depth[nb].max()))
     return np.concatenate(out)
 
 
-def _robust_plane(points: np.ndarray, tol: np.ndarray, iterations: int = 5) -> np.ndarray | None:
-    """The plane ``[n, d]`` of ``points``: least squares, then Tukey-biweight reweighting at each point's
-    tolerance (points beyond it weigh nothing).  Least squares, not sampled triples: quantisation is
-    noise-like about the surface, so the fit over several terraces is the surface's plane, where three points
-    (on one terrace, or across two) span any plane the band allows."""
-    if len(points) < 3:
-        return None
-    w = np.ones(len(points))
-    p = None
-    for _ in range(iterations):
-        if w.sum() <= 0 or np.count_nonzero(w) < 3:
-            break
-        q = fit_plane_lstsq(points, w)
-        p = q if p is None or q[:3] @ p[:3] >= 0 else -q
-        r = (points @ p[:3] + p[3]) / tol
-        w = np.where(np.abs(r) < 1.0, (1.0 - r * r) ** 2, 0.0)
-    return p
+class _InverseDepth:
+    """The frame in inverse depth: each vertex as ``(x/z, y/z)`` and ``w = 1/z``, with its tolerance in ``w``.
+
+    A plane ``a x + b y + c z = 1`` is ``w = a x/z + b y/z + c``: linear in the image coordinates, so a plane is
+    a linear regression of ``w`` with its error in ``w`` alone, which is where a disparity sensor's error is
+    (its depth steps are even steps of ``1/z``).  A 3D least-squares plane of a small neighbourhood at range is
+    not: its terraces are as deep as it is wide, and the fit tilts towards the rays.
+    """
+
+    def __init__(self, vertices: np.ndarray, tol_v: np.ndarray):
+        z = vertices[:, 2]
+        self.design = np.c_[vertices[:, 0] / z, vertices[:, 1] / z, np.ones(len(z))]
+        self.w = 1.0 / z
+        self.tol = tol_v / z**2  # a distance along the ray, in w
+
+    def residual(self, ids: np.ndarray, coef: np.ndarray) -> np.ndarray:
+        """Residuals of vertices ``ids`` in units of their tolerance."""
+        return (self.w[ids] - self.design[ids] @ coef) / self.tol[ids]
+
+    def fit(self, ids: np.ndarray, weights: np.ndarray | None = None, iterations: int = 5) -> np.ndarray | None:
+        """``(a, b, c)`` by weighted least squares, then Tukey-biweight reweighting at each vertex's tolerance."""
+        if len(ids) < 3:
+            return None
+        base = np.ones(len(ids)) if weights is None else weights
+        a, y, w = self.design[ids], self.w[ids], base.copy()
+        coef = None
+        for _ in range(iterations):
+            if np.count_nonzero(w) < 3:
+                break
+            sw = np.sqrt(w)
+            sol, _res, rank, _sv = np.linalg.lstsq(a * sw[:, None], y * sw, rcond=None)
+            if rank < 3:
+                return coef
+            coef = sol
+            r = (y - a @ coef) / self.tol[ids]
+            w = base * np.where(np.abs(r) < 1.0, (1.0 - r * r) ** 2, 0.0)
+        return coef
+
+    @staticmethod
+    def plane(coef: np.ndarray) -> np.ndarray:
+        """The 3D plane ``[n, d]`` of ``coef``, its normal away from the camera (the origin is on its negative
+        side)."""
+        n = np.asarray(coef, dtype=np.float64)
+        length = float(np.linalg.norm(n))
+        return np.r_[n, -1.0] / length
 
 
-def _fit(points: np.ndarray, weights: np.ndarray, previous: np.ndarray) -> np.ndarray:
-    p = fit_plane_lstsq(points, weights)
-    return -p if p[:3] @ previous[:3] < 0 else p
-
-
-def _region(plane, seed_faces, faces, vertices, tol_v, free, adj) -> np.ndarray:
-    """The faces among ``free`` with every vertex within its tolerance of ``plane``, connected over shared edges
-    to the inliers among ``seed_faces`` (grown breadth first: the cost is the region's, not the mesh's)."""
+def _region(frame, coef, seed_faces, faces, free, adj) -> np.ndarray:
+    """The faces among ``free`` with every vertex within its tolerance of the plane ``coef``, connected over
+    shared edges to the inliers among ``seed_faces`` (grown breadth first: the cost is the region's)."""
 
     def inliers(ids):
-        d = np.abs(vertices[faces[ids]] @ plane[:3] + plane[3])
-        return ids[(d <= tol_v[faces[ids]]).all(axis=1)]
+        r = frame.residual(faces[ids].ravel(), coef).reshape(-1, 3)
+        return ids[(np.abs(r) <= 1.0).all(axis=1)]
 
     seen = np.zeros(adj.shape[0], dtype=bool)
     seed_faces = seed_faces[free[seed_faces]]
@@ -100,17 +121,93 @@ def _region(plane, seed_faces, faces, vertices, tol_v, free, adj) -> np.ndarray:
     return np.concatenate(out)
 
 
-def point_planes(vertices, faces, adj, free, tol_v, area, min_area, curved, *, neighbourhood: int = 1500,
-                 max_failures: int = 60) -> list[tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+def _thin(points: np.ndarray, plane: np.ndarray, noise: float) -> bool:
+    """True when the region is a strip: its spread across, in its plane (a standard deviation), under ``noise``.
+    A strip's plane turns freely about its long axis, and at range wide tolerances let a wrong plane grow one
+    (a column of terraces along a ray)."""
+    n = plane[:3]
+    u = np.cross(n, np.eye(3)[int(np.argmin(np.abs(n)))])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    uv = (points - points.mean(axis=0)) @ np.c_[u, v]
+    minor = float(np.sqrt(max(np.linalg.eigvalsh(np.cov(uv.T))[0], 0.0)))
+    return minor < noise
+
+
+def _bent(points: np.ndarray, plane: np.ndarray, noise: float) -> bool:
+    """True when a quadratic height field over the region explains more than noise: the part of the residual it
+    removes exceeds half the noise, and its sagitta is over 2% of the region's width.  At range the noise is
+    as large as the bulge of a person or a column across a plane's band, so the ratio test of smooth meshes (a
+    quadric 2.5 times better) never fires; a wall's warp stays under both.  (Not a significance test against
+    the 3 sigma² / N that noise alone removes: a real Kinect wall at 6 m bends by 3.5% of its width, more than
+    strips of a person do, and significantly.)"""
+    if len(points) < 12:
+        return False
+    if len(points) > 20000:
+        points = points[np.linspace(0, len(points) - 1, 20000).astype(np.int64)]
+    n = plane[:3]
+    u = np.cross(n, np.eye(3)[int(np.argmin(np.abs(n)))])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    c = points.mean(axis=0)
+    xy = (points - c) @ np.c_[u, v]
+    scale = max(float(np.sqrt(np.mean((xy**2).sum(axis=1)))), 1e-12)
+    x, y = xy[:, 0] / scale, xy[:, 1] / scale
+    h = points @ n + plane[3]
+    a = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
+    coef, *_ = np.linalg.lstsq(a, h, rcond=None)
+    removed2 = float(np.mean(h**2) - np.mean((a @ coef - h) ** 2))
+    if removed2 <= (0.5 * noise) ** 2:
+        return False
+    lam, vec = np.linalg.eigh(np.array([[coef[0], coef[1] / 2], [coef[1] / 2, coef[2]]]))
+    width = np.ptp(np.stack([x, y], axis=1) @ vec, axis=0)
+    return bool(np.any(np.abs(lam) * width**2 / 4.0 > 0.02 * width * scale))
+
+
+def bent_or_curved(curved, tol_v: np.ndarray, vertices: np.ndarray):
+    """The not-a-plane test of a sensor frame's regions: ``curved(points, plane, delta)`` (the smooth-mesh
+    test), or a strip (:func:`_thin`) or bent (:func:`_bent`) at the points' noise (their median tolerance in
+    ``tol_v``, looked up by position in ``vertices``, and a third of it as a standard deviation).  At range a
+    strip of a person or a column, a third of a metre wide, is as flat as the noise: only its shape tells."""
+    tree = cKDTree(vertices)
+
+    def test(points, plane, delta):
+        tol = float(np.median(tol_v[tree.query(points, k=1)[1]]))
+        noise = tol / 3.0
+        return curved(points, plane, max(delta, noise)) or _thin(points, plane, tol) or _bent(points, plane, noise)
+
+    return test
+
+
+def sensor_frame(vertices: np.ndarray, used: np.ndarray, edges: np.ndarray, delta: float, enabled: bool = True):
+    """``(model, δ, tol_v, noisy)``: the depth quantisation of a sensor frame (None for any other mesh, or when
+    not ``enabled``, which keeps ``delta``, a tolerance of ``delta`` everywhere and no noisy vertex), the frame's
+    voxel (its spacing across the rays at the median depth: a median edge length there is mostly terrace
+    risers), each vertex's tolerance (that voxel plus 2.5 sigma of the depth noise at its depth), and the
+    vertices whose depth noise exceeds the spacing at their depth (their normals see terraces)."""
+    model = depth_quantisation(vertices[used]) if enabled else None
+    pitch = angular_pitch(vertices, edges) if model is not None else 0.0
+    if not pitch > 0:
+        return model, delta, vertex_tolerance(vertices, delta, model), np.zeros(len(vertices), dtype=bool)
+    delta = pitch * float(np.median(vertices[used, 2]))
+    noisy = model.noise(vertices[:, 2]) > pitch * np.maximum(vertices[:, 2], 0.0)
+    return model, delta, vertex_tolerance(vertices, delta, model), noisy
+
+
+def point_planes(vertices, faces, adj, free, tol_v, area, min_area, curved, *, seeds=None, neighbourhood: int = 1500,
+                 min_inliers: float = 0.7, max_failures: int = 1000) -> list[tuple[np.ndarray, np.ndarray]]:  # fmt: skip
     """Regions ``(face ids, plane [n, d])`` found on points among the ``free`` faces (the module's steps 1-3).
 
-    ``tol_v`` is the per-vertex tolerance, ``curved(points, plane, noise)`` the curved-region test; ``free`` is
-    updated (faces taken are no longer free).
+    ``tol_v`` is the per-vertex tolerance, ``curved(points, plane, noise)`` the not-a-plane test
+    (:func:`bent_or_curved`); ``free`` is updated (faces taken are no longer free).  Only faces where ``seeds``
+    (M,) is True seed (all free ones by default); regions grow over every free face.  A seed's neighbourhood must be a plane: ``min_inliers`` of
+    its vertices within their tolerance of its fit (a person's front at range fits a plane at some offset,
+    but most of it lies off that plane).
     """
+    frame = _InverseDepth(vertices, tol_v)
     depth = vertices[faces].mean(axis=1)[:, 2]
-    step = 2.0 * (tol_v[faces].mean(axis=1) - tol_v.min())  # the quantisation step at each face's depth
     order = np.argsort(-depth, kind="stable")
-    order = order[free[order] & (area[order] > 0)]
+    order = order[free[order] & (area[order] > 0) & (True if seeds is None else seeds[order])]
     tried = ~free.copy()
     out = []
     failures = 0
@@ -119,25 +216,25 @@ def point_planes(vertices, faces, adj, free, tol_v, area, min_area, curved, *, n
             continue
         if failures >= max_failures:
             break
-        near = _neighbourhood(int(s), adj, free, neighbourhood, depth, 3.0 * float(step[s]))
+        near = _neighbourhood(int(s), adj, free, neighbourhood)
         tried[near] = True
         vids = np.unique(faces[near])
-        plane = _robust_plane(vertices[vids], tol_v[vids])
-        if plane is None:
-            failures += 1
-            continue
+        coef = frame.fit(vids)
+        if coef is not None and np.mean(np.abs(frame.residual(vids, coef)) <= 1.0) < min_inliers:
+            coef = None
         region = np.zeros(0, dtype=np.int64)
-        for _ in range(3):
-            region = _region(plane, near, faces, vertices, tol_v, free, adj)
+        for _ in range(3 if coef is not None else 0):
+            region = _region(frame, coef, near, faces, free, adj)
             if region.size < 3:
                 break
             vr = np.unique(faces[region])
             w = np.bincount(faces[region].ravel(), weights=np.repeat(area[region], 3), minlength=len(vertices))[vr]
-            plane = _fit(vertices[vr], w, plane)
+            coef = frame.fit(vr, w) if len(vr) >= 3 else coef
         a = float(area[region].sum()) if region.size else 0.0
-        if region.size < 3 or a < min_area:
+        if coef is None or region.size < 3 or a < min_area:
             failures += 1
             continue
+        plane = frame.plane(coef)
         vr = np.unique(faces[region])
         if curved(vertices[vr], plane, float(np.median(tol_v[vr])) / 3.0):
             tried[region] = True
@@ -148,6 +245,11 @@ def point_planes(vertices, faces, adj, free, tol_v, area, min_area, curved, *, n
         out.append((region, plane))
         failures = 0
     return out
+
+
+def _fit(points: np.ndarray, weights: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    p = fit_plane_lstsq(points, weights)
+    return -p if p[:3] @ previous[:3] < 0 else p
 
 
 def _median_distance(vertices, faces, region, plane) -> float:

@@ -6,6 +6,7 @@ from conftest import real_path
 
 from planemesh import DetectConfig, detect_planes, load_mesh, read_planes, refine, write_planes
 from planemesh.fitting import fit_plane_ransac
+from planemesh.noise import depth_quantisation
 from planemesh.synth import grid_plane
 
 
@@ -100,7 +101,12 @@ def test_kinect_room_gives_sensible_planes(name):
     mesh = load_mesh(real_path(name))
     found = detect_planes(mesh)
     assert len(found.planes) >= 3
-    assert all(r.rms < 0.01 for r in found.regions)
+    # each region as flat as the sensor allows: its RMS under 1 cm, or under twice the depth noise read from the
+    # frame at its depth (the back wall, 2.5 m away, is found whole: RMS 1.5 cm, noise 1 cm there)
+    noise = depth_quantisation(mesh.vertices)
+    for r in found.regions:
+        z = float(np.median(mesh.vertices[np.unique(mesh.faces[r.face_ids]), 2]))
+        assert r.rms < max(0.01, 2.0 * float(noise.noise(z))), (r.rms, z)
     assert sum(r.area for r in found.regions) > 0.5
     assert found.regions[0].area > 0.3
 

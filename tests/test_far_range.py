@@ -20,34 +20,66 @@ CEIL = (np.array([0.0, 1.0, 0.0]), 1.4)
 TABLE = (np.array([0.0, -1.0, 0.0]), 0.55)  # a table top 75 cm above the floor, 2-2.8 m away
 
 
-def _frame(seed=0, a=2.85e-3, noise=0.0015):
-    """Vertices, faces and the GT plane of each vertex (0 floor, 1 back, 2 left, 3 right, 4 ceiling, 5 table)."""
-    rng = np.random.default_rng(seed)
+PEOPLE = [(-0.5, 2.6), (0.9, 5.0)]  # (x, z) of two standing people (cylinders 0.25 m across, 1.75 m tall)
+
+
+def _people(rays, best, label):
+    """Two people in front of the back wall, labelled 6 and 7: curved, and nearly as flat as the wall's noise
+    over a hand's width, so a detector that takes any band of points for a plane flattens them."""
+    for k, (cx, cz) in enumerate(PEOPLE):
+        a = rays[:, 0] ** 2 + rays[:, 2] ** 2
+        b = -2.0 * (rays[:, 0] * cx + rays[:, 2] * cz)
+        c = cx * cx + cz * cz - 0.25**2
+        disc = b * b - 4 * a * c
+        t = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2 * a)
+        y = t * rays[:, 1]
+        on = (disc > 0) & (t > 0) & (t < best) & (y > -0.45) & (y < 1.3)
+        best[on], label[on] = t[on], 6 + k
+
+
+def _rays():
     u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
-    rays = np.stack([(u - W / 2) / F, (v - H / 2) / F, np.ones_like(u)], -1).reshape(-1, 3)
+    return np.stack([(u - W / 2) / F, (v - H / 2) / F, np.ones_like(u)], -1).reshape(-1, 3)
+
+
+def _hit(rays, best, label, k, n, d, inside=None):
+    """Rays that meet the plane ``n . p + d = 0`` (where ``inside(points)``) nearer than ``best``: label ``k``."""
+    den = rays @ n
+    t = np.where(np.abs(den) > 1e-9, -d / np.where(np.abs(den) > 1e-9, den, 1.0), np.inf)
+    ok = (t > 0) & (t < best)
+    if inside is not None:
+        ok &= inside(rays * np.where(np.isfinite(t), t, 0.0)[:, None])
+    best[ok], label[ok] = t[ok], k
+
+
+def _sensor(rays, best, rng, a, noise, flicker):
+    """The frame a Kinect-type sensor makes of the true depths ``best``: noise of ``noise`` per metre plus
+    ``flicker`` quantisation steps (its depth flickers between levels at range), a smooth warp of a few mm, the
+    quantisation in inverse depth (steps of ``a z²``), and the usual organized meshing."""
+    z = best + rng.normal(0, noise, len(best)) * best
+    z += rng.normal(0, flicker, len(best)) * a * best**2
+    z *= 1 + 0.002 * np.sin(rays[:, 0] * 2.0) * np.cos(rays[:, 1] * 1.5)
+    zq = 1.0 / (a * np.round(1.0 / (a * z)))
+    idx = np.arange(W * H).reshape(H, W)
+    q00, q01, q10, q11 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    quad = np.stack([zq[q00], zq[q01], zq[q10], zq[q11]], 1)
+    keep = np.isfinite(quad).all(1) & (quad.max(1) <= 1.05 * quad.min(1))  # no edge over a 5% depth jump
+    faces = np.r_[np.c_[q00, q10, q01][keep], np.c_[q01, q10, q11][keep]]
+    return rays * zq[:, None], faces
+
+
+def _frame(seed=0, a=2.85e-3, noise=0.0015, flicker=0.5):
+    """Vertices, faces and the GT plane of each vertex (0 floor, 1 back, 2 left, 3 right, 4 ceiling, 5 table;
+    6 and 7 two people), through :func:`_sensor`."""
+    rng = np.random.default_rng(seed)
+    rays = _rays()
     best = np.full(len(rays), np.inf)
     label = np.full(len(rays), -1)
     for k, (n, d) in enumerate([FLOOR, BACK, LEFT, RIGHT, CEIL]):
-        den = rays @ n
-        t = np.where(np.abs(den) > 1e-9, -d / np.where(np.abs(den) > 1e-9, den, 1.0), np.inf)
-        ok = (t > 0) & (t < best)
-        best[ok], label[ok] = t[ok], k
-    n, d = TABLE
-    t = -d / np.where(np.abs(rays @ n) > 1e-9, rays @ n, np.inf)
-    p = rays * t[:, None]
-    on = (t > 0) & (np.abs(p[:, 0]) < 0.6) & (p[:, 2] > 2.0) & (p[:, 2] < 2.8) & (t < best)
-    best[on], label[on] = t[on], 5
-    z = best + rng.normal(0, noise, len(best)) * best  # noise of a few mm, growing with depth
-    # smooth drift of a few mm over the frame (a sensor's warp)
-    z *= 1 + 0.002 * np.sin(rays[:, 0] * 2.0) * np.cos(rays[:, 1] * 1.5)
-    zq = 1.0 / (a * np.round(1.0 / (a * z)))  # quantised in inverse depth: steps of a z²
-    pts = rays * zq[:, None]
-    idx = np.arange(W * H).reshape(H, W)
-    q00, q01, q10, q11 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    zz = zq
-    quad = np.stack([zz[q00], zz[q01], zz[q10], zz[q11]], 1)
-    keep = quad.max(1) <= 1.05 * quad.min(1)  # the usual organized meshing: no edge over a 5% depth jump
-    faces = np.r_[np.c_[q00, q10, q01][keep], np.c_[q01, q10, q11][keep]]
+        _hit(rays, best, label, k, n, d)
+    _hit(rays, best, label, 5, *TABLE, inside=lambda p: (np.abs(p[:, 0]) < 0.6) & (p[:, 2] > 2.0) & (p[:, 2] < 2.8))
+    _people(rays, best, label)
+    pts, faces = _sensor(rays, best, rng, a, noise, flicker)
     return pts, faces, label
 
 
@@ -62,9 +94,15 @@ def test_the_quantisation_law_is_read_from_the_frame_and_nothing_else():
     v, f, _ = _frame()
     q = depth_quantisation(v)
     assert q is not None and abs(q.power - 2.0) < 0.1 and abs(q.a / 2.85e-3 - 1) < 0.1
+    # the noise read from local residuals: the frame's own (1.5 mm per metre, half a step of flicker, and a
+    # uniform error over a step)
+    for z in (3.0, 5.0, 7.0):
+        step = 2.85e-3 * z * z
+        truth = np.sqrt((0.0015 * z) ** 2 + (0.5 * step) ** 2 + step**2 / 12.0)
+        assert 0.8 * truth < float(q.noise(z)) < 1.5 * truth, z
     tol = vertex_tolerance(v, 0.01, q)
     far = v[:, 2] > 6.5
-    assert tol[far].min() > 0.05 and tol[v[:, 2] < 3].max() < 0.025
+    assert tol[far].min() > 0.1 and tol[v[:, 2] < 3].max() < 0.06 and tol[far].min() > 3 * tol[v[:, 2] < 3].max()
     # not a sensor frame: a generated room mesh, the frame moved behind the camera, the frame unquantised
     sc = planemesh.synth.room_scene("room", voxel=0.02, seed=0)
     assert depth_quantisation(sc.vertices) is None
@@ -86,17 +124,22 @@ def test_terraced_far_walls_are_found_labelled_and_refined_flat(seed):
         if name != "floor":
             assert p.label == "wall", (name, p.label)
     assert _match(res.planes, *FLOOR).label == "floor"
-    # without the far-range pass this frame's planes are found too (its walls are plain enough for smoothed
-    # normals), but nothing gives up: no floor, no walls
+    # without the far-range pass the flickering terraces of the back wall, 7 m away, are not found, and the
+    # camera never decides up
     off = planemesh.detect_planes((v, f), config=planemesh.DetectConfig(far_range=False))
-    assert off.up is None and {p.label for p in off.planes} == {"plane"}
+    assert _match(off.planes, *BACK) is None and "camera" not in off.extra["up_from"]
     ref = planemesh.refine((v, f), res.planes)
     src = ref.vertex_source >= 0
     left_where_they_were = np.zeros(len(v), bool)  # input vertices kept as they were, on no plane
     left_where_they_were[ref.vertex_source[src & (ref.vertex_plane < 0)]] = True
-    # the terraced floor and back wall (a side wall seen at grazing incidence is not asserted: quantisation
-    # moves its points along rays almost in its plane, their projections fold, and refine skips those patches)
-    for k, (n, d) in enumerate([FLOOR, BACK]):
+    # the far person is not a plane: nothing of them moves (the floor and wall around their feet and edges may);
+    # before the far-range handling strips of them were taken for planes and flattened.  The near one, 2.6 m
+    # away, is not asserted: smoothed normals work there, and growing on them takes strips of a 25 cm cylinder
+    # whose sagitta is under the noise, as it did before.
+    assert left_where_they_were[label == 7].mean() > 0.9, left_where_they_were[label == 7].mean()
+    # the terraced floor, back wall and side walls (seen at grazing incidence: their vertices go onto the plane
+    # along their rays, where the depth error is, so the projected patches cannot fold)
+    for k, (n, d) in enumerate([FLOOR, BACK, LEFT, RIGHT]):
         p = _match(res.planes, n, d)
         pid = [q.id for q in res.planes].index(p.id)
         # refined: few of each wall's vertices are left where they were ...
@@ -108,3 +151,59 @@ def test_terraced_far_walls_are_found_labelled_and_refined_flat(seed):
     from planemesh.testing import check_refinement
 
     check_refinement(v, f, res.planes, ref)
+
+
+def test_real_kinect_five_people_wall_and_floor_found_and_refined():
+    """The real far-range frame: the wall at 6 m and the floor found, up from the camera, and refine takes most of
+    both (of the vertices within 1 cm plus 2.5 sigma of the depth noise of their planes, 33% and 16% left here)."""
+    from conftest import real_path
+
+    m = planemesh.load_mesh(real_path("kinect_five_people.ply"))
+    v, f = m.vertices, m.faces
+    res = planemesh.detect_planes((v, f))
+    assert res.up @ np.array([0, -1.0, 0]) > 0.99 and "camera" in res.extra["up_from"]
+    wall = [p for p in res.planes if abs(p.normal[2]) > 0.97 and 5.5 < abs(p.offset) < 6.5]
+    floor = [p for p in res.planes if p.normal @ np.array([0, -1.0, 0]) > 0.98 and 1.2 < abs(p.offset) < 1.45]
+    assert wall and floor, [(np.round(p.normal, 2), round(p.offset, 2)) for p in res.planes]
+    ref = planemesh.refine((v, f), res.planes)
+    src = ref.vertex_source >= 0
+    left = np.zeros(len(v), bool)
+    left[ref.vertex_source[src & (ref.vertex_plane < 0)]] = True
+    tol = vertex_tolerance(v, 0.01, depth_quantisation(v))
+    for name, group in (("wall", wall), ("floor", floor)):  # the wall comes in two or three pieces: it bends
+        near = np.any([np.abs(v @ p.normal + p.offset) < tol for p in group], axis=0)
+        assert near.sum() > 15_000 and left[near].mean() < 0.45, (name, near.sum(), left[near].mean())
+    from planemesh.testing import check_refinement
+
+    check_refinement(v, f, res.planes, ref)
+
+
+def test_a_door_frame_proud_of_a_near_wall_stays_a_step():
+    """A wall 1.1-2 m away at 25 degrees to the view, with a door-frame panel 3 cm proud of it, seen by the same
+    sensor: two planes, 3 cm apart, and refine keeps them so (the tolerances there are about 1.4 cm)."""
+    rng = np.random.default_rng(3)
+    rays = _rays()
+    best = np.full(len(rays), np.inf)
+    label = np.full(len(rays), -1)
+    n = np.array([np.sin(np.radians(25)), 0.0, -np.cos(np.radians(25))])
+    d = np.cos(np.radians(25)) * 1.4
+    _hit(rays, best, label, 0, n, d)
+    inside = lambda p: (p[:, 0] > -0.25) & (p[:, 0] < 0.15) & (p[:, 1] > -0.6) & (p[:, 1] < 0.75)  # noqa: E731
+    _hit(rays, best, label, 1, n, d - 0.03, inside=inside)
+    v, f = _sensor(rays, best, rng, 2.85e-3, 0.0015, 0.5)
+    res = planemesh.detect_planes((v, f))
+    assert res.extra.get("depth_quantisation") is not None
+
+    def near(off):  # a plane within 4 degrees and 1.2 cm of n . p + off = 0
+        found = [p for p in res.planes if abs(p.normal @ n) > np.cos(np.radians(4))]
+        found = [p for p in found if abs(p.offset * np.sign(p.normal @ n) - off) < 0.012]
+        return found[0] if found else None
+
+    wall, panel = near(d), near(d - 0.03)
+    assert wall is not None and panel is not None and wall.id != panel.id, [(p.normal, p.offset) for p in res.planes]
+    ref = planemesh.refine((v, f), res.planes)
+    ids = [p.id for p in res.planes]
+    for p, k, off in ((wall, 0, d), (panel, 1, d - 0.03)):
+        out = ref.vertices[ref.vertex_plane == ids.index(p.id)]
+        assert len(out) > 50
+        assert np.median(np.abs(out @ n + off)) < 0.01, k  # on its own surface, 3 cm from the other

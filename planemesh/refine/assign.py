@@ -37,12 +37,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import RefineConfig
 from ..fitting import robust_sigma
+from ..noise import DepthQuantisation, noise_scale
 from ..planes import PlaneSet
 from ..topology import (
     MeshTopology,
@@ -59,6 +61,8 @@ from .slabs import SlabIndex
 from .twins import twin_groups
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
+
+NORMALS_LOST = 12.0  # local noise (in δ) beyond which smoothed normals see terraces, not the surface
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,16 +190,22 @@ class _Work:
     delta: float
     config: RefineConfig
     oriented: bool = False
+    scale: np.ndarray | None = None  # (N,) the local noise in units of δ (noise.noise_scale); None: 1
 
 
 def _agrees(w: _Work, ids: np.ndarray, normal: np.ndarray, side: float = 0.0) -> np.ndarray:
     """Vertices whose smoothed normal lies within ``normal_angle_deg`` of the plane normal: on the
     plane's ``side`` (+1, -1) where the mesh is consistently oriented, either way round otherwise
-    (``side`` 0): the two faces of a thin slab are two surfaces, not one."""
+    (``side`` 0): the two faces of a thin slab are two surfaces, not one.  Where the local noise is over
+    ``NORMALS_LOST`` δ (the terraces of far sensor depth) normals say nothing and every vertex agrees."""
     dots = w.normals[ids] @ normal
-    if side and w.oriented:
-        return side * dots >= w.cos_min
-    return np.abs(dots) >= w.cos_min
+    ok = side * dots >= w.cos_min if side and w.oriented else np.abs(dots) >= w.cos_min
+    return ok if w.scale is None else ok | (w.scale[ids] > NORMALS_LOST)
+
+
+def _scaled(w: _Work, ids: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distances ``d`` of vertices ``ids`` in units of their local noise."""
+    return d if w.scale is None else d / w.scale[ids]
 
 
 def _side(w: _Work, seeds: np.ndarray, normal: np.ndarray) -> float:
@@ -256,21 +266,28 @@ def _plane_surface(w: _Work, k: int, plane, eq_row, seeds: np.ndarray, open_mask
         return none, none, np.zeros(0), _tolerance(np.zeros(0), delta, cfg), None
     d_seed = w.vertices[seeds] @ eq_row[:3] + eq_row[3]
     offset = float(np.median(d_seed))
-    sigma0 = robust_sigma(d_seed)
-    seeds = seeds[np.abs(d_seed - offset) <= max(4.0 * sigma0, 2.0 * delta, cfg.max_distance or 0.0)]
+    # distances are compared in units of the local noise (all 1 but on a far sensor frame): s_* are scaled
+    s_seed = _scaled(w, seeds, d_seed - offset)
+    sigma0 = robust_sigma(s_seed, about=0.0)
+    widest = 1.0 if w.scale is None else float(w.scale.max())
     if not cfg.follow_drift:
-        tol = _tolerance(d_seed, delta, cfg)
-        cand, dist = w.slabs.band(eq_row, tol, near=seeds)
-        keep = (open_mask[cand] | np.isin(cand, seeds)) & _agrees(w, cand, eq_row[:3])
+        tol = _tolerance(_scaled(w, seeds, d_seed), delta, cfg)
+    seeds = seeds[np.abs(s_seed) <= max(4.0 * sigma0, 2.0 * delta, cfg.max_distance or 0.0)]
+    if not cfg.follow_drift:
+        cand, dist = w.slabs.band(eq_row, tol * widest, near=seeds)
+        dist = _scaled(w, cand, dist)
+        keep = (open_mask[cand] | np.isin(cand, seeds)) & _agrees(w, cand, eq_row[:3]) & (np.abs(dist) <= tol)
         return seeds, cand[keep], dist[keep], tol, None
     loose = max(cfg.max_drift_factor * delta, 6.0 * sigma0)
-    cand, dist = w.slabs.band(_shifted(eq_row, offset), loose, near=seeds)
+    cand, dist = w.slabs.band(_shifted(eq_row, offset), loose * widest, near=seeds)
     ok = (open_mask[cand] | np.isin(cand, seeds)) & _agrees(w, cand, eq_row[:3], _side(w, seeds, eq_row[:3]))
+    ok &= np.abs(_scaled(w, cand, dist)) <= loose
     cand, dist = cand[ok], dist[ok] + offset
-    tol0 = _tolerance(d_seed - offset, delta, cfg)
+    tol0 = _tolerance(s_seed, delta, cfg)
     # parts through edges across which the distance changes by at most τ0: a step in the surface (a
     # plateau's edge) cuts, noise does not (a random jump is gone around)
-    ids, comp, n_comp = subgraph_components(w.topology, cand, values=dist, step=tol0)
+    s_all = _scaled(w, cand, dist - offset)
+    ids, comp, n_comp = subgraph_components(w.topology, cand, values=s_all, step=tol0)
     d_all = dist
     if n_comp == 0:
         return seeds[:0], ids, np.zeros(0), tol0, None
@@ -279,15 +296,15 @@ def _plane_surface(w: _Work, k: int, plane, eq_row, seeds: np.ndarray, open_mask
     # drift is continuous within a connected surface; a separate part (another object's top a little
     # off the plane that some seeds touched) must itself lie on the plane's offset, within the seeds' noise
     size = np.bincount(comp, minlength=n_comp)
-    med = _component_medians(comp, d_all, n_comp)
+    med = _component_medians(comp, s_all, n_comp)
     main = int(np.argmax(np.where(held, size, -1))) if held.any() else -1
-    held &= np.abs(med - offset) <= tol0
+    held &= np.abs(med) <= tol0
     if main >= 0:
         held[main] = True
     region = ids[held[comp]]
     d = d_all[held[comp]]
     field = fit_drift(w.vertices[region], d, plane.frame(), min_cell=cfg.drift_cell_factor * delta)
-    resid = d - field.at(w.vertices[region])
+    resid = _scaled(w, region, d - field.at(w.vertices[region]))
     tol = _tolerance(resid, delta, cfg)
     pos = np.minimum(np.searchsorted(region, seeds), max(region.size - 1, 0))
     good = (region[pos] == seeds) & (np.abs(resid[pos]) <= tol) if region.size else np.zeros(seeds.size, bool)
@@ -308,6 +325,7 @@ def assign_vertices_to_planes(
     config: RefineConfig | None = None,
     face_normal: np.ndarray | None = None,
     workers: int = 1,
+    noise: DepthQuantisation | None = None,
 ) -> Assignment:
     """Assign mesh vertices to planes (see the module docstring for the rule).
 
@@ -323,6 +341,9 @@ def assign_vertices_to_planes(
         Area-weighted face normals of ``topology.faces``, when the caller has them.
     workers : int
         Processes for the per-plane step (forked; the result does not depend on it).
+    noise : DepthQuantisation, optional
+        A depth sensor frame's noise law: distances are compared in units of the noise at each vertex
+        (:func:`planemesh.noise.noise_scale`).
 
     Returns
     -------
@@ -342,6 +363,7 @@ def assign_vertices_to_planes(
     w = _Work(
         vertices, topology, normals, SlabIndex(vertices, topology.edges), blocked, has_faces,
         math.cos(math.radians(config.normal_angle_deg)), delta, config, consistently_oriented(topology),
+        None if noise is None else noise_scale(vertices, delta, noise),
     )  # fmt: skip
     by_seed = _ids_by_label(seed_label, k_planes)
     seeds = [_seed_candidates(w, planes.planes[k], eq[k], by_seed[k]) for k in range(k_planes)]
@@ -352,7 +374,8 @@ def assign_vertices_to_planes(
     else:
         found = [_plane_surface(w, k, planes.planes[k], eq[k], seeds[k], open_mask) for k in range(k_planes)]
     tolerance = np.array([f[3] for f in found])
-    surfaces = PlaneSurfaces(eq, tolerance, [f[4] for f in found])
+    scale = None if noise is None else partial(noise_scale, base=delta, model=noise)
+    surfaces = PlaneSurfaces(eq, tolerance, [f[4] for f in found], scale)
     label = np.full(n, -1, dtype=np.int64)
     seed_mask = np.zeros(n, dtype=bool)
     for k, (s, *_rest) in enumerate(found):

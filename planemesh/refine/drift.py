@@ -12,6 +12,7 @@ one wall while a box on a table (relief smaller than a cell) stands out of it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,17 +162,23 @@ class PlaneSurfaces:
     tolerance : (K,) float64
     fields : list of DriftField or None
         None: the surface is the plane itself.
+    scale : callable or None
+        ``scale(points)`` (P,) the local noise in units of δ (:func:`planemesh.noise.noise_scale`); distances
+        are divided by it.  None: 1 everywhere.
     """
 
     equations: np.ndarray
     tolerance: np.ndarray
     fields: list
+    scale: Callable[[np.ndarray], np.ndarray] | None = None
 
     def residual(self, points: np.ndarray, ks: np.ndarray) -> np.ndarray:
-        """(P,) signed distance of each point to the surface of its plane ``ks`` (P,)."""
+        """(P,) signed distance of each point to the surface of its plane ``ks`` (P,), in units of the local
+        noise where ``scale`` gives it (a far sensor wall's terraces are as near as a near table's noise)."""
         eq = self.equations
         ks = np.asarray(ks, dtype=np.int64)
-        return np.einsum("ij,ij->i", points, eq[ks, :3]) + eq[ks, 3] - self.offset(points, ks)
+        r = np.einsum("ij,ij->i", points, eq[ks, :3]) + eq[ks, 3] - self.offset(points, ks)
+        return r if self.scale is None else r / self.scale(points)
 
     def distance(self, points: np.ndarray, ks: np.ndarray) -> np.ndarray:
         """(P,) unsigned :meth:`residual`."""

@@ -138,10 +138,11 @@ class PatchRunner:
     does not depend on the number of workers.
     """
 
-    def __init__(self, vertices, topology, planes, config, delta, *, workers: int = 1, strict=False, face_normal=None):
+    def __init__(self, vertices, topology, planes, config, delta, *, workers: int = 1, strict=False, face_normal=None,
+                 along_rays: bool = False):  # fmt: skip
         self.vertices, self.topology, self.planes = vertices, topology, planes
         self.face_normal = face_normals(vertices, topology.faces) if face_normal is None else face_normal
-        self.config, self.delta = config, delta
+        self.config, self.delta, self.along_rays = config, delta, along_rays
         self.workers = capped_workers(workers)
         self.strict = strict
         self._pool = None
@@ -224,6 +225,7 @@ class PatchRunner:
             fill_hole_area=cfg.fill_hole_area_factor * self.delta**2,
             normals=fn,
             grading=cfg.grid_grading,
+            along_rays=self.along_rays,
         )
         if isinstance(out, PatchProblem):
             return out

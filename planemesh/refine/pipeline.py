@@ -32,6 +32,7 @@ from ..errors import PlanesSchemaError
 from ..intersections import guard_pairs
 from ..io import as_mesh_arrays
 from ..limits import check_limit
+from ..noise import depth_quantisation
 from ..planes import PlaneSet
 from ..progress import progress_bar
 from ..topology import build_topology, exact_duplicate_map, face_normals, median_edge_length
@@ -120,8 +121,10 @@ def refine(
 
     fn_all = face_normals(vertices, faces)
     workers = max(int(run.workers if run.workers is not None else default_workers(len(faces))), 1)
+    # a depth sensor's frame: noise that follows the depth, and vertices onto their planes along their rays
+    sensor = depth_quantisation(vertices[topology.vertex_face_count > 0]) if config.far_range else None
     assignment = assign_vertices_to_planes(
-        vertices, topology, planes, voxel_size=delta, config=config, face_normal=fn_all, workers=workers
+        vertices, topology, planes, voxel_size=delta, config=config, face_normal=fn_all, workers=workers, noise=sensor
     )
     face_plane = planar_face_labels(faces, assignment.vertex_plane)
     if config.grid_spacing:
@@ -148,6 +151,7 @@ def refine(
         workers=workers,
         strict=run.strict,
         face_normal=fn_all,
+        along_rays=sensor is not None,
     )
     try:
         runner.drain(queue, results, reports, bar)
@@ -160,7 +164,10 @@ def refine(
     snapped = None
     if config.snap_leftovers:
         extra = leftover_targets(vertices, topology, assignment, planes, config)
-        snapped = snap_leftovers(vertices, faces, pairs, assignment.vertex_plane, planes, guard.scale2, extra=extra)
+        snapped = snap_leftovers(
+            vertices, faces, pairs, assignment.vertex_plane, planes, guard.scale2, extra=extra,
+            along_rays=sensor is not None,
+        )  # fmt: skip
     stitched = stitch_patches(vertices, faces, pairs, snapped=snapped)
     stitched, _ = unsnap_crossings(stitched, vertices, snapped)
     reports.extend(_refined_report(r, planes) for r in results)

@@ -217,6 +217,7 @@ def retriangulate_patch(
     fill_hole_area: float = 0.0,
     normals: np.ndarray | None = None,
     grading: float = 0.0,
+    along_rays: bool = False,
 ) -> PatchTriangulation | PatchProblem:
     """Constrained Delaunay re-triangulation of one patch on its plane.
 
@@ -246,6 +247,8 @@ def retriangulate_patch(
         ``face_normals(vertices, patch.faces)`` when the caller has it already.
     grading : float
         Graded points between the boundary and the grid (:func:`triangulate_polygon`); 0 = none.
+    along_rays : bool
+        Boundary vertices onto the plane along their rays from the origin (:meth:`Plane.project_along_rays`).
     """
     fn = face_normals(vertices, patch.faces) if normals is None else normals
     area_before = 0.5 * float(np.linalg.norm(fn, axis=1).sum())
@@ -253,7 +256,7 @@ def retriangulate_patch(
     origin, u, v = patch_frame(plane, orientation)
 
     bids = patch.boundary_vertex_ids
-    proj = plane.project(vertices[bids])
+    proj = plane.project_along_rays(vertices[bids]) if along_rays else plane.project(vertices[bids])
     rel = proj - origin
     xy = np.stack([rel @ u, rel @ v], axis=1)
     sizes = np.array([len(lp) for lp in patch.loops])

@@ -38,7 +38,8 @@ def onto_planes(points: np.ndarray, eq: np.ndarray) -> np.ndarray:
     return points - (np.einsum("ij,ij->i", points, eq[:, :3]) + eq[:, 3])[:, None] * eq[:, :3]
 
 
-def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, extra=None, rounds: int = 20):
+def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, extra=None, rounds: int = 20,
+                   along_rays: bool = False):  # fmt: skip
     """Move assigned vertices that no refined patch took (skipped patches, faces shed by repairs)
     onto their plane, in place, where that flips or collapses none of their faces.
 
@@ -49,6 +50,9 @@ def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, 
 
     ``extra = (ids, targets)``: more vertices to move the same way, to targets of their own
     (creases: :func:`crease_targets`); they keep no plane label.
+
+    ``along_rays``: onto the plane along the vertex's ray from the origin (a depth sensor's frame), where
+    its ray meets the plane steeply enough (:meth:`~planemesh.planes.Plane.project_along_rays`).
 
     Returns ``(ids, positions, plane)`` for :func:`stitch_patches` (plane -1 for the extra ones).
     """
@@ -64,6 +68,10 @@ def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, 
     eq = planes.as_array()
     k = vertex_plane[cand]
     target = onto_planes(vertices[cand], eq[k])
+    if along_rays:
+        for j in np.unique(k).tolist():
+            at = np.flatnonzero(k == j)
+            target[at] = planes.planes[j].project_along_rays(vertices[cand[at]])
     if extra is not None and len(extra[0]):
         ok = ~moved[extra[0]] & used[extra[0]] & (vertex_plane[extra[0]] < 0)
         cand = np.r_[cand, extra[0][ok]]

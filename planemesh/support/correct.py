@@ -158,7 +158,7 @@ def support_correct(
         Auto mode found no supportive plane with objects on it.
     """
     config = config or SupportConfig()
-    rconf = config.refine or RefineConfig(concise_seams=False)
+    rconf = config.refine or RefineConfig(concise_seams=False, far_range=False)
     if not isinstance(planes, PlaneSet):
         raise PlanesSchemaError(f"planes: expected a PlaneSet, got {type(planes).__name__}")
     chosen, auto = _chosen_planes(planes, plane_ids)

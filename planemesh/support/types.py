@@ -49,7 +49,10 @@ class SupportConfig:
         Options of the layout refinement run first (its grid options also drive the
         completed planes' grids).  None: the defaults without the concise-seams stage
         (``concise_seams=False``): the correction finds the objects' contacts in the band of
-        vertices the concise-seams stage would collapse.
+        vertices the concise-seams stage would collapse; and without the far-range handling
+        (``far_range=False``): the completion needs each plane's outline simple, and on the Kinect
+        table the noise-scaled assignment and the moves along rays each make its jagged outline
+        cross itself.
     contact_tolerance_factor : float
         Object faces may reach this many δ below the plane (noise at the contact).
     min_object_height_factor, min_object_height_fraction : float

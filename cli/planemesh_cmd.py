@@ -360,6 +360,10 @@ def _print_refine_summary(result, mesh_path, out_path, t0) -> None:
     print(
         f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped (voxel {s['voxel_size']:.4g})"
     )
+    q = s.get("depth_frame")
+    if q:
+        print(f"  depth frame     steps {q['a']:.3g} z^{q['power']:.2f}, noise {q['noise_steps'] or 0.29:.2f} steps: "
+              "tolerances follow the depth, vertices moved along their rays")  # fmt: skip
     print(f"  seconds         {time.perf_counter() - t0:.2f}")
 
 

@@ -106,6 +106,8 @@ def test_the_quantisation_law_is_read_from_the_frame_and_nothing_else():
     # not a sensor frame: a generated room mesh, the frame moved behind the camera, the frame unquantised
     sc = planemesh.synth.room_scene("room", voxel=0.02, seed=0)
     assert depth_quantisation(sc.vertices) is None
+    found = planemesh.detect_planes((sc.vertices, sc.faces))
+    assert "depth_frame" not in planemesh.refine((sc.vertices, sc.faces), found.planes).summary()
     assert depth_quantisation(v - [0, 0, 3.0]) is None
     v2, _, _ = _frame(a=1e-9)
     assert depth_quantisation(v2) is None
@@ -129,6 +131,7 @@ def test_terraced_far_walls_are_found_labelled_and_refined_flat(seed):
     off = planemesh.detect_planes((v, f), config=planemesh.DetectConfig(far_range=False))
     assert _match(off.planes, *BACK) is None and "camera" not in off.extra["up_from"]
     ref = planemesh.refine((v, f), res.planes)
+    assert ref.summary()["depth_frame"]["noise_steps"] > 0.4  # the report says what refine read from the frame
     src = ref.vertex_source >= 0
     left_where_they_were = np.zeros(len(v), bool)  # input vertices kept as they were, on no plane
     left_where_they_were[ref.vertex_source[src & (ref.vertex_plane < 0)]] = True

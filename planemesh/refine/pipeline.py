@@ -180,7 +180,7 @@ def refine(
         stitched, attr, n_concise = _thin(stitched, attr, planes, assignment, results, delta, vertices, config, workers)
         n_seam += n_concise
     stitched = bowl_planes(stitched, planes.as_array(), config.plane_bowl)
-    return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0)
+    return _result(stitched, attr, n_seam, planes, assignment, reports, delta, vertices, faces, t0, sensor)
 
 
 def _thin(stitched, attr, planes: PlaneSet, assignment: Assignment, results, delta, vertices, config, workers):
@@ -327,7 +327,7 @@ def _refined_report(r: RefinedPatch, planes: PlaneSet) -> PatchReport:
     )
 
 
-def _result(stitched, attr, n_seam, planes, assignment: Assignment, reports, delta, vertices, faces, t0):
+def _result(stitched, attr, n_seam, planes, assignment: Assignment, reports, delta, vertices, faces, t0, sensor=None):
     return RefineResult(
         vertices=stitched.vertices,
         faces=stitched.faces,
@@ -346,4 +346,5 @@ def _result(stitched, attr, n_seam, planes, assignment: Assignment, reports, del
         n_vertices_before=len(vertices),
         n_faces_before=len(faces),
         seconds=time.perf_counter() - t0,
+        depth_frame=None if sensor is None else sensor.as_dict(),
     )

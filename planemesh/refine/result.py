@@ -77,6 +77,10 @@ class RefineResult:
         share a group, and the surface went whole to one of them; a plane alone has its own index.
     plane_equations : (K, 4) float64
         ``(a, b, c, d)`` of each plane index (the faces along a crease are told by them).
+    depth_frame : dict or None
+        The depth sensor model read from the input (:meth:`planemesh.noise.DepthQuantisation.as_dict`) when
+        the mesh is one frame in camera coordinates and ``RefineConfig.far_range`` is on: distances were
+        measured in units of its noise and planar vertices moved along their rays.  None otherwise.
     """
 
     vertices: np.ndarray
@@ -96,6 +100,7 @@ class RefineResult:
     seam_vertices_removed: int = 0
     twin_group: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     plane_equations: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    depth_frame: dict | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -152,7 +157,7 @@ class RefineResult:
         )
 
     def summary(self) -> dict:
-        """Counts before/after, patches refined/skipped, δ and seconds."""
+        """Counts before/after, patches refined/skipped, δ and seconds (and the depth sensor model, when used)."""
         return {
             "vertices_before": self.n_vertices_before,
             "vertices_after": self.n_vertices,
@@ -168,7 +173,7 @@ class RefineResult:
             **self.triangle_quality(),
             "voxel_size": self.voxel_size,
             "seconds": round(self.seconds, 3),
-        }
+        } | ({"depth_frame": self.depth_frame} if self.depth_frame is not None else {})
 
     def triangle_quality(self) -> dict:
         """Smallest angle (degrees) of the faces on refined planes (all three vertices on one plane,

@@ -348,6 +348,12 @@ def _cmd_refine(args) -> int:
     return EXIT_OK
 
 
+def _depth_law(q: dict) -> str:
+    """A depth sensor model (``DepthQuantisation.as_dict``) in words: its steps and its noise."""
+    noise = f", noise {q['noise_steps']:.2f} steps" if q.get("noise_steps") else ""
+    return f"steps of {q['a']:.3g} z^{q['power']:.2f}{noise}"
+
+
 def _print_refine_summary(result, mesh_path, out_path, t0) -> None:
     s = result.summary()
     red = 100.0 * (1 - s["planar_vertices_after"] / max(s["planar_vertices_before"], 1))
@@ -360,10 +366,10 @@ def _print_refine_summary(result, mesh_path, out_path, t0) -> None:
     print(
         f"  patches         {s['patches_refined']} refined, {s['patches_skipped']} skipped (voxel {s['voxel_size']:.4g})"
     )
-    q = s.get("depth_frame")
-    if q:
-        print(f"  depth frame     steps {q['a']:.3g} z^{q['power']:.2f}, noise {q['noise_steps'] or 0.29:.2f} steps: "
-              "tolerances follow the depth, vertices moved along their rays")  # fmt: skip
+    if s.get("depth_frame"):
+        print(
+            f"  depth frame     {_depth_law(s['depth_frame'])}: tolerances follow the depth, vertices moved along their rays"
+        )
     print(f"  seconds         {time.perf_counter() - t0:.2f}")
 
 
@@ -400,11 +406,9 @@ def _cmd_detect(args) -> int:
         print(f"{mesh_path} -> {out_path}: {len(found.planes)} planes in {time.perf_counter() - t0:.2f} s")
         if found.up is not None:
             print(f"  up ({', '.join(f'{x:+.3f}' for x in found.up)}) from {found.extra.get('up_from', 'the planes')}")
-        q = found.extra.get("depth_quantisation")
-        if q:
-            noise = f", noise {q['noise_steps']:.2f} steps" if q.get("noise_steps") else ""
+        if found.extra.get("depth_quantisation"):
             print(
-                f"  a depth frame: steps of {q['a']:.3g} z^{q['power']:.2f}{noise} (noisy geometry searched on points)"
+                f"  a depth frame: {_depth_law(found.extra['depth_quantisation'])} (noisy geometry searched on points)"
             )
         for p, reg in zip(found.planes, found.regions):
             flag = "  supportive" if p.supportive else ""

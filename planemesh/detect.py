@@ -213,7 +213,7 @@ def _grow(seed, adj, fn, cent, tri, area, free, cos_min, tau, in_region, scratch
         frontier = new
         if region.size >= refit_at:
             refit_at = int(region.size * 1.5) + 1
-            plane = _fit(cent[region], area[region], plane)
+            plane = fit_plane_lstsq(cent[region], area[region], like=plane)
             # noisier surfaces (far from a depth sensor) get a wider band, up to 4x the base
             res = np.abs(tri[region] @ plane[:3] + plane[3])
             tau_eff = float(np.clip(3.0 * robust_sigma(res, about=0.0), tau, 4.0 * tau))
@@ -259,13 +259,6 @@ def _is_curved(points: np.ndarray, plane: np.ndarray, delta: float) -> bool:
     return bool(np.any(sag > 0.02 * width * scale))
 
 
-def _fit(points, weights, previous):
-    p = fit_plane_lstsq(points, weights)
-    if p[:3] @ previous[:3] < 0:
-        p = -p
-    return p
-
-
 def _robust_refit(vertices, faces_region, plane, tau):
     ids = np.unique(faces_region.ravel())
     pts = vertices[ids]
@@ -276,7 +269,7 @@ def _robust_refit(vertices, faces_region, plane, tau):
         keep = np.abs(d) <= max(2.5 * sigma, 1e-9)
         if keep.sum() < 3:
             break
-        p = _fit(pts[keep], np.ones(int(keep.sum())), p)
+        p = fit_plane_lstsq(pts[keep], np.ones(int(keep.sum())), like=p)
     d = pts @ p[:3] + p[3]
     return p, float(np.sqrt(np.mean(d**2)))
 
@@ -310,7 +303,8 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
     )
     if len(faces) == 0 or not delta > 0:
         return empty
-    noise, delta, tol_v, noisy = sensor_frame(vertices, np.unique(faces), topo.edges, delta, config.far_range)
+    used = np.unique(faces)
+    noise, delta, tol_v, noisy = sensor_frame(vertices, used, topo.edges, delta, config.far_range)
     tau = config.max_distance if config.max_distance is not None else 3.0 * delta
     cos_min = math.cos(math.radians(config.angle_deg))
     vn = vertex_normals(vertices, faces, adjacency=topo.adjacency, smooth=config.normal_smoothing)
@@ -329,15 +323,14 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
     # where the depth noise exceeds the spacing (sigma over pitch * z), normals see terraces: a second pass seeds
     # there on points alone (terraces.py), over what growing on normals, tried everywhere first, left
     normals_ok = valid & ~noisy[faces].any(axis=1)
-    grow_free = valid.copy()
     tried = ~valid
     in_region = np.zeros(len(faces), dtype=bool)  # work arrays of _grow
     scratch = np.full(len(faces), -1, dtype=np.int64)
     seeds = np.argsort(-flatness, kind="stable")
     seeds = seeds[flatness[seeds] >= math.cos(math.radians(config.angle_deg / 2))]
     regions = []
-    curved = _is_curved if noise is None else bent_or_curved(_is_curved, tol_v, vertices)
-    min_area = resolve_min_area(config, vertices[np.unique(faces)])
+    curved = _is_curved if noise is None else bent_or_curved(_is_curved, noise, delta)
+    min_area = resolve_min_area(config, vertices[used])
     bar = progress_bar(enabled=run.progress, total=len(seeds), desc="detect planes", unit="seed")
     pos = 0
     shown = 0
@@ -349,18 +342,18 @@ def detect_planes(mesh, *, config: DetectConfig | None = None, run: RunOptions |
                 continue
             bar.update(pos - shown)
             shown = pos
-            region, plane = _grow(s, adj, fn, cent, tri, area, grow_free, cos_min, tau, in_region, scratch)
+            region, plane = _grow(s, adj, fn, cent, tri, area, free, cos_min, tau, in_region, scratch)
             tried[region] = True
             a = float(area[region].sum())
             if a >= min_area and region.size >= 3 and not curved(vertices[np.unique(faces[region])], plane, delta):
-                free[region] = grow_free[region] = False
+                free[region] = False
                 regions.append((region, plane))
         bar.update(pos - shown)
     finally:
         bar.close()
     if noise is not None:  # a sensor frame: its far geometry on points, with tolerances that follow the depth
         regions += point_planes(vertices, faces, adj, free, tol_v, area, min_area, curved, seeds=~normals_ok)
-        regions = merge_one_surface(regions, vertices, faces, tol_v, area, max(config.merge_angle_deg, 15.0), 0)
+        regions = merge_one_surface(regions, vertices, faces, tol_v, area, max(config.merge_angle_deg, 15.0))
     regions = _merge_coplanar(regions, adj, vertices, faces, area, config, tau, topo, delta)
     out = []
     face_plane = np.full(len(faces), -1, dtype=np.int64)
@@ -473,7 +466,7 @@ def _merge_coplanar(regions, adj, vertices, faces, area, config, tau, topo=None,
         plane = regions[members[0]][1]
         if len(members) > 1:
             cent = vertices[faces[region]].mean(axis=1)
-            plane = _fit(cent, area[region], plane)
+            plane = fit_plane_lstsq(cent, area[region], like=plane)
         merged.append((region, plane))
     return merged
 

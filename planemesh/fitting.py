@@ -29,8 +29,9 @@ def robust_sigma(values: np.ndarray, *, about: float | None = None) -> float:
     return 1.4826 * float(np.median(np.abs(x - centre)))
 
 
-def fit_plane_lstsq(points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """Total-least-squares plane ``[nx, ny, nz, d]`` of (P, 3) points (P >= 3)."""
+def fit_plane_lstsq(points: np.ndarray, weights: np.ndarray | None = None, *, like=None) -> np.ndarray:
+    """Total-least-squares plane ``[nx, ny, nz, d]`` of (P, 3) points (P >= 3); with ``like`` (a plane ``[n, d]``),
+    turned to face the same way as it."""
     p = np.asarray(points, dtype=np.float64)
     if len(p) < 3:
         raise ValueError(f"points: need at least 3 points to fit a plane, got {len(p)}")
@@ -39,7 +40,8 @@ def fit_plane_lstsq(points: np.ndarray, weights: np.ndarray | None = None) -> np
     q = (p - c) * np.sqrt(w)[:, None]
     _, _, vt = np.linalg.svd(q, full_matrices=False)
     n = vt[-1]
-    return np.r_[n, -n @ c]
+    out = np.r_[n, -n @ c]
+    return -out if like is not None and out[:3] @ np.asarray(like)[:3] < 0 else out
 
 
 def fit_plane_ransac(

@@ -1,4 +1,4 @@
-"""The noise of a mesh, read from the data: the depth quantisation of a sensor frame.
+"""The noise of a mesh, read from the data: the depth quantisation and depth noise of a sensor frame.
 
 A depth sensor's frame, meshed in its camera coordinates (the sensor at the origin looking along +z, as the
 organized meshes of PCL and ROS are), has its depths in quantisation steps that grow with the depth: for a
@@ -8,9 +8,10 @@ along the terrace edges.
 
 :func:`depth_quantisation` fits the law ``step = a z^p`` to the data: in bins of depth, the gaps between the
 distinct depth values that occur; it returns nothing for a mesh that is not such a frame (points behind the
-camera, depths that are not quantised: a fused or generated mesh), so nothing changes there.
-:func:`vertex_tolerance` turns it into a per-vertex distance tolerance: half a step (a terrace point is at most
-that far from the surface along its ray) on top of the base tolerance.
+camera, depths that are not quantised: a fused or generated mesh), so nothing changes there.  On a frame it
+also reads the depth noise in steps from local residuals (:func:`depth_noise`: the depth flickers between
+levels).  :func:`vertex_tolerance` turns the model into a per-vertex distance tolerance on top of a base one
+(2.5 sigma of the noise, at least half a step), and :func:`noise_scale` into units for refine's distances.
 """
 
 from __future__ import annotations
@@ -117,9 +118,10 @@ def depth_noise(vertices, model: DepthQuantisation, edges, *, samples: int = 300
     around ``samples`` vertices; each gets a robust plane in inverse depth (:mod:`planemesh.terraces` says
     why), Tukey-weighted at three steps.  In each depth bin of ``edges`` the median residual scale (the
     median over the sizes: a sensor's error is correlated over neighbouring pixels, so a small neighbourhood
-    sees less of it, and a big one takes in more edges) is the noise there; the law is fitted
-    in log-log over the bins with 20 samples or more.  A sensor's noise is often several steps at range (its
-    depth flickers between levels), where the quantisation law alone would allow half a step.
+    sees less of it, and a big one takes in more edges) is the noise there; the answer is the median over the
+    bins with 20 samples or more of that noise in steps, within [1/sqrt(12), 3].  A sensor's noise is often
+    more than a step at range (its depth flickers between levels), where the quantisation law alone would allow
+    half a step.
     """
     from scipy.spatial import cKDTree
 

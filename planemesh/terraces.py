@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .fitting import fit_plane_lstsq
 from .noise import angular_pitch, depth_quantisation, vertex_tolerance
@@ -164,15 +163,15 @@ def _bent(points: np.ndarray, plane: np.ndarray, noise: float) -> bool:
     return bool(np.any(np.abs(lam) * width**2 / 4.0 > 0.02 * width * scale))
 
 
-def bent_or_curved(curved, tol_v: np.ndarray, vertices: np.ndarray):
+def bent_or_curved(curved, model, base: float):
     """The not-a-plane test of a sensor frame's regions: ``curved(points, plane, delta)`` (the smooth-mesh
-    test), or a strip (:func:`_thin`) or bent (:func:`_bent`) at the points' noise (their median tolerance in
-    ``tol_v``, looked up by position in ``vertices``, and a third of it as a standard deviation).  At range a
-    strip of a person or a column, a third of a metre wide, is as flat as the noise: only its shape tells."""
-    tree = cKDTree(vertices)
+    test), or a strip (:func:`_thin`) or bent (:func:`_bent`) at the points' noise (their median tolerance,
+    :func:`~planemesh.noise.vertex_tolerance` at ``base`` under ``model``, and a third of it as a standard
+    deviation).  At range a strip of a person or a column, a third of a metre wide, is as flat as the noise: only
+    its shape tells."""
 
     def test(points, plane, delta):
-        tol = float(np.median(tol_v[tree.query(points, k=1)[1]]))
+        tol = float(np.median(vertex_tolerance(points, base, model)))
         noise = tol / 3.0
         return curved(points, plane, max(delta, noise)) or _thin(points, plane, tol) or _bent(points, plane, noise)
 
@@ -247,18 +246,13 @@ def point_planes(vertices, faces, adj, free, tol_v, area, min_area, curved, *, s
     return out
 
 
-def _fit(points: np.ndarray, weights: np.ndarray, previous: np.ndarray) -> np.ndarray:
-    p = fit_plane_lstsq(points, weights)
-    return -p if p[:3] @ previous[:3] < 0 else p
-
-
 def _median_distance(vertices, faces, region, plane) -> float:
     vr = np.unique(faces[region])
     return float(np.median(np.abs(vertices[vr] @ plane[:3] + plane[3])))
 
 
-def merge_one_surface(regions, vertices, faces, tol_v, area, merge_angle_deg: float, first_new: int):
-    """Merge the regions from ``first_new`` on into any region that is the same surface (step 4), then refit.
+def merge_one_surface(regions, vertices, faces, tol_v, area, merge_angle_deg: float):
+    """Merge the regions that are one surface (step 4), each merged pair refitted.
 
     ``regions`` is a list of ``(face ids, plane)``; returns the new list.
     """
@@ -266,7 +260,7 @@ def merge_one_surface(regions, vertices, faces, tol_v, area, merge_angle_deg: fl
     regions = list(regions)
     alive = [True] * len(regions)
     tol_med = [float(np.median(tol_v[np.unique(faces[r])])) for r, _ in regions]
-    for i in range(first_new, len(regions)):
+    for i in range(len(regions)):
         if not alive[i]:
             continue
         for j in range(len(regions)):
@@ -284,7 +278,7 @@ def merge_one_surface(regions, vertices, faces, tol_v, area, merge_angle_deg: fl
             merged = np.concatenate([rb, regions[small][0]])
             vr = np.unique(faces[merged])
             w = np.bincount(faces[merged].ravel(), weights=np.repeat(area[merged], 3), minlength=len(vertices))[vr]
-            regions[big] = (merged, _fit(vertices[vr], w, pb))
+            regions[big] = (merged, fit_plane_lstsq(vertices[vr], w, like=pb))
             tol_med[big] = float(np.median(tol_v[vr]))
             alive[small] = False
             if small == i:

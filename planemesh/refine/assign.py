@@ -191,6 +191,7 @@ class _Work:
     config: RefineConfig
     oriented: bool = False
     scale: np.ndarray | None = None  # (N,) the local noise in units of δ (noise.noise_scale); None: 1
+    widest: float = 1.0  # the largest scale: how much wider a band in δ must reach to hold every vertex's
 
 
 def _agrees(w: _Work, ids: np.ndarray, normal: np.ndarray, side: float = 0.0) -> np.ndarray:
@@ -269,17 +270,16 @@ def _plane_surface(w: _Work, k: int, plane, eq_row, seeds: np.ndarray, open_mask
     # distances are compared in units of the local noise (all 1 but on a far sensor frame): s_* are scaled
     s_seed = _scaled(w, seeds, d_seed - offset)
     sigma0 = robust_sigma(s_seed, about=0.0)
-    widest = 1.0 if w.scale is None else float(w.scale.max())
     if not cfg.follow_drift:
         tol = _tolerance(_scaled(w, seeds, d_seed), delta, cfg)
     seeds = seeds[np.abs(s_seed) <= max(4.0 * sigma0, 2.0 * delta, cfg.max_distance or 0.0)]
     if not cfg.follow_drift:
-        cand, dist = w.slabs.band(eq_row, tol * widest, near=seeds)
+        cand, dist = w.slabs.band(eq_row, tol * w.widest, near=seeds)
         dist = _scaled(w, cand, dist)
         keep = (open_mask[cand] | np.isin(cand, seeds)) & _agrees(w, cand, eq_row[:3]) & (np.abs(dist) <= tol)
         return seeds, cand[keep], dist[keep], tol, None
     loose = max(cfg.max_drift_factor * delta, 6.0 * sigma0)
-    cand, dist = w.slabs.band(_shifted(eq_row, offset), loose * widest, near=seeds)
+    cand, dist = w.slabs.band(_shifted(eq_row, offset), loose * w.widest, near=seeds)
     ok = (open_mask[cand] | np.isin(cand, seeds)) & _agrees(w, cand, eq_row[:3], _side(w, seeds, eq_row[:3]))
     ok &= np.abs(_scaled(w, cand, dist)) <= loose
     cand, dist = cand[ok], dist[ok] + offset
@@ -360,10 +360,11 @@ def assign_vertices_to_planes(
     )
     seed_label, blocked = _seed_from_points(vertices, planes, delta, config)
     has_faces = topology.vertex_face_count > 0
+    scale = None if noise is None else noise_scale(vertices, delta, noise)
     w = _Work(
         vertices, topology, normals, SlabIndex(vertices, topology.edges), blocked, has_faces,
         math.cos(math.radians(config.normal_angle_deg)), delta, config, consistently_oriented(topology),
-        None if noise is None else noise_scale(vertices, delta, noise),
+        scale, 1.0 if scale is None else float(scale.max()),
     )  # fmt: skip
     by_seed = _ids_by_label(seed_label, k_planes)
     seeds = [_seed_candidates(w, planes.planes[k], eq[k], by_seed[k]) for k in range(k_planes)]
@@ -374,8 +375,8 @@ def assign_vertices_to_planes(
     else:
         found = [_plane_surface(w, k, planes.planes[k], eq[k], seeds[k], open_mask) for k in range(k_planes)]
     tolerance = np.array([f[3] for f in found])
-    scale = None if noise is None else partial(noise_scale, base=delta, model=noise)
-    surfaces = PlaneSurfaces(eq, tolerance, [f[4] for f in found], scale)
+    by_depth = None if noise is None else partial(noise_scale, base=delta, model=noise)
+    surfaces = PlaneSurfaces(eq, tolerance, [f[4] for f in found], by_depth)
     label = np.full(n, -1, dtype=np.int64)
     seed_mask = np.zeros(n, dtype=bool)
     for k, (s, *_rest) in enumerate(found):

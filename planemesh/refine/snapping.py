@@ -67,11 +67,13 @@ def snap_leftovers(vertices, faces, pairs, vertex_plane, planes, scale2: float, 
     cand = np.flatnonzero((vertex_plane >= 0) & ~moved & used)
     eq = planes.as_array()
     k = vertex_plane[cand]
-    target = onto_planes(vertices[cand], eq[k])
     if along_rays:
+        target = np.empty((len(cand), 3))
         for j in np.unique(k).tolist():
             at = np.flatnonzero(k == j)
             target[at] = planes.planes[j].project_along_rays(vertices[cand[at]])
+    else:
+        target = onto_planes(vertices[cand], eq[k])
     if extra is not None and len(extra[0]):
         ok = ~moved[extra[0]] & used[extra[0]] & (vertex_plane[extra[0]] < 0)
         cand = np.r_[cand, extra[0][ok]]

@@ -161,8 +161,10 @@ class RefineConfig:
         Where the mesh is a depth sensor's frame in its camera coordinates with quantised depth
         (:func:`planemesh.noise.depth_quantisation`), distances to a plane's surface are measured in units
         of the depth noise at each vertex, so τ is tight near the sensor and wide on a far, terraced wall,
-        beyond 12δ of noise normals are not asked to agree, and planar vertices go onto their planes along
-        their rays from the camera (where the depth error is).  Other meshes are not affected.
+        where the depth noise exceeds the pixel spacing normals are not asked to agree
+        (:func:`planemesh.noise.normals_lost`, the test detect seeds its point search by), and planar
+        vertices go onto their planes along their rays from the camera (where the depth error is).  Other
+        meshes are not affected.
 
     How the work runs (processes, strictness, progress bars) is not an algorithm setting:
     see :class:`RunOptions`.

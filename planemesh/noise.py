@@ -20,7 +20,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["DepthQuantisation", "angular_pitch", "depth_quantisation", "noise_scale", "vertex_tolerance"]
+__all__ = [
+    "DepthQuantisation", "angular_pitch", "depth_quantisation", "noise_scale", "normals_lost", "vertex_tolerance",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,17 @@ def noise_scale(points: np.ndarray, base: float, model: DepthQuantisation | None
     if model is None or not base > 0:
         return np.ones(len(p))
     return np.maximum(1.0, (vertex_tolerance(p, base, model) - base) / base)
+
+
+def normals_lost(points: np.ndarray, model: DepthQuantisation | None, pitch: float, over: float = 1.0) -> np.ndarray:
+    """(P,) the points whose depth noise exceeds ``over`` times the frame's spacing at their depth (``pitch * z``,
+    :func:`angular_pitch`): there a face's tilt is the noise's, and a normal smoothed over a few rings of
+    faces points along terrace edges, not across the surface.  None of them without a model."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if model is None or not pitch > 0:
+        return np.zeros(len(p), dtype=bool)
+    z = np.maximum(p[:, 2], 0.0)
+    return model.noise(z) > over * pitch * z
 
 
 def angular_pitch(vertices: np.ndarray, edges: np.ndarray) -> float:

@@ -321,3 +321,28 @@ def test_twin_groups_are_those_of_every_pair_measured():
         assert len(np.unique(got)) == len(np.unique(ref)) < k
         pairs = {(int(g), int(r)) for g, r in zip(got, ref)}
         assert len(pairs) == len(np.unique(got))
+
+
+def test_a_wall_bent_by_a_few_degrees_is_cut_at_its_crease_not_salted():
+    """A noisy wall bent by 3 degrees along x = 0, listed as its two planes: each plane's drift follows the
+    whole wall, so both surfaces are within the noise of every vertex of the overlap.  The nearest surface at
+    each vertex was the noise's pick, and the opening then dropped that salt and pepper from both (a third of
+    the vertices within 0.3 m of the crease were left on no plane); the neighbourhood's distance to each plane
+    decides instead, and the two regions meet at the crease."""
+    delta = 0.01
+    v, f = grid_plane(120, 120, spacing=delta)
+    v = v.copy()
+    v[:, :2] -= 0.6
+    t = np.tan(np.radians(1.5))
+    rng = np.random.default_rng(0)
+    v[:, 2] = t * np.abs(v[:, 0]) + rng.normal(0, 0.4 * delta, len(v)) + 0.01 * np.sin(3 * v[:, 1])
+    planes = [
+        Plane(
+            id=k, normal=np.array([-s * t, 0.0, 1.0]) / np.hypot(t, 1.0), offset=0.0, points=v[s * v[:, 0] > 0.15][::7]
+        )
+        for k, s in enumerate((1.0, -1.0))
+    ]
+    lab = _assign(v, f, PlaneSet(planes), delta, RefineConfig()).vertex_plane
+    assert (lab < 0).mean() < 0.03, (lab < 0).mean()
+    assert (lab[np.abs(v[:, 0]) < 0.3] < 0).mean() < 0.05
+    assert (lab[v[:, 0] > 0.1] == 0).mean() > 0.9 and (lab[v[:, 0] < -0.1] == 1).mean() > 0.9

@@ -19,7 +19,9 @@ The rule, step by step:
 3. **Growth.**  A plane's region is the part of the loose region within τ of its surface, connected
    to its seeds: it follows low-frequency drift (a wall bowing 3δ from its plane stays one wall) and
    stops at creases (normals), steps and relief (residuals).  A vertex reached by several planes goes
-   to the one whose surface is nearest, except between twins.
+   to the one whose plane its neighbourhood (two rings) lies nearest on average, except between twins:
+   two planes of one slightly bent wall both follow the whole wall with their drift, and the nearest
+   surface at each vertex would be the noise's pick.
 4. **Twins.**  Planes that are one surface within their tolerances, either way round (a floor found
    twice; a box's bottom listed with the table it stands on), never split it: each connected part of
    what they reach goes whole to one of them: where the mesh is consistently oriented and the twins
@@ -44,7 +46,7 @@ from scipy.spatial import cKDTree
 
 from ..config import RefineConfig
 from ..fitting import robust_sigma
-from ..noise import DepthQuantisation, noise_scale
+from ..noise import DepthQuantisation, angular_pitch, noise_scale, normals_lost
 from ..planes import PlaneSet
 from ..topology import (
     MeshTopology,
@@ -53,6 +55,7 @@ from ..topology import (
     subgraph_components,
     vertex_normals,
 )
+from .contest import contested
 from .drift import PlaneSurfaces, fit_drift
 from .forkpool import fork_available, fork_map, state
 from .islands import absorb_islands
@@ -62,7 +65,7 @@ from .twins import twin_groups
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
-NORMALS_LOST = 12.0  # local noise (in δ) beyond which smoothed normals see terraces, not the surface
+LOST_OVER = 1.0  # depth noise, in pixel spacings, beyond which smoothed normals see terraces, not the surface
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,16 +195,18 @@ class _Work:
     oriented: bool = False
     scale: np.ndarray | None = None  # (N,) the local noise in units of δ (noise.noise_scale); None: 1
     widest: float = 1.0  # the largest scale: how much wider a band in δ must reach to hold every vertex's
+    lost: np.ndarray | None = None  # (N,) vertices whose normals see the depth noise, not the surface
 
 
 def _agrees(w: _Work, ids: np.ndarray, normal: np.ndarray, side: float = 0.0) -> np.ndarray:
     """Vertices whose smoothed normal lies within ``normal_angle_deg`` of the plane normal: on the
     plane's ``side`` (+1, -1) where the mesh is consistently oriented, either way round otherwise
-    (``side`` 0): the two faces of a thin slab are two surfaces, not one.  Where the local noise is over
-    ``NORMALS_LOST`` δ (the terraces of far sensor depth) normals say nothing and every vertex agrees."""
+    (``side`` 0): the two faces of a thin slab are two surfaces, not one.  Where the depth noise is over
+    ``LOST_OVER`` pixel spacings (the terraces of far sensor depth, :func:`planemesh.noise.normals_lost`) normals
+    say nothing and every vertex agrees."""
     dots = w.normals[ids] @ normal
     ok = side * dots >= w.cos_min if side and w.oriented else np.abs(dots) >= w.cos_min
-    return ok if w.scale is None else ok | (w.scale[ids] > NORMALS_LOST)
+    return ok if w.lost is None else ok | w.lost[ids]
 
 
 def _scaled(w: _Work, ids: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -361,10 +366,11 @@ def assign_vertices_to_planes(
     seed_label, blocked = _seed_from_points(vertices, planes, delta, config)
     has_faces = topology.vertex_face_count > 0
     scale = None if noise is None else noise_scale(vertices, delta, noise)
+    lost = None if noise is None else normals_lost(vertices, noise, angular_pitch(vertices, topology.edges), LOST_OVER)
     w = _Work(
         vertices, topology, normals, SlabIndex(vertices, topology.edges), blocked, has_faces,
         math.cos(math.radians(config.normal_angle_deg)), delta, config, consistently_oriented(topology),
-        scale, 1.0 if scale is None else float(scale.max()),
+        scale, 1.0 if scale is None else float(scale.max()), lost,
     )  # fmt: skip
     by_seed = _ids_by_label(seed_label, k_planes)
     seeds = [_seed_candidates(w, planes.planes[k], eq[k], by_seed[k]) for k in range(k_planes)]
@@ -443,6 +449,7 @@ def _grow(w: _Work, label, found, twins, planes):
         at = held[comp]
         reached.append((ids[at], r_k[np.searchsorted(ids_k, ids[at])]))
     reached, moved = _resolve_twins(w, reached, twins, found, planes, seed_label)
+    reached = contested(w.vertices, w.topology.adjacency, w.scale, reached, open_label | moved, planes.as_array())
     best = np.full(n, np.inf)
     grown = np.full(n, -1, dtype=np.int64)
     for k, (ids, r) in enumerate(reached):

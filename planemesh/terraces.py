@@ -28,10 +28,10 @@ import math
 import numpy as np
 
 from .fitting import fit_plane_lstsq
-from .noise import angular_pitch, depth_quantisation, vertex_tolerance
+from .noise import angular_pitch, depth_quantisation, normals_lost, vertex_tolerance
 from .topology import gather_rows
 
-__all__ = ["point_planes", "merge_one_surface", "camera_up", "bent_or_curved", "sensor_frame"]
+__all__ = ["point_planes", "merge_one_surface", "camera_up", "walls_up", "bent_or_curved", "sensor_frame"]
 
 
 def _neighbourhood(seed, adj, allowed, size) -> np.ndarray:
@@ -189,8 +189,7 @@ def sensor_frame(vertices: np.ndarray, used: np.ndarray, edges: np.ndarray, delt
     if not pitch > 0:
         return model, delta, vertex_tolerance(vertices, delta, model), np.zeros(len(vertices), dtype=bool)
     delta = pitch * float(np.median(vertices[used, 2]))
-    noisy = model.noise(vertices[:, 2]) > pitch * np.maximum(vertices[:, 2], 0.0)
-    return model, delta, vertex_tolerance(vertices, delta, model), noisy
+    return model, delta, vertex_tolerance(vertices, delta, model), normals_lost(vertices, model, pitch)
 
 
 def point_planes(vertices, faces, adj, free, tol_v, area, min_area, curved, *, seeds=None, neighbourhood: int = 1500,
@@ -286,16 +285,59 @@ def merge_one_surface(regions, vertices, faces, tol_v, area, merge_angle_deg: fl
     return [r for r, a in zip(regions, alive) if a]
 
 
-def camera_up(vote, evidence: str, normals, areas, max_deg: float = 45.0):
+def walls_up(normals, areas, near, max_deg: float = 45.0, horizontal_deg: float = 10.0, min_share: float = 0.5):
+    """``(axis, share)``: within ``max_deg`` of the direction ``near`` (either sign), the axis that the most plane
+    area is perpendicular to (walls) or along (floors, ceilings), within ``horizontal_deg``; or None.
+
+    Candidates are the planes' normals and the cross products of pairs 30 degrees apart or more; the winner is
+    refined as the main axis of its horizontal planes' normals against its walls'.  It counts only with walls
+    of two directions 30 degrees apart (one wall is perpendicular to a whole circle of directions) and
+    ``min_share`` of the area.  Every axis of a box-shaped room scores alike: ``near`` (the camera's up) says
+    which one is gravity's."""
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    a = np.asarray(areas, dtype=np.float64)
+    top = np.argsort(-a, kind="stable")[:30]
+    n, a = n[top], a[top]
+    if len(a) < 2 or not a.sum() > 0:
+        return None, 0.0
+    sin_h, cos_h, cos_30 = (math.sin(math.radians(horizontal_deg)), math.cos(math.radians(horizontal_deg)),
+                            math.cos(math.radians(30.0)))  # fmt: skip
+    i, j = np.triu_indices(len(n), 1)
+    apart = np.abs(np.einsum("ij,ij->i", n[i], n[j])) < cos_30
+    cross = np.cross(n[i[apart]], n[j[apart]])
+    cand = np.vstack([n, cross / np.linalg.norm(cross, axis=1, keepdims=True)])
+    cand = cand[np.abs(cand @ np.asarray(near, dtype=np.float64)) >= math.cos(math.radians(max_deg))]
+    if len(cand) == 0:
+        return None, 0.0
+    c = np.abs(cand @ n.T)
+    walls, flats = c <= sin_h, c >= cos_h
+    score = (walls | flats) @ a
+    best = int(np.argmax(score))
+    w, f = n[walls[best]], n[flats[best]]
+    two = len(w) >= 2 and bool((np.abs(w @ w.T) < cos_30).any())
+    if not two or score[best] < min_share * a.sum():
+        return None, 0.0
+    m = (f * a[flats[best], None]).T @ f - (w * a[walls[best], None]).T @ w
+    axis = np.linalg.eigh(m)[1][:, -1]
+    return axis * (1.0 if axis @ cand[best] >= 0 else -1.0), float(score[best] / a.sum())
+
+
+def camera_up(vote, evidence: str, normals, areas, max_deg: float = 45.0, horizontal_deg: float = 10.0):
     """``(up, evidence)`` for a sensor frame in camera coordinates (y down): the supportive planes' ``vote`` if
-    it is within ``max_deg`` of -y, else the normal (turned up) of the largest plane within ``max_deg`` of -y with
-    a tenth of the largest plane's area or more, else -y."""
+    it is within ``max_deg`` of -y; else the axis that walls are perpendicular to (:func:`walls_up`), turned up,
+    if it is within ``max_deg`` of -y; else the normal (turned up) of the largest plane within ``max_deg`` of -y
+    with a tenth of the largest plane's area or more; else -y."""
     cam_up = np.array([0.0, -1.0, 0.0])
     cos_m = math.cos(math.radians(max_deg))
     if vote is not None and float(vote @ cam_up) >= cos_m:
         return vote, evidence + ", within 45 degrees of the camera's up"
     normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     areas = np.asarray(areas, dtype=np.float64)
+    axis, share = walls_up(normals, areas, cam_up, max_deg, horizontal_deg)
+    if axis is not None and abs(float(axis @ cam_up)) >= cos_m:
+        axis = axis * np.sign(axis @ cam_up)
+        return axis, (f"walls and floors: {share:.0%} of the plane area perpendicular to or along the axis within "
+                      f"{max_deg:g} degrees of the camera's up")  # fmt: skip
     if len(areas):
         c = normals @ cam_up
         ok = (np.abs(c) >= cos_m) & (areas >= 0.1 * areas.max())

@@ -158,7 +158,9 @@ def test_terraced_far_walls_are_found_labelled_and_refined_flat(seed):
 
 def test_real_kinect_five_people_wall_and_floor_found_and_refined():
     """The real far-range frame: the wall at 6 m and the floor found, up from the camera, and refine takes most of
-    both (of the vertices within 1 cm plus 2.5 sigma of the depth noise of their planes, 33% and 16% left here)."""
+    both (of the vertices within 1 cm plus 2.5 sigma of the depth noise of their planes, 10% and 12% left here;
+    33% and 16% before normals were let go where the noise passes the pixel spacing and the vertices two planes
+    reached went by their neighbourhood)."""
     from conftest import real_path
 
     m = planemesh.load_mesh(real_path("kinect_five_people.ply"))
@@ -175,7 +177,7 @@ def test_real_kinect_five_people_wall_and_floor_found_and_refined():
     tol = vertex_tolerance(v, 0.01, depth_quantisation(v))
     for name, group in (("wall", wall), ("floor", floor)):  # the wall comes in two or three pieces: it bends
         near = np.any([np.abs(v @ p.normal + p.offset) < tol for p in group], axis=0)
-        assert near.sum() > 15_000 and left[near].mean() < 0.45, (name, near.sum(), left[near].mean())
+        assert near.sum() > 15_000 and left[near].mean() < 0.25, (name, near.sum(), left[near].mean())
     from planemesh.testing import check_refinement
 
     check_refinement(v, f, res.planes, ref)
@@ -210,3 +212,46 @@ def test_a_door_frame_proud_of_a_near_wall_stays_a_step():
         out = ref.vertices[ref.vertex_plane == ids.index(p.id)]
         assert len(out) > 50
         assert np.median(np.abs(out @ n + off)) < 0.01, k  # on its own surface, 3 cm from the other
+
+
+def _rot_x(deg):
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def test_up_from_walls_when_the_camera_looks_down():
+    """A camera pitched 35 degrees down at a room (y down, z forward): the small floor in view and the walls
+    are all perpendicular to or along the true up, which is 35 degrees off the image's -y.  The walls decide,
+    the report says so, and the three axes of the box, which the walls and floors score alike, are told apart
+    by the camera's up.  One wall direction alone does not decide (a circle of axes is perpendicular to it)."""
+    from planemesh.terraces import camera_up, walls_up
+
+    r = _rot_x(-35.0)
+    true_up = r @ np.array([0, -1.0, 0])
+    # back wall, two side walls, a cupboard front parallel to the back wall, a tilted board, a small floor
+    normals = [r @ np.array(n, float) for n in ([0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 0, -1], [0, -1, 0])]
+    normals.append(r @ (np.array([0.3, -1.0, -1.0]) / np.linalg.norm([0.3, -1.0, -1.0])))
+    areas = [6.0, 2.0, 1.5, 0.8, 0.5, 0.6]
+    up, evidence = camera_up(None, "none", normals, areas)
+    assert up @ true_up > 0.999 and evidence.startswith("walls and floors") and "camera" in evidence
+    axis, share = walls_up(normals, areas, [0, -1.0, 0])
+    assert abs(axis @ true_up) > 0.999 and share == pytest.approx(10.8 / 11.4, abs=1e-6)
+    # the back wall's normal is an axis of the box as well, but 55 degrees from the camera's up
+    assert abs(walls_up(normals, areas, r @ np.array([0, 0, -1.0]))[0] @ (r @ np.array([0, 0, -1.0]))) > 0.999
+    # only the back wall and its cupboard: no axis; the largest plane within 45 degrees of -y decides
+    up, evidence = camera_up(None, "none", [normals[0], normals[3], normals[4]], [6.0, 0.8, 1.0])
+    assert walls_up([normals[0], normals[3]], [6.0, 0.8], [0, -1.0, 0])[0] is None
+    assert up @ true_up > 0.999 and evidence.startswith("the largest plane")
+
+
+def test_normals_are_lost_where_the_depth_noise_exceeds_the_pixel_spacing():
+    """Kinect-type steps with half a step of noise and a 1.6 mrad pixel pitch: the noise (0.5 * 2.85e-3 z²)
+    passes the spacing (1.6e-3 z) at z = 1.12 m; nothing is lost without a model or a pitch."""
+    from planemesh.noise import DepthQuantisation, normals_lost
+
+    model = DepthQuantisation(2.85e-3, 2.0, 10, (0.5, 8.0), 0.01, noise_steps=0.5)
+    z = np.array([0.5, 1.0, 1.1, 1.15, 2.0, 6.0])
+    pts = np.c_[np.zeros((len(z), 2)), z]
+    assert normals_lost(pts, model, 1.6e-3).tolist() == [False, False, False, True, True, True]
+    assert normals_lost(pts, model, 1.6e-3, over=2.0).tolist() == [False, False, False, False, False, True]
+    assert not normals_lost(pts, None, 1.6e-3).any() and not normals_lost(pts, model, 0.0).any()

@@ -228,7 +228,7 @@ def test_up_from_walls_when_the_camera_looks_down():
 
     r = _rot_x(-35.0)
     true_up = r @ np.array([0, -1.0, 0])
-    # back wall, two side walls, a cupboard front parallel to the back wall, a tilted board, a small floor
+    # back wall, two side walls, a cupboard front parallel to the back wall, a small floor, a tilted board
     normals = [r @ np.array(n, float) for n in ([0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 0, -1], [0, -1, 0])]
     normals.append(r @ (np.array([0.3, -1.0, -1.0]) / np.linalg.norm([0.3, -1.0, -1.0])))
     areas = [6.0, 2.0, 1.5, 0.8, 0.5, 0.6]

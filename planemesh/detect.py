@@ -525,7 +525,7 @@ def _mark_supportive(regions, vertices, faces, topo, face_plane, config, delta, 
         up, evidence = votes / np.linalg.norm(votes), "supportive planes (objects stand on them)"
     if config.up is None and camera_frame:
         up, evidence = camera_up(
-            up, evidence, [e[:3] for e in eqs], [r.area for r in regions], 45.0, config.horizontal_deg
+            up, evidence, [e[:3] for e in eqs], [r.area for r in regions], horizontal_deg=config.horizontal_deg
         )
     cos_h = math.cos(math.radians(config.horizontal_deg))
     out = []

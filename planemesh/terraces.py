@@ -330,7 +330,7 @@ def camera_up(vote, evidence: str, normals, areas, max_deg: float = 45.0, horizo
     cam_up = np.array([0.0, -1.0, 0.0])
     cos_m = math.cos(math.radians(max_deg))
     if vote is not None and float(vote @ cam_up) >= cos_m:
-        return vote, evidence + ", within 45 degrees of the camera's up"
+        return vote, evidence + f", within {max_deg:g} degrees of the camera's up"
     normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     areas = np.asarray(areas, dtype=np.float64)
     axis, share = walls_up(normals, areas, cam_up, max_deg, horizontal_deg)

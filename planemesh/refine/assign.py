@@ -65,8 +65,6 @@ from .twins import twin_groups
 
 __all__ = ["Assignment", "assign_vertices_to_planes"]
 
-LOST_OVER = 1.0  # depth noise, in pixel spacings, beyond which smoothed normals see terraces, not the surface
-
 
 @dataclass(frozen=True, eq=False)
 class Assignment:
@@ -201,9 +199,9 @@ class _Work:
 def _agrees(w: _Work, ids: np.ndarray, normal: np.ndarray, side: float = 0.0) -> np.ndarray:
     """Vertices whose smoothed normal lies within ``normal_angle_deg`` of the plane normal: on the
     plane's ``side`` (+1, -1) where the mesh is consistently oriented, either way round otherwise
-    (``side`` 0): the two faces of a thin slab are two surfaces, not one.  Where the depth noise is over
-    ``LOST_OVER`` pixel spacings (the terraces of far sensor depth, :func:`planemesh.noise.normals_lost`) normals
-    say nothing and every vertex agrees."""
+    (``side`` 0): the two faces of a thin slab are two surfaces, not one.  Where the depth noise is over the
+    pixel spacing (the terraces of far sensor depth, :func:`planemesh.noise.normals_lost`: the test detect
+    seeds its point search by) normals say nothing and every vertex agrees."""
     dots = w.normals[ids] @ normal
     ok = side * dots >= w.cos_min if side and w.oriented else np.abs(dots) >= w.cos_min
     return ok if w.lost is None else ok | w.lost[ids]
@@ -366,7 +364,7 @@ def assign_vertices_to_planes(
     seed_label, blocked = _seed_from_points(vertices, planes, delta, config)
     has_faces = topology.vertex_face_count > 0
     scale = None if noise is None else noise_scale(vertices, delta, noise)
-    lost = None if noise is None else normals_lost(vertices, noise, angular_pitch(vertices, topology.edges), LOST_OVER)
+    lost = None if noise is None else normals_lost(vertices, noise, angular_pitch(vertices, topology.edges))
     w = _Work(
         vertices, topology, normals, SlabIndex(vertices, topology.edges), blocked, has_faces,
         math.cos(math.radians(config.normal_angle_deg)), delta, config, consistently_oriented(topology),
